@@ -131,7 +131,8 @@ class Scene:
         for name in ("position", "velocity", "heading"):
             values = getattr(self, name)[self.valid]
             if not np.all(np.isfinite(values)):
-                bad = np.flatnonzero(~np.isfinite(getattr(self, name)).reshape(n, -1).all(1) & self.valid)
+                finite = np.isfinite(getattr(self, name)).reshape(n, -1).all(axis=1)
+                bad = np.flatnonzero(~finite & self.valid)
                 raise ValueError(
                     f"Scene.{name} is not finite for agent ids {self.ids[bad][:5].tolist()}"
                 )

@@ -127,9 +127,11 @@ class Predictor(abc.ABC):
 
     def reset(self) -> None:
         """Forget all state (a new episode or recording)."""
+        return None  # stateless by default
 
     def observe(self, scene: Scene) -> None:
         """Take in one observed scene (time-ordered). Stateless models ignore it."""
+        return None  # stateless by default
 
     @abc.abstractmethod
     def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:

@@ -1,0 +1,300 @@
+"""`Recording`: a whole recorded (or generated) traffic file as columnar arrays.
+
+Rows are kept sorted by (agent, frame), so one agent's track is a contiguous slice and any
+(agent, frame) lookup is a binary search on one packed int64 key. Loaders (`citysim.py`,
+`av2.py`, `synthetic.py`) build a `Recording` with `Recording.from_columns`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from glk_env.geometry.lane_map import LaneMap
+from glk_env.scene import AgentHistory, Scene
+
+__all__ = ["Recording"]
+
+_FRAME_SPAN = np.int64(1) << np.int64(32)
+
+
+@dataclass(frozen=True, eq=False)
+class Recording:
+    """Tracks of many agents sampled on a common frame grid.
+
+    Attributes (rows `[R]`, sorted by agent then frame):
+        name: where it came from (file name), for messages and result tables.
+        fps: frames per second.
+        frame: `[R]` int64 frame number.
+        agent: `[R]` int64 agent id.
+        x, y: `[R]` m.
+        vx, vy: `[R]` m/s.
+        heading: `[R]` rad, counter-clockwise from +x.
+        length, width: `[R]` m, NaN where unknown.
+        agent_type: `[R]` str, e.g. "vehicle", "pedestrian".
+        lane_id: `[R]` int64, the dataset's lane/zone id, -1 where unknown.
+        lanes: the recording's lane map, or None.
+    """
+
+    name: str
+    fps: float
+    frame: np.ndarray
+    agent: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
+    heading: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+    agent_type: np.ndarray
+    lane_id: np.ndarray
+    lanes: LaneMap | None = None
+    agent_ids: np.ndarray = field(init=False, repr=False)
+    agent_offsets: np.ndarray = field(init=False, repr=False)
+    _key: np.ndarray = field(init=False, repr=False)
+    _by_frame: np.ndarray = field(init=False, repr=False)
+    _frame_values: np.ndarray = field(init=False, repr=False)
+    _frame_offsets: np.ndarray = field(init=False, repr=False)
+
+    @staticmethod
+    def from_columns(
+        name: str,
+        fps: float,
+        frame: np.ndarray,
+        agent: np.ndarray,
+        x: np.ndarray,
+        y: np.ndarray,
+        vx: np.ndarray,
+        vy: np.ndarray,
+        heading: np.ndarray | None = None,
+        length: np.ndarray | None = None,
+        width: np.ndarray | None = None,
+        agent_type: np.ndarray | None = None,
+        lane_id: np.ndarray | None = None,
+        lanes: LaneMap | None = None,
+    ) -> Recording:
+        """Sort rows by (agent, frame) and check them.
+
+        `heading` defaults to the velocity direction. Raises ValueError (prefixed with `name`)
+        on mismatched lengths, non-finite positions or velocities, non-positive fps, or
+        duplicated (agent, frame) rows.
+        """
+        if not (np.isfinite(fps) and fps > 0):
+            raise ValueError(f"{name}: fps must be > 0, got {fps!r}")
+        frame = np.asarray(frame, dtype=np.int64).ravel()
+        r = frame.shape[0]
+
+        def col(values: np.ndarray | None, fill: float | int | str, dtype: type) -> np.ndarray:
+            if values is None:
+                return np.full(r, fill, dtype=dtype)
+            arr = np.asarray(values, dtype=dtype).ravel()
+            if arr.shape[0] != r:
+                raise ValueError(f"{name}: a column has {arr.shape[0]} rows, frame has {r}")
+            return arr
+
+        agent = col(agent, 0, np.int64)
+        x, y, vx, vy = (col(v, 0.0, np.float64) for v in (x, y, vx, vy))
+        if heading is None:
+            heading = np.arctan2(vy, vx)
+        heading = col(heading, 0.0, np.float64)
+        length = col(length, np.nan, np.float64)
+        width = col(width, np.nan, np.float64)
+        agent_type = col(agent_type, "vehicle", np.str_)
+        lane_id = col(lane_id, -1, np.int64)
+        for cname, values in (("x", x), ("y", y), ("vx", vx), ("vy", vy), ("heading", heading)):
+            bad = ~np.isfinite(values)
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise ValueError(
+                    f"{name}: column {cname} is not finite at agent {agent[i]}, frame {frame[i]}"
+                )
+        order = np.lexsort((frame, agent))
+        cols = [a[order] for a in (frame, agent, x, y, vx, vy, heading, length, width,
+                                   agent_type, lane_id)]
+        rec = Recording(name, float(fps), *cols, lanes=lanes)  # type: ignore[arg-type]
+        rec._index()
+        return rec
+
+    def _index(self) -> None:
+        set_ = object.__setattr__
+        key = self.agent * _FRAME_SPAN + (self.frame - self.frame.min(initial=0))
+        if key.shape[0] > 1 and np.any(np.diff(key) == 0):
+            i = int(np.flatnonzero(np.diff(key) == 0)[0])
+            raise ValueError(
+                f"{self.name}: duplicated row for agent {self.agent[i]} at frame {self.frame[i]}"
+            )
+        ids, starts = np.unique(self.agent, return_index=True)
+        set_(self, "agent_ids", ids)
+        set_(self, "agent_offsets", np.append(starts, self.agent.shape[0]).astype(np.int64))
+        set_(self, "_key", key)
+        by_frame = np.argsort(self.frame, kind="stable")
+        values, fstarts = np.unique(self.frame[by_frame], return_index=True)
+        set_(self, "_by_frame", by_frame)
+        set_(self, "_frame_values", values)
+        set_(self, "_frame_offsets", np.append(fstarts, by_frame.shape[0]).astype(np.int64))
+
+    # ----------------------------------------------------------------- basic views
+    @property
+    def num_rows(self) -> int:
+        return int(self.frame.shape[0])
+
+    @property
+    def time(self) -> np.ndarray:
+        """`[R]` s, frame / fps."""
+        return self.frame / self.fps
+
+    @property
+    def frames(self) -> np.ndarray:
+        """Sorted unique frame numbers present."""
+        return self._frame_values
+
+    @property
+    def start_time(self) -> float:
+        return float(self._frame_values[0] / self.fps) if self.num_rows else 0.0
+
+    @property
+    def end_time(self) -> float:
+        return float(self._frame_values[-1] / self.fps) if self.num_rows else 0.0
+
+    @property
+    def duration(self) -> float:
+        return self.end_time - self.start_time
+
+    def frame_at(self, t: float | np.ndarray) -> np.ndarray:
+        """Nearest frame number of time(s) `t` (s)."""
+        return np.rint(np.asarray(t, dtype=np.float64) * self.fps).astype(np.int64)
+
+    def track_slice(self, agent_id: int) -> slice:
+        """Row slice of one agent's track; KeyError naming the id when absent."""
+        k = int(np.searchsorted(self.agent_ids, agent_id))
+        if k >= self.agent_ids.shape[0] or self.agent_ids[k] != agent_id:
+            raise KeyError(f"{self.name}: no agent {agent_id}")
+        return slice(int(self.agent_offsets[k]), int(self.agent_offsets[k + 1]))
+
+    def first_time(self, ids: np.ndarray) -> np.ndarray:
+        """`[N]` s, the first time each agent appears (NaN for unknown ids)."""
+        ids = np.asarray(ids, dtype=np.int64)
+        k = np.clip(np.searchsorted(self.agent_ids, ids), 0, max(len(self.agent_ids) - 1, 0))
+        known = (self.agent_ids.shape[0] > 0) & (self.agent_ids[k] == ids)
+        out = np.full(ids.shape, np.nan)
+        out[known] = self.frame[self.agent_offsets[k[known]]] / self.fps
+        return out
+
+    def last_time(self, ids: np.ndarray) -> np.ndarray:
+        """`[N]` s, the last time each agent appears (NaN for unknown ids)."""
+        ids = np.asarray(ids, dtype=np.int64)
+        k = np.clip(np.searchsorted(self.agent_ids, ids), 0, max(len(self.agent_ids) - 1, 0))
+        known = (self.agent_ids.shape[0] > 0) & (self.agent_ids[k] == ids)
+        out = np.full(ids.shape, np.nan)
+        out[known] = self.frame[self.agent_offsets[k[known] + 1] - 1] / self.fps
+        return out
+
+    def rows_at(self, ids: np.ndarray, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Row indices of (agent, frame) pairs, broadcast together.
+
+        Returns (rows, found): rows is clipped to a valid index where `found` is False.
+        """
+        ids, frames = np.broadcast_arrays(
+            np.asarray(ids, dtype=np.int64), np.asarray(frames, dtype=np.int64)
+        )
+        if self.num_rows == 0:
+            return np.zeros(ids.shape, dtype=np.int64), np.zeros(ids.shape, dtype=bool)
+        key = ids * _FRAME_SPAN + (frames - self.frame.min())
+        rows = np.clip(np.searchsorted(self._key, key), 0, self.num_rows - 1)
+        return rows, self._key[rows] == key
+
+    def rows_in_frame(self, frame: int) -> np.ndarray:
+        """Row indices of all agents present at `frame` (sorted by agent id)."""
+        k = int(np.searchsorted(self._frame_values, frame))
+        if k >= self._frame_values.shape[0] or self._frame_values[k] != frame:
+            return np.zeros(0, dtype=np.int64)
+        rows = self._by_frame[self._frame_offsets[k] : self._frame_offsets[k + 1]]
+        return np.sort(rows)
+
+    def positions_at(self, ids: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Ground truth: positions of `ids [N]` at absolute `times [T]` (s).
+
+        Returns (xy `[N, T, 2]` m, valid `[N, T]` bool); a time is matched to the nearest frame.
+        """
+        ids = np.asarray(ids, dtype=np.int64)[:, None]
+        frames = self.frame_at(np.asarray(times, dtype=np.float64))[None, :]
+        rows, found = self.rows_at(ids, frames)
+        xy = np.stack([self.x[rows], self.y[rows]], axis=-1)
+        xy[~found] = 0.0
+        return xy, found
+
+    def window(self, t0: float, t1: float) -> np.ndarray:
+        """Row indices with t0 <= time <= t1 (s), sorted by (agent, frame)."""
+        f = self.frame
+        return np.flatnonzero((f >= self.frame_at(t0)) & (f <= self.frame_at(t1)))
+
+    # ----------------------------------------------------------------- scenes
+    def scene_at(
+        self,
+        t: float,
+        history_s: float = 1.0,
+        history_dt: float | None = None,
+        agent_types: tuple[str, ...] | None = None,
+    ) -> Scene:
+        """The `Scene` at time `t` (s): every agent with a row at that frame.
+
+        Args:
+            t: time, matched to the nearest frame.
+            history_s: length of the attached `AgentHistory`, s (0 for none).
+            history_dt: spacing of the history, s; default one frame.
+            agent_types: keep only these types (None keeps all).
+        """
+        frame = int(self.frame_at(t))
+        rows = self.rows_in_frame(frame)
+        if agent_types is not None and rows.size:
+            rows = rows[np.isin(self.agent_type[rows], np.asarray(agent_types))]
+        history = None
+        if history_s > 0:
+            step = max(1, round((history_dt or 1.0 / self.fps) * self.fps))
+            h = max(2, round(history_s * self.fps / step) + 1)
+            back = frame - step * np.arange(h - 1, -1, -1, dtype=np.int64)  # oldest first
+            hrows, found = self.rows_at(self.agent[rows][:, None], back[None, :])
+            history = AgentHistory(
+                position=np.where(found[..., None], np.stack(
+                    [self.x[hrows], self.y[hrows]], axis=-1), 0.0),
+                velocity=np.where(found[..., None], np.stack(
+                    [self.vx[hrows], self.vy[hrows]], axis=-1), 0.0),
+                heading=np.where(found, self.heading[hrows], 0.0),
+                valid=found,
+                dt=step / self.fps,
+            )
+        return Scene(
+            ids=self.agent[rows].copy(),
+            position=np.stack([self.x[rows], self.y[rows]], axis=1),
+            velocity=np.stack([self.vx[rows], self.vy[rows]], axis=1),
+            heading=self.heading[rows].copy(),
+            size=np.stack([self.length[rows], self.width[rows]], axis=1),
+            valid=np.ones(rows.shape[0], dtype=bool),
+            time=frame / self.fps,
+            lanes=self.lanes,
+            history=history,
+        )
+
+    def select_agents(self, ids: np.ndarray) -> Recording:
+        """A recording holding only the given agents' rows."""
+        keep = np.isin(self.agent, np.asarray(ids, dtype=np.int64))
+        return self._subset(keep)
+
+    def select_types(self, agent_types: tuple[str, ...]) -> Recording:
+        return self._subset(np.isin(self.agent_type, np.asarray(agent_types)))
+
+    def select_time(self, t0: float, t1: float) -> Recording:
+        """A recording holding only rows with t0 <= time <= t1 (s)."""
+        keep = np.zeros(self.num_rows, dtype=bool)
+        keep[self.window(t0, t1)] = True
+        return self._subset(keep)
+
+    def _subset(self, keep: np.ndarray) -> Recording:
+        return Recording.from_columns(
+            self.name, self.fps, self.frame[keep], self.agent[keep], self.x[keep],
+            self.y[keep], self.vx[keep], self.vy[keep], self.heading[keep],
+            self.length[keep], self.width[keep], self.agent_type[keep], self.lane_id[keep],
+            lanes=self.lanes,
+        )
