@@ -88,7 +88,7 @@ class Recording:
 
         def col(values: np.ndarray | None, fill: float | int | str, dtype: type) -> np.ndarray:
             if values is None:
-                return np.full(r, fill, dtype=dtype)
+                return np.full(r, fill).astype(dtype)  # dtype=np.str_ would truncate to "v"
             arr = np.asarray(values, dtype=dtype).ravel()
             if arr.shape[0] != r:
                 raise ValueError(f"{name}: a column has {arr.shape[0]} rows, frame has {r}")
@@ -201,7 +201,7 @@ class Recording:
         )
         if self.num_rows == 0:
             return np.zeros(ids.shape, dtype=np.int64), np.zeros(ids.shape, dtype=bool)
-        key = ids * _FRAME_SPAN + (frames - self.frame.min())
+        key = ids * _FRAME_SPAN + (frames - self.frame.min(initial=0))  # same offset as _index
         rows = np.clip(np.searchsorted(self._key, key), 0, self.num_rows - 1)
         return rows, self._key[rows] == key
 

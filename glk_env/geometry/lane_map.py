@@ -127,9 +127,7 @@ class LaneMap:
                 for nxt in nexts:
                     key = ids_t[nxt] if isinstance(nxt, (int, np.integer)) else str(nxt)
                     if key not in index:
-                        raise ValueError(
-                            f"LaneMap: lane {lane_id!r} has unknown successor {nxt!r}"
-                        )
+                        raise ValueError(f"LaneMap: lane {lane_id!r} has unknown successor {nxt!r}")
                     resolved.append(index[key])
                 succ[index[str(lane_id)]] = tuple(dict.fromkeys(resolved))
         return LaneMap._pack(ids_t, polys, w, tuple(succ))

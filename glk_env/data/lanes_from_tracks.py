@@ -1,0 +1,338 @@
+"""Lane centre lines derived from the recorded tracks themselves (for data without a lane map).
+
+The method follows the paper's authors on CitySim (one lane per "path" of vehicles):
+
+1. Keep tracks of `agent_types` that travelled at least `min_travel_m` (the diagonal of the
+   track's bounding box; parked and waiting-only cars carry no lane geometry).
+2. Group tracks into paths.
+   - With `lane_id` (CitySim's `laneId` zone of the car centre): a track's path is the
+     run-length compressed sequence of the zones it passes, e.g. `(3, 7, 12)`; runs shorter
+     than `min_zone_frames` frames are dropped first (flicker on a zone border), as are rows
+     without a zone (-1); a track left without any zone is not used.
+   - Without `lane_id`: tracks are clustered by where they enter and leave, agglomerative
+     clustering (`scipy.cluster.hierarchy`, average linkage) of `[start_xy, end_xy]` (4-D,
+     metres) cut at `cluster_distance_m`; each cluster is a path. Start and end points are the
+     smoothed track ends, so tracks entering/leaving the scene at the same place share a path.
+3. Paths with fewer than `min_tracks` tracks are dropped. With zones, so is a path whose
+   sequence is a contiguous part of another kept path's (`drop_subpaths`): e.g. `(10,)`, cars
+   still on the approach when the recording ends, beside `(10, 11, 14)`; such a stub would
+   offer a lane that ends at the stop line. Without zones the same is decided geometrically
+   after step 6: a lane whose every vertex lies within `subpath_distance_m` of a longer lane
+   is dropped.
+4. Each track is smoothed (Savitzky-Golay on the positions, `savgol_window` samples, order
+   `savgol_order`, window clipped to the track), resampled by arc length to `resample_points`
+   points, and the resampled tracks of a path are averaged point by point (the paper). Only
+   the path's complete tracks enter the average: those at least `complete_fraction` as long
+   as its longest track. A track that starts or ends elsewhere (a car already on the road when
+   the recording starts, or still on it at the end) would pair points that are far apart
+   along the path and cut the corners of a turn by metres. With `complete_fraction=0` all
+   tracks are averaged, as in the paper; when every track crosses the whole scene (CitySim's
+   field of view) both are the same.
+5. Refinement (`refine_iterations`; 0 keeps the plain average): every track point of the path
+   (complete or not) is assigned to the nearest vertex of the curve when its along-curve offset
+   is within half the vertex spacing and its lateral offset within `max_lateral_m`, and each
+   vertex moves along its normal by the mean lateral offset of its points.
+6. The curve is smoothed with Savitzky-Golay (window `savgol_window` clipped to the curve,
+   order `savgol_order`), the paper's window 21, order 3. The window is in resampled points,
+   so its length in metres grows with the path: 100 points over a 200 m path make a ~40 m
+   window that rounds a tight turn by up to ~1 m (on the synthetic intersection); more
+   `resample_points` (e.g. 400) keep the turns as the cars drive them.
+
+Lanes are whole paths (a left turn and a straight ride through the same entry zone are two
+lanes that overlap on the entry): this is what a multi-modal lane association wants. Lane ids
+are the zone sequences joined by "-" (e.g. `"3-7-12"`) or `"c0"`, `"c1"`, ... for clusters.
+Successors: lane B follows lane A when B starts within `successor_gap_m` of A's end with a
+heading difference below 45 degrees (paths that were split, e.g. by a track break at a zone).
+Widths are `width` (default `DEFAULT_LANE_WIDTH`).
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+from scipy.cluster.hierarchy import fcluster, linkage
+from scipy.signal import savgol_filter
+from scipy.spatial import cKDTree
+
+from glk_env.data.recording import Recording
+from glk_env.geometry.lane_map import LaneMap
+
+__all__ = ["lanes_from_tracks", "resample_by_arc_length", "track_paths"]
+
+
+def _odd_window(window: int, n: int, order: int) -> int:
+    """The largest odd window <= min(window, n); 0 when it cannot exceed `order`."""
+    w = min(int(window), n)
+    w = w if w % 2 else w - 1
+    return w if w > order else 0
+
+
+def _smooth(xy: np.ndarray, window: int, order: int) -> np.ndarray:
+    """`[K, 2]` -> `[K, 2]` Savitzky-Golay smoothed polyline (unchanged when too short)."""
+    w = _odd_window(window, xy.shape[0], order)
+    if w == 0:
+        return xy.copy()
+    return savgol_filter(xy, w, order, axis=0, mode="interp")
+
+
+def resample_by_arc_length(xy: np.ndarray, num_points: int) -> np.ndarray:
+    """Resample a polyline `[K, 2]` m to `num_points` points evenly spaced in arc length.
+
+    A polyline of zero length (one point, or a stopped car) gives `num_points` copies of its
+    first point.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    step = np.hypot(*np.diff(xy, axis=0).T) if xy.shape[0] > 1 else np.zeros(0)
+    cum = np.concatenate([[0.0], np.cumsum(step)])
+    if cum[-1] <= 0.0:
+        return np.repeat(xy[:1], num_points, axis=0)
+    target = np.linspace(0.0, cum[-1], num_points)
+    return np.stack([np.interp(target, cum, xy[:, 0]), np.interp(target, cum, xy[:, 1])], axis=1)
+
+
+def _track_bounds(agent: np.ndarray) -> np.ndarray:
+    """`[K + 1]` row offsets of the tracks in rows sorted by agent."""
+    _, starts = np.unique(agent, return_index=True)
+    return np.append(starts, agent.shape[0]).astype(np.int64)
+
+
+def track_paths(
+    recording: Recording,
+    rows: np.ndarray,
+    min_zone_frames: int = 3,
+) -> tuple[np.ndarray, list[tuple[int, ...]]]:
+    """Zone sequences of tracks: the run-length compressed `lane_id` sequence per agent.
+
+    Args:
+        recording: the recording (rows sorted by agent, frame).
+        rows: `[R']` sorted row indices to use (e.g. the kept tracks).
+        min_zone_frames: runs of fewer rows are ignored before compressing.
+
+    Returns:
+        (agents `[K]` int64, one zone tuple per agent; empty where the agent has no zone).
+    """
+    agent = recording.agent[rows]
+    lane = recording.lane_id[rows]
+    bounds = _track_bounds(agent)
+    agents = agent[bounds[:-1]] if agent.size else np.zeros(0, np.int64)
+    if agent.size == 0:
+        return agents, []
+    new_run = np.ones(agent.shape[0], dtype=bool)
+    new_run[1:] = (agent[1:] != agent[:-1]) | (lane[1:] != lane[:-1])
+    starts = np.flatnonzero(new_run)
+    run_len = np.diff(np.append(starts, agent.shape[0]))
+    run_agent, run_lane = agent[starts], lane[starts]
+    keep = (run_len >= min_zone_frames) & (run_lane >= 0)
+    run_agent, run_lane = run_agent[keep], run_lane[keep]
+    # compress again: dropping flicker can make two runs of one zone adjacent
+    again = np.ones(run_agent.shape[0], dtype=bool)
+    again[1:] = (run_agent[1:] != run_agent[:-1]) | (run_lane[1:] != run_lane[:-1])
+    run_agent, run_lane = run_agent[again], run_lane[again]
+    split = np.searchsorted(run_agent, agents, side="left")[1:]
+    seqs = [tuple(int(z) for z in part) for part in np.split(run_lane, split)]
+    return agents, seqs
+
+
+def _contains(longer: tuple[int, ...], part: tuple[int, ...]) -> bool:
+    """True when `part` is a contiguous, strictly shorter piece of `longer`."""
+    n = len(part)
+    return len(longer) > n and any(longer[i : i + n] == part for i in range(len(longer) - n + 1))
+
+
+def _polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """`[P]` m, distance of `points [P, 2]` to the polyline `line [K, 2]` (K >= 2)."""
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    den = np.maximum(np.sum(ab * ab, axis=1), 1e-12)
+    t = np.clip(np.einsum("pkc,kc->pk", points[:, None] - a[None], ab) / den, 0.0, 1.0)
+    foot = a[None] + t[..., None] * ab[None]
+    return np.linalg.norm(points[:, None] - foot, axis=2).min(axis=1)
+
+
+def _refine(
+    curve: np.ndarray, points: np.ndarray, max_lateral_m: float
+) -> np.ndarray:
+    """Move each vertex of `curve [P, 2]` along its normal by the mean lateral offset of the
+    `points [Q, 2]` nearest to it (within half a spacing along the curve)."""
+    tangent = np.gradient(curve, axis=0)
+    norm = np.hypot(tangent[:, 0], tangent[:, 1])
+    ok = norm > 1e-9
+    if not ok.any():
+        return curve
+    tangent = np.where(ok[:, None], tangent / np.where(ok, norm, 1.0)[:, None], 0.0)
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    spacing = np.maximum(norm, 1e-9)  # gradient ~ local vertex spacing
+    _, k = cKDTree(curve).query(points)
+    rel = points - curve[k]
+    along = np.sum(rel * tangent[k], axis=1)
+    lateral = np.sum(rel * normal[k], axis=1)
+    use = ok[k] & (np.abs(along) <= 0.5 * spacing[k]) & (np.abs(lateral) <= max_lateral_m)
+    count = np.bincount(k[use], minlength=curve.shape[0])
+    total = np.bincount(k[use], weights=lateral[use], minlength=curve.shape[0])
+    shift = np.where(count > 0, total / np.maximum(count, 1), 0.0)
+    return curve + shift[:, None] * normal
+
+
+def lanes_from_tracks(
+    recording: Recording,
+    resample_points: int = 100,
+    savgol_window: int = 21,
+    savgol_order: int = 3,
+    min_tracks: int = 2,
+    *,
+    min_travel_m: float = 5.0,
+    agent_types: tuple[str, ...] | None = ("vehicle",),
+    use_lane_id: bool | None = None,
+    min_zone_frames: int = 3,
+    cluster_distance_m: float = 3.0,
+    refine_iterations: int = 1,
+    max_lateral_m: float = 3.0,
+    complete_fraction: float = 0.9,
+    drop_subpaths: bool = True,
+    subpath_distance_m: float = 1.0,
+    successor_gap_m: float = 3.0,
+    width: float | None = None,
+) -> LaneMap:
+    """Derive lane centre lines from a recording's tracks (see the module docstring).
+
+    Args:
+        recording: tracks in metres.
+        resample_points: points per resampled track and per lane centre line.
+        savgol_window: Savitzky-Golay window (samples) for track and centre line smoothing.
+        savgol_order: Savitzky-Golay polynomial order.
+        min_tracks: a path needs at least this many tracks to become a lane.
+        min_travel_m: m, tracks whose bounding-box diagonal is shorter are dropped.
+        agent_types: types used (None: all).
+        use_lane_id: group by zone sequences (True), cluster by entry/exit (False), or
+            decide from the data (None: zones when any kept row has `lane_id >= 0`).
+        min_zone_frames: zone runs shorter than this many rows are ignored.
+        cluster_distance_m: m, cut distance of the entry/exit clustering.
+        refine_iterations: lateral refinement passes (0 = the paper's plain average).
+        max_lateral_m: m, track points farther from the curve are ignored by the refinement.
+        complete_fraction: tracks shorter than this fraction of the path's longest track are
+            left out of the average (0: average all, the paper's method).
+        drop_subpaths: drop paths contained in a longer kept path (by zone sequence, or
+            without zones by distance).
+        subpath_distance_m: m, the distance of "contained" without zones.
+        successor_gap_m: m, end-to-start distance under which lanes are linked.
+        width: lane width, m (None: `DEFAULT_LANE_WIDTH`).
+
+    Returns:
+        A `LaneMap` with one lane per path, centre lines `[resample_points, 2]` m (fewer after
+        de-duplication); empty when no path has enough tracks.
+
+    Raises:
+        ValueError: on non-positive knobs (`resample_points < 2`, `min_tracks < 1`, ...).
+    """
+    name = recording.name
+    if resample_points < 2:
+        raise ValueError(f"{name}: resample_points must be >= 2, got {resample_points}")
+    if min_tracks < 1:
+        raise ValueError(f"{name}: min_tracks must be >= 1, got {min_tracks}")
+    if savgol_order < 0 or savgol_window < 1:
+        raise ValueError(
+            f"{name}: savgol_window ({savgol_window}) must be >= 1 and savgol_order "
+            f"({savgol_order}) >= 0"
+        )
+    if not 0.0 <= complete_fraction <= 1.0:
+        raise ValueError(f"{name}: complete_fraction must be in [0, 1], got {complete_fraction!r}")
+    for label, value in (("cluster_distance_m", cluster_distance_m),
+                         ("max_lateral_m", max_lateral_m), ("min_travel_m", min_travel_m)):
+        if not (np.isfinite(value) and value >= 0):
+            raise ValueError(f"{name}: {label} must be >= 0, got {value!r}")
+
+    rows = np.arange(recording.num_rows)
+    if agent_types is not None:
+        rows = rows[np.isin(recording.agent_type, np.asarray(agent_types, dtype=str))]
+    if rows.size == 0:
+        return LaneMap.empty()
+    agent = recording.agent[rows]
+    bounds = _track_bounds(agent)
+    xy_all = np.stack([recording.x[rows], recording.y[rows]], axis=1)
+    lo = np.stack([np.minimum.reduceat(xy_all[:, i], bounds[:-1]) for i in (0, 1)], axis=1)
+    hi = np.stack([np.maximum.reduceat(xy_all[:, i], bounds[:-1]) for i in (0, 1)], axis=1)
+    travel = np.hypot(*(hi - lo).T)
+    moved = (travel >= max(min_travel_m, 1e-6)) & (np.diff(bounds) >= 2)
+    keep_rows = np.repeat(moved, np.diff(bounds))
+    rows, xy_all, agent = rows[keep_rows], xy_all[keep_rows], agent[keep_rows]
+    if rows.size == 0:
+        return LaneMap.empty()
+    bounds = _track_bounds(agent)
+    tracks = [
+        _smooth(xy_all[a:b], savgol_window, savgol_order)
+        for a, b in itertools.pairwise(bounds)
+    ]
+
+    if use_lane_id is None:
+        use_lane_id = bool(np.any(recording.lane_id[rows] >= 0))
+    if use_lane_id:
+        _, seqs = track_paths(recording, rows, min_zone_frames)
+        keys: list[object] = list(seqs)
+        valid = np.array([len(s) > 0 for s in seqs], dtype=bool)
+    else:
+        ends = np.array([np.concatenate([t[0], t[-1]]) for t in tracks])
+        if len(tracks) == 1:
+            labels = np.zeros(1, dtype=np.int64)
+        else:
+            labels = fcluster(
+                linkage(ends, method="average"), t=cluster_distance_m, criterion="distance"
+            )
+        keys = [int(c) for c in labels]
+        valid = np.ones(len(tracks), dtype=bool)
+
+    groups: dict[object, list[int]] = {}
+    for k, key in enumerate(keys):
+        if valid[k]:
+            groups.setdefault(key, []).append(k)
+    paths = [(key, members) for key, members in groups.items() if len(members) >= min_tracks]
+    if use_lane_id and drop_subpaths:
+        seqs_kept = [key for key, _ in paths]
+        paths = [(key, m) for key, m in paths
+                 if not any(_contains(other, key) for other in seqs_kept)]  # type: ignore[arg-type]
+    if use_lane_id:
+        paths.sort(key=lambda kv: kv[0])  # type: ignore[arg-type, return-value]
+        ids = ["-".join(str(z) for z in key) for key, _ in paths]  # type: ignore[attr-defined]
+    else:
+        paths.sort(key=lambda kv: min(kv[1]))
+        ids = [f"c{i}" for i in range(len(paths))]
+
+    lines: list[np.ndarray] = []
+    for _, members in paths:
+        arc = np.array([np.sum(np.hypot(*np.diff(tracks[k], axis=0).T)) for k in members])
+        complete = [k for k, a in zip(members, arc, strict=True)
+                    if a >= complete_fraction * arc.max()]
+        resampled = np.stack([resample_by_arc_length(tracks[k], resample_points)
+                              for k in complete])
+        curve = resampled.mean(axis=0)  # the paper: point-by-point average per path
+        points = np.concatenate([tracks[k] for k in members], axis=0)
+        for _ in range(max(0, refine_iterations)):
+            curve = _refine(curve, points, max_lateral_m)
+        curve = _smooth(curve, savgol_window, savgol_order)
+        lines.append(curve)
+
+    if drop_subpaths and not use_lane_id and len(lines) > 1:
+        length = np.array([np.sum(np.hypot(*np.diff(c, axis=0).T)) for c in lines])
+        inside = [
+            any(length[j] > length[i]
+                and _polyline_distance(lines[i], lines[j]).max() <= subpath_distance_m
+                for j in range(len(lines)) if j != i)
+            for i in range(len(lines))
+        ]
+        lines = [c for c, drop in zip(lines, inside, strict=True) if not drop]
+        ids = [f"c{i}" for i in range(len(lines))]
+
+    successors: dict[str, list[str]] = {lane_id: [] for lane_id in ids}
+    if lines:
+        start = np.array([c[0] for c in lines])
+        end = np.array([c[-1] for c in lines])
+        h_start = np.array([np.arctan2(*(c[1] - c[0])[::-1]) for c in lines])
+        h_end = np.array([np.arctan2(*(c[-1] - c[-2])[::-1]) for c in lines])
+        gap = np.linalg.norm(end[:, None] - start[None], axis=2)
+        turn = np.abs((h_start[None] - h_end[:, None] + np.pi) % (2 * np.pi) - np.pi)
+        link = (gap < successor_gap_m) & (turn < np.pi / 4)
+        np.fill_diagonal(link, False)
+        for a, b in zip(*np.nonzero(link), strict=True):
+            successors[ids[a]].append(ids[b])
+    widths = [width] * len(lines) if width is not None else None
+    return LaneMap.from_polylines(lines, ids=ids, widths=widths, successors=successors)

@@ -1,0 +1,161 @@
+"""AV2 reader on the shipped scenario (/work/shared/data/av2) and its error cases."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from glk_env.data import read_av2
+from glk_env.data.av2 import AV2_AGENT_SIZES, av2_track_ids, find_av2_map, read_av2_map
+
+AV2_DIR = Path("/work/shared/data/av2")
+SCENARIO = AV2_DIR / "scenario_0a1e6f0a-1817-4a98-b02e-db8c9327d151.parquet"
+MAP = AV2_DIR / "log_map_archive_0a1e6f0a-1817-4a98-b02e-db8c9327d151.json"
+
+pytestmark = pytest.mark.skipif(not SCENARIO.is_file(), reason="AV2 sample data not present")
+
+
+def polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """`[P]` Euclidean distance of points to a polyline (test-side closed form)."""
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    t = np.clip(np.einsum("pkc,kc->pk", points[:, None] - a[None], ab)
+                / np.sum(ab * ab, axis=1), 0, 1)
+    foot = a[None] + t[..., None] * ab[None]
+    return np.linalg.norm(points[:, None] - foot, axis=2).min(axis=1)
+
+
+@pytest.fixture(scope="module")
+def rec():
+    return read_av2(SCENARIO)
+
+
+def test_counts(rec):
+    assert rec.fps == 10.0
+    assert rec.agent_ids.shape == (32,)  # vehicles, the AV included
+    assert rec.frames.min() == 0 and rec.frames.max() == 109
+    assert np.all(rec.agent_type == "vehicle")
+    everything = read_av2(SCENARIO, object_types=None, with_map=False)
+    assert everything.agent_ids.shape == (58,)
+    assert everything.frames.shape == (110,)
+    assert everything.lanes is None
+    assert set(np.unique(everything.agent_type)) >= {"vehicle", "pedestrian", "static"}
+
+
+def test_track_ids_are_stable_indices(rec):
+    ids = av2_track_ids(SCENARIO)
+    assert len(ids) == 58 and list(ids) == sorted(ids)
+    raw = pd.read_parquet(SCENARIO)
+    av = ids.index("AV")
+    sl = rec.track_slice(av)
+    truth = raw[raw.track_id == "AV"].sort_values("timestep")
+    np.testing.assert_array_equal(rec.x[sl], truth.position_x.to_numpy())
+    np.testing.assert_array_equal(rec.vy[sl], truth.velocity_y.to_numpy())
+    np.testing.assert_array_equal(rec.heading[sl], truth.heading.to_numpy())
+    # the same id whatever the type filter
+    peds = read_av2(SCENARIO, object_types=("pedestrian",), with_map=False)
+    assert not set(peds.agent_ids.tolist()) & set(rec.agent_ids.tolist())
+    assert np.all(np.array(ids)[peds.agent_ids] != "AV")
+
+
+def test_sizes_from_type_defaults(rec):
+    np.testing.assert_array_equal(rec.length, AV2_AGENT_SIZES["vehicle"][0])
+    np.testing.assert_array_equal(rec.width, AV2_AGENT_SIZES["vehicle"][1])
+    everything = read_av2(SCENARIO, object_types=None, with_map=False)
+    static = everything.agent_type == "static"
+    assert np.all(np.isnan(everything.length[static]))
+
+
+def test_lane_graph(rec):
+    lanes = rec.lanes
+    doc = json.loads(MAP.read_text())["lane_segments"]
+    vehicle = {k for k, v in doc.items() if v["lane_type"] in ("VEHICLE", "BUS")}
+    assert set(lanes.ids) == vehicle and lanes.num_lanes == 34
+    assert sum(len(s) for s in lanes.successors) > 10
+    # successors are kept lanes only and match the file
+    for k, nexts in enumerate(lanes.successors):
+        want = [str(s) for s in doc[lanes.ids[k]]["successors"] if str(s) in vehicle]
+        assert [lanes.ids[j] for j in nexts] == want
+    # a successor starts where its predecessor ends
+    gaps = [np.hypot(*(lanes.centerline(j)[0] - lanes.centerline(k)[-1]))
+            for k, nexts in enumerate(lanes.successors) for j in nexts]
+    assert max(gaps) < 0.5
+    assert np.all((lanes.widths > 2.0) & (lanes.widths < 6.0))
+
+
+def test_moving_vehicles_are_near_lanes(rec):
+    lanes = rec.lanes
+    xy = np.stack([rec.x, rec.y], axis=1)
+    x0, y0, x1, y1 = lanes.bounds()
+    inside = (xy[:, 0] > x0) & (xy[:, 0] < x1) & (xy[:, 1] > y0) & (xy[:, 1] < y1)
+    moving = np.hypot(rec.vx, rec.vy) > 2.0
+    sel = inside & moving
+    d = np.min([polyline_distance(xy[sel], lanes.centerline(k))
+                for k in range(lanes.num_lanes)], axis=0)
+    assert sel.sum() > 200
+    median = pd.Series(d).groupby(rec.agent[sel]).median()
+    assert len(median) >= 8
+    # one vehicle leaves the mapped road (into a driveway); every other one drives on a lane
+    assert (median < 1.5).sum() >= len(median) - 1
+    # the AV drives on the lane centre all along
+    sl = rec.track_slice(av2_track_ids(SCENARIO).index("AV"))
+    d_av = np.min([polyline_distance(xy[sl], lanes.centerline(k))
+                   for k in range(lanes.num_lanes)], axis=0)
+    assert d_av.max() < 1.0
+
+
+def test_bike_lanes_optional():
+    lanes = read_av2_map(MAP, lane_types=("VEHICLE", "BIKE", "BUS"))
+    assert lanes.num_lanes == 71
+
+
+def test_find_map(tmp_path):
+    assert find_av2_map(SCENARIO) == MAP
+    shutil.copy(SCENARIO, tmp_path / SCENARIO.name)
+    with pytest.raises(FileNotFoundError, match="log_map_archive"):
+        find_av2_map(tmp_path / SCENARIO.name)
+    with pytest.raises(FileNotFoundError, match="log_map_archive"):
+        read_av2(tmp_path / SCENARIO.name)
+    rec = read_av2(tmp_path / SCENARIO.name, map_path=MAP)
+    assert rec.lanes is not None and rec.lanes.num_lanes == 34
+
+
+def test_missing_files(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"nope\.parquet"):
+        read_av2(tmp_path / "nope.parquet")
+    with pytest.raises(FileNotFoundError, match=r"nomap\.json"):
+        read_av2(SCENARIO, map_path=tmp_path / "nomap.json")
+
+
+def test_missing_column(tmp_path):
+    path = tmp_path / "scenario_x.parquet"
+    pd.read_parquet(SCENARIO).drop(columns=["velocity_x"]).to_parquet(path)
+    with pytest.raises(ValueError, match=r"scenario_x\.parquet.*velocity_x"):
+        read_av2(path, with_map=False)
+
+
+def test_duplicated_rows(tmp_path):
+    path = tmp_path / "scenario_dup.parquet"
+    df = pd.read_parquet(SCENARIO)
+    pd.concat([df, df.iloc[[3]]]).to_parquet(path)
+    with pytest.raises(ValueError, match=r"scenario_dup\.parquet.*duplicated"):
+        read_av2(path, with_map=False)
+
+
+def test_not_parquet_and_bad_map(tmp_path):
+    bad = tmp_path / "scenario_bad.parquet"
+    bad.write_text("not parquet")
+    with pytest.raises(ValueError, match=r"scenario_bad\.parquet"):
+        read_av2(bad, with_map=False)
+    bad_map = tmp_path / "log_map_archive_bad.json"
+    bad_map.write_text('{"drivable_areas": {}}')
+    with pytest.raises(ValueError, match=r"log_map_archive_bad\.json.*lane_segments"):
+        read_av2_map(bad_map)
+    bad_map.write_text("{")
+    with pytest.raises(ValueError, match=r"log_map_archive_bad\.json.*JSON"):
+        read_av2_map(bad_map)
