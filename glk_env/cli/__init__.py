@@ -1,0 +1,1 @@
+"""Console scripts (`glk-bench`, `glk-synth`): thin argument parsing over library functions."""

@@ -1,0 +1,457 @@
+"""highway-env -> `Scene`: the road network as a `LaneMap`, the vehicles as batched arrays.
+
+Frame: highway-env's own world frame, unchanged (x, y in m; headings in rad counter-clockwise
+from +x in that frame, i.e. `atan2(vy, vx)`; highway-env draws y downwards on screen, which
+does not change the maths).
+
+Two pieces:
+
+- `lane_map_from_road(network)` samples every lane of a `RoadNetwork` (any `AbstractLane`:
+  straight, circular, sine, poly lanes) along its centre line `lane.position(s, 0)`, and builds
+  the successor graph from the network graph with highway-env's own rule (`next_lane`).
+- `HighwaySceneAdapter(env)` turns the env's vehicles into a `Scene` each step, with stable
+  integer ids and a short history, caching the lane map per road object.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Hashable
+from typing import Any
+
+import numpy as np
+
+from glk_env.geometry.lane_map import LaneMap
+from glk_env.scene import AgentHistory, Scene
+
+__all__ = [
+    "HighwaySceneAdapter",
+    "LaneIndex",
+    "lane_id_of",
+    "lane_map_from_road",
+    "sample_lane",
+    "scene_from_env",
+]
+
+LaneIndex = tuple[Hashable, Hashable, int]
+
+# Heading change allowed between two consecutive samples of a curved lane (rad). With a chord
+# of angle dphi the polyline's turning-angle curvature is dphi / (2 r sin(dphi / 2)), which
+# overestimates 1/r by dphi^2 / 24: 0.01 % at 0.05 rad.
+_MAX_TURN_PER_SAMPLE = 0.05
+
+
+def lane_id_of(lane_index: LaneIndex) -> str:
+    """The LaneMap id of a highway-env lane index: `("a", "b", 0) -> "a>b>0"`."""
+    a, b, i = lane_index
+    return f"{a}>{b}>{i}"
+
+
+def _sample_count(length: float, spacing: float) -> int:
+    return max(1, math.ceil(length / spacing - 1e-9))
+
+
+def sample_lane(
+    lane: Any,
+    spacing_m: float = 1.0,
+    straight_spacing_m: float | None = None,
+) -> np.ndarray:
+    """`[K, 2]` m, the centre line `lane.position(s, 0)` of one highway-env lane.
+
+    Samples are evenly spaced in s at most `spacing_m` apart and always include both ends
+    (s = 0 and s = lane.length). Curved lanes are sampled more densely where needed so that
+    consecutive samples differ by at most 0.05 rad of heading (arcs: spacing <= 0.05 r), which
+    keeps the polyline's turning-angle curvature within 0.01 % of the lane's.
+
+    Args:
+        lane: a highway-env `AbstractLane` (needs `length`, `position(s, lateral)`;
+            `heading_at(s)` is used to refine curved lanes of unknown type).
+        spacing_m: maximum sample spacing along s, m (> 0).
+        straight_spacing_m: spacing for exact `StraightLane`s (which need only their two
+            ends for exact geometry); default `spacing_m`.
+    """
+    from highway_env.road.lane import CircularLane, StraightLane
+
+    if not (np.isfinite(spacing_m) and spacing_m > 0):
+        raise ValueError(f"spacing_m must be > 0, got {spacing_m!r}")
+    if straight_spacing_m is not None and not (
+        np.isfinite(straight_spacing_m) and straight_spacing_m > 0
+    ):
+        raise ValueError(f"straight_spacing_m must be > 0, got {straight_spacing_m!r}")
+    length = float(lane.length)
+    if not np.isfinite(length):
+        raise ValueError(f"lane {lane!r} has non-finite length {length!r}")
+    kind = type(lane)
+    if length <= 0.0:
+        # A zero-length StraightLane has a NaN direction, so position() is NaN: use its start.
+        point = lane.start if kind is StraightLane else lane.position(0.0, 0.0)
+        point = np.asarray(point, dtype=np.float64).reshape(1, 2)
+        if not np.all(np.isfinite(point)):
+            raise ValueError(f"lane {lane!r} of length {length} has no finite position")
+        return point
+
+    if kind is StraightLane:
+        step = spacing_m if straight_spacing_m is None else straight_spacing_m
+        s = np.linspace(0.0, length, _sample_count(length, step) + 1)
+        # position(s, 0) = start + s * direction
+        return lane.start[None, :] + s[:, None] * lane.direction[None, :]
+    if kind is CircularLane:
+        radius = float(lane.radius)
+        step = min(spacing_m, _MAX_TURN_PER_SAMPLE * radius) if radius > 0 else spacing_m
+        s = np.linspace(0.0, length, _sample_count(length, step) + 1)
+        # position(s, 0) = center + r (cos phi, sin phi), phi = direction s / r + start_phase
+        phi = lane.direction * s / radius + lane.start_phase
+        return lane.center[None, :] + radius * np.stack([np.cos(phi), np.sin(phi)], axis=1)
+
+    # Any other lane type: sample through its own API, refining until the heading change
+    # between consecutive samples is small (SineLane, PolyLane, user lanes).
+    count = _sample_count(length, spacing_m)
+    for _ in range(6):
+        s = np.linspace(0.0, length, count + 1)
+        heading = np.array([float(lane.heading_at(si)) for si in s])
+        turn = np.abs((np.diff(heading) + np.pi) % (2 * np.pi) - np.pi)
+        worst = float(turn.max()) if turn.size else 0.0
+        if worst <= _MAX_TURN_PER_SAMPLE or not np.isfinite(worst):
+            break
+        count = math.ceil(count * min(8.0, worst / _MAX_TURN_PER_SAMPLE * 1.05))
+    return np.array([lane.position(si, 0.0) for si in s], dtype=np.float64).reshape(-1, 2)
+
+
+def _lane_width(lane: Any) -> float | None:
+    try:
+        width = float(lane.width_at(0.0))
+    except (AttributeError, TypeError, ValueError):
+        return None
+    return width if np.isfinite(width) and width > 0 else None
+
+
+def lane_map_from_road(
+    road_network: Any,
+    spacing_m: float = 1.0,
+    *,
+    straight_spacing_m: float | None = None,
+    max_gap_m: float = 8.0,
+    max_heading_change_rad: float = 0.5 * np.pi,
+) -> tuple[LaneMap, dict[LaneIndex, int]]:
+    """Sample a highway-env `RoadNetwork` (or a `Road`) into a `LaneMap`.
+
+    Lane ids are `"from>to>index"` (`lane_id_of`), in the network's graph order. Widths are
+    `lane.width_at(0)` (`DEFAULT_LANE_WIDTH` when a lane has none).
+
+    Successors follow highway-env's `RoadNetwork.next_lane` rule: lane `(a, b, i)` continues
+    into every road `(b, c)`; into lane `(b, c, i)` when both roads have the same lane count,
+    else into the lane of `(b, c)` closest (`lane.distance`) to the end of `(a, b, i)`.
+    Two geometric filters drop graph edges no vehicle drives without a jump: the successor's
+    start must lie within `max_gap_m` of the lane's end, and the heading must not change by
+    more than `max_heading_change_rad` across the joint (this removes the U-turn edges
+    highway-env uses to close its graphs, e.g. intersection exits back into entries). The 8 m
+    default keeps highway-env's roundabout joints (entries and exits meet the ring 5.6 m and,
+    from the inner ring lane, 7.7 m away) and drops longer jumps (exit-v0's far lanes into the
+    exit, 12-24 m).
+
+    Args:
+        road_network: `highway_env.road.road.RoadNetwork` (a `Road` is accepted too).
+        spacing_m: maximum sample spacing along each lane, m (see `sample_lane`).
+        straight_spacing_m: spacing for straight lanes, default `spacing_m`; a larger value
+            keeps very long straight roads (highway-env uses 10 km) cheap to project onto.
+        max_gap_m: largest end-to-start distance of a kept successor, m.
+        max_heading_change_rad: largest heading change of a kept successor, rad.
+
+    Returns:
+        `(lane_map, index)` where `index[(a, b, i)]` is that lane's index in `lane_map`.
+
+    Raises:
+        ValueError: naming the parameter, on a non-positive spacing or negative tolerance.
+    """
+    network = getattr(road_network, "network", road_network)
+    graph = getattr(network, "graph", None)
+    if not isinstance(graph, dict):
+        raise ValueError(
+            f"road_network must be a highway-env RoadNetwork (with a .graph dict), "
+            f"got {type(road_network).__name__}"
+        )
+    if not (np.isfinite(max_gap_m) and max_gap_m >= 0):
+        raise ValueError(f"max_gap_m must be >= 0, got {max_gap_m!r}")
+    if not (max_heading_change_rad >= 0):
+        raise ValueError(f"max_heading_change_rad must be >= 0, got {max_heading_change_rad!r}")
+
+    indices: list[LaneIndex] = []
+    lanes: list[Any] = []
+    for a, to_dict in graph.items():
+        for b, road_lanes in to_dict.items():
+            for i, lane in enumerate(road_lanes):
+                indices.append((a, b, i))
+                lanes.append(lane)
+    index = {li: k for k, li in enumerate(indices)}
+    polylines = [sample_lane(lane, spacing_m, straight_spacing_m) for lane in lanes]
+    widths = [_lane_width(lane) for lane in lanes]
+
+    successors: list[list[int]] = []
+    for (a, b, i), lane, poly in zip(indices, lanes, polylines, strict=True):
+        end = poly[-1]
+        end_heading = float(lane.heading_at(float(lane.length)))
+        nexts: list[int] = []
+        for c, next_lanes in graph.get(b, {}).items():
+            if not next_lanes:
+                continue
+            if len(next_lanes) == len(graph[a][b]):
+                j = i
+            else:
+                j = int(np.argmin([float(nl.distance(end)) for nl in next_lanes]))
+            nxt = next_lanes[j]
+            start = polylines[index[(b, c, j)]][0]
+            turn = abs((float(nxt.heading_at(0.0)) - end_heading + np.pi) % (2 * np.pi) - np.pi)
+            if float(np.hypot(*(start - end))) <= max_gap_m and turn <= max_heading_change_rad:
+                nexts.append(index[(b, c, j)])
+        successors.append(nexts)
+
+    lane_map = LaneMap.from_polylines(
+        polylines,
+        ids=[lane_id_of(li) for li in indices],
+        widths=widths,
+        successors=successors,
+    )
+    return lane_map, index
+
+
+class HighwaySceneAdapter:
+    """Builds `Scene`s from a (possibly wrapped) highway-env env, step after step.
+
+    - The `LaneMap` is built once per road object and rebuilt when `env.unwrapped.road` is a
+      different object (highway-env makes a new road at every `reset`).
+    - Agent ids are stable integers per vehicle object (0, 1, ... in order of first sight),
+      restarted on a new road. The adapter holds a reference to every vehicle it has named,
+      so Python never reuses an `id()` while the mapping lives.
+    - A history of the last `history_steps` env steps (policy steps, dt = 1 /
+      policy_frequency) is recorded whenever a scene is built at a new `env.time`; calling
+      `scene()` twice in one step records once. Steps where the vehicle was not seen, or that
+      were skipped (no scene built), are `valid = False` and hold the vehicle's current
+      state, so a model that ignores `valid` sees a vehicle at rest, never garbage.
+
+    Args:
+        env: a highway-env env (gymnasium wrappers are looked through via `.unwrapped`).
+        history_steps: H >= 1, number of history steps kept, including the current one.
+        spacing_m, straight_spacing_m: lane sampling, see `lane_map_from_road`.
+    """
+
+    def __init__(
+        self,
+        env: Any,
+        history_steps: int = 5,
+        spacing_m: float = 1.0,
+        straight_spacing_m: float | None = None,
+    ) -> None:
+        if int(history_steps) != history_steps or history_steps < 1:
+            raise ValueError(f"history_steps must be an integer >= 1, got {history_steps!r}")
+        if not (np.isfinite(spacing_m) and spacing_m > 0):
+            raise ValueError(f"spacing_m must be > 0, got {spacing_m!r}")
+        self._env = env
+        self.history_steps = int(history_steps)
+        self.spacing_m = float(spacing_m)
+        self.straight_spacing_m = straight_spacing_m
+        self._road: Any = None
+        self._lanes: LaneMap | None = None
+        self._lane_index: dict[LaneIndex, int] = {}
+        self._reset_tracking()
+
+    # ------------------------------------------------------------------ state
+    def _reset_tracking(self) -> None:
+        self._id_of: dict[int, int] = {}
+        self._vehicles: list[Any] = []  # stable id -> vehicle (holds the references)
+        h = self.history_steps
+        cap = 64
+        self._buf_pos = np.zeros((cap, h, 2))
+        self._buf_vel = np.zeros((cap, h, 2))
+        self._buf_head = np.zeros((cap, h))
+        self._buf_valid = np.zeros((cap, h), dtype=bool)
+        self._slot_time = np.full(h, np.nan)  # s, the instant each ring slot holds
+
+    @property
+    def env(self) -> Any:
+        return self._env.unwrapped
+
+    def _sync_road(self) -> Any:
+        road = getattr(self.env, "road", None)
+        if road is None:
+            raise ValueError("the env has no road yet: call env.reset() before building scenes")
+        if road is not self._road:
+            self._road = road
+            self._lanes, self._lane_index = lane_map_from_road(
+                road.network, self.spacing_m, straight_spacing_m=self.straight_spacing_m
+            )
+            self._reset_tracking()
+        return road
+
+    @property
+    def lanes(self) -> LaneMap:
+        """The `LaneMap` of the current road."""
+        self._sync_road()
+        assert self._lanes is not None
+        return self._lanes
+
+    @property
+    def lane_index(self) -> dict[LaneIndex, int]:
+        """highway-env lane index `(a, b, i)` -> index in `lanes`."""
+        self._sync_road()
+        return self._lane_index
+
+    @property
+    def ego_vehicle(self) -> Any:
+        """The env's ego vehicle (`env.unwrapped.vehicle`), or None."""
+        return self.env.vehicle
+
+    @property
+    def dt(self) -> float:
+        """s, one env step (1 / policy_frequency)."""
+        return 1.0 / float(self.env.config["policy_frequency"])
+
+    def vehicle_of(self, agent_id: int) -> Any:
+        """The highway-env vehicle object behind a stable id; KeyError naming the id."""
+        self._sync_road()
+        k = int(agent_id)
+        if not 0 <= k < len(self._vehicles):
+            raise KeyError(f"no vehicle has id {agent_id!r} on the current road")
+        return self._vehicles[k]
+
+    def id_of(self, vehicle: Any) -> int:
+        """The stable id of a vehicle object (assigning a new one at first sight)."""
+        self._sync_road()
+        return self._ids_for([vehicle])[0]
+
+    def _ids_for(self, vehicles: list[Any]) -> list[int]:
+        out = []
+        for v in vehicles:
+            k = self._id_of.get(id(v))
+            if k is None:
+                k = len(self._vehicles)
+                self._id_of[id(v)] = k
+                self._vehicles.append(v)
+            out.append(k)
+        if len(self._vehicles) > self._buf_pos.shape[0]:
+            self._grow(len(self._vehicles))
+        return out
+
+    def _grow(self, needed: int) -> None:
+        cap = self._buf_pos.shape[0]
+        while cap < needed:
+            cap *= 2
+        extra = cap - self._buf_pos.shape[0]
+        h = self.history_steps
+        self._buf_pos = np.concatenate([self._buf_pos, np.zeros((extra, h, 2))])
+        self._buf_vel = np.concatenate([self._buf_vel, np.zeros((extra, h, 2))])
+        self._buf_head = np.concatenate([self._buf_head, np.zeros((extra, h))])
+        self._buf_valid = np.concatenate([self._buf_valid, np.zeros((extra, h), dtype=bool)])
+
+    def _slot_of(self, time: float) -> int:
+        # Slots are indexed by step number, so a skipped step leaves a hole, never a shift.
+        return round(time / self.dt) % self.history_steps
+
+    def _record(
+        self, time: float, rows: np.ndarray, pos: np.ndarray, vel: np.ndarray, head: np.ndarray
+    ) -> None:
+        slot = self._slot_of(time)
+        if not np.isclose(self._slot_time[slot], time):
+            self._slot_time[slot] = time
+            self._buf_valid[:, slot] = False
+        self._buf_pos[rows, slot] = pos
+        self._buf_vel[rows, slot] = vel
+        self._buf_head[rows, slot] = head
+        self._buf_valid[rows, slot] = True
+
+    def _history(
+        self, time: float, rows: np.ndarray, pos: np.ndarray, vel: np.ndarray, head: np.ndarray
+    ) -> AgentHistory:
+        h, dt = self.history_steps, self.dt
+        order = (self._slot_of(time) - np.arange(h - 1, -1, -1)) % h  # oldest first
+        # A slot counts only if it holds the expected instant t - (H-1-k) dt, not a stale
+        # sample from H or more steps ago.
+        expected = time - dt * np.arange(h - 1, -1, -1)
+        on_grid = np.isclose(self._slot_time[order], expected, atol=1e-6 * max(1.0, dt))
+        valid = self._buf_valid[rows][:, order] & on_grid[None, :]
+        fill = ~valid
+        hp = np.where(fill[..., None], pos[:, None, :], self._buf_pos[rows][:, order])
+        hv = np.where(fill[..., None], vel[:, None, :], self._buf_vel[rows][:, order])
+        hh = np.where(fill, head[:, None], self._buf_head[rows][:, order])
+        return AgentHistory(position=hp, velocity=hv, heading=hh, valid=valid, dt=dt)
+
+    # ------------------------------------------------------------------ scene
+    def scene(self, include_ego: bool = True) -> Scene:
+        """The current `Scene`: all road vehicles, controlled ones first when included.
+
+        Args:
+            include_ego: put the controlled vehicles (ego first) at the head of the scene;
+                when False they are left out (the scene holds the surrounding traffic only).
+
+        Returns:
+            `Scene` with ids `[N]`, position `[N, 2]` m, velocity `[N, 2]` m/s
+            (`vehicle.velocity`), heading `[N]` rad, size `[N, 2]` (LENGTH, WIDTH) m, time =
+            `env.time` s, lanes = the road's `LaneMap`, history `[N, H, ...]` with dt = 1 /
+            policy_frequency s. Static road objects (obstacles, landmarks) are not agents.
+        """
+        road = self._sync_road()
+        env = self.env
+        controlled = [v for v in (getattr(env, "controlled_vehicles", None) or []) if v is not None]
+        ego = env.vehicle
+        if ego is not None and all(v is not ego for v in controlled):
+            controlled.insert(0, ego)
+        controlled_ids = {id(v) for v in controlled}
+        on_road = {id(v) for v in road.vehicles}
+        others = [v for v in road.vehicles if id(v) not in controlled_ids]
+        vehicles = [v for v in controlled if id(v) in on_road] + others if include_ego else others
+
+        time = float(env.time)
+        n = len(vehicles)
+        # Record every vehicle on the road (also the ones left out of this scene), so
+        # switching include_ego does not punch holes in the history.
+        all_vehicles = [v for v in controlled if id(v) in on_road] + others
+        all_rows = np.asarray(self._ids_for(all_vehicles), dtype=np.int64)
+        if all_vehicles:
+            all_pos = np.array([v.position for v in all_vehicles], dtype=np.float64)
+            all_vel = np.array([v.velocity for v in all_vehicles], dtype=np.float64)
+            all_head = np.array([v.heading for v in all_vehicles], dtype=np.float64)
+            all_size = np.array(
+                [(v.LENGTH, v.WIDTH) for v in all_vehicles], dtype=np.float64
+            )
+        else:
+            all_pos = np.zeros((0, 2))
+            all_vel = np.zeros((0, 2))
+            all_head = np.zeros(0)
+            all_size = np.zeros((0, 2))
+        self._record(time, all_rows, all_pos, all_vel, all_head)
+
+        take = slice(None) if include_ego else slice(len(all_vehicles) - n, None)
+        rows = all_rows[take]
+        pos, vel, head = all_pos[take], all_vel[take], all_head[take]
+        history = self._history(time, rows, pos, vel, head)
+        return Scene.create(
+            pos,
+            vel,
+            ids=rows,
+            heading=head,
+            size=all_size[take],
+            time=time,
+            lanes=self._lanes,
+            history=history,
+        )
+
+    def lane_of(self, agent_ids: np.ndarray) -> np.ndarray:
+        """`[N]` int, each vehicle's own highway-env lane (`vehicle.lane_index`) as an index
+        into `lanes`, -1 where the vehicle has no lane index in the map."""
+        self._sync_road()
+        ids = np.asarray(agent_ids, dtype=np.int64).reshape(-1)
+        out = np.full(ids.shape[0], -1, dtype=np.int64)
+        for k, agent in enumerate(ids.tolist()):
+            li = getattr(self.vehicle_of(agent), "lane_index", None)
+            if li is not None:
+                out[k] = self._lane_index.get(tuple(li), -1)
+        return out
+
+
+def scene_from_env(env: Any, include_ego: bool = True) -> Scene:
+    """One-off `Scene` of an env (fresh ids 0..N-1 in road order, history of one step).
+
+    Use a `HighwaySceneAdapter` across steps: it keeps ids stable, caches the lane map and
+    fills the history.
+    """
+    return HighwaySceneAdapter(env, history_steps=1).scene(include_ego=include_ego)
+
