@@ -1,8 +1,23 @@
 """Predictors from "Gaussian Lane Keeping: A Robust Prediction Baseline", batched with numpy.
 
 `make(name, **params)` builds one by its registry name; `available()` lists the names.
+Importing the model modules below fills the registry.
 """
 
+import glk_env.predictors.interactive  # noqa: F401  (registers ls-idm, glk-idm and their -mm)
+from glk_env.predictors import curvature, cv, glk, lane_snap, multimodal  # noqa: F401
 from glk_env.predictors.base import Prediction, Predictor, available, make, register, time_grid
+from glk_env.predictors.glk import glk_jacobian, glk_rollout, glk_step, lane_snap_step
 
-__all__ = ["Prediction", "Predictor", "available", "make", "register", "time_grid"]
+__all__ = [
+    "Prediction",
+    "Predictor",
+    "available",
+    "glk_jacobian",
+    "glk_rollout",
+    "glk_step",
+    "lane_snap_step",
+    "make",
+    "register",
+    "time_grid",
+]

@@ -1,0 +1,319 @@
+"""Batched projection of points onto lane centre lines (Cartesian -> Frenet) and back.
+
+Conventions (used by every query in `glk_env.geometry`):
+
+- `s` is the arc length (m) along the lane from its first vertex; `d` is the signed lateral
+  offset (m), positive to the LEFT of the driving direction:
+  `d = cross(u, p - a) = u_x (p_y - a_y) - u_y (p_x - a_x)` for the chosen segment `a -> b`
+  with unit tangent `u`, i.e. the offset from that segment's line.
+- The segment is chosen by the *clamped* Euclidean distance from the point to the segment.
+  On the chosen segment the foot point is clamped to the segment, except on a lane's first
+  segment (the line is extended backwards: `s < 0` before the lane start) and last segment
+  (extended forwards: `s > length` past the lane end). So lane ends extrapolate linearly.
+- Lanes without a segment (one vertex) are never chosen; a point that has no segment to
+  project onto gets `valid = False` and finite zeros elsewhere.
+"""
+
+from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from glk_env.geometry.lane_map import LaneMap
+
+__all__ = [
+    "Projection",
+    "cartesian_velocity_to_frenet",
+    "frenet_velocity_to_cartesian",
+    "lane_segment_offsets",
+    "project_onto_lanes",
+    "project_onto_map",
+    "project_onto_segments",
+]
+
+_CHUNK = 1 << 21  # max (points x candidate segments) entries evaluated at once
+
+
+@dataclass(frozen=True)
+class Projection:
+    """Projections of N points, one lane each.
+
+    Attributes:
+        lane: `[N]` int lane index (-1 where invalid).
+        seg: `[N]` int segment index into the map's `seg_*` arrays (-1 where invalid).
+        s: `[N]` m arc length along the lane (may be < 0 or > length at lane ends).
+        d: `[N]` m signed lateral offset, left positive.
+        heading: `[N]` rad, lane heading theta_l at the foot point (the segment heading).
+        curvature: `[N]` 1/m signed curvature of the segment.
+        foot: `[N, 2]` m, foot point on the (extrapolated) centre line.
+        distance: `[N]` m, clamped distance from the point to the chosen segment.
+        valid: `[N]` bool.
+    """
+
+    lane: np.ndarray
+    seg: np.ndarray
+    s: np.ndarray
+    d: np.ndarray
+    heading: np.ndarray
+    curvature: np.ndarray
+    foot: np.ndarray
+    distance: np.ndarray
+    valid: np.ndarray
+
+
+def _as_points(points: np.ndarray, name: str = "points") -> np.ndarray:
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise ValueError(f"{name} must have shape [N, 2], got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"{name} contains non-finite values")
+    return p
+
+
+def lane_segment_offsets(lane_map: LaneMap) -> np.ndarray:
+    """`[L + 1]` int: lane `i` owns segments `seg_offsets[i]:seg_offsets[i + 1]`."""
+    counts = np.maximum(np.diff(lane_map.offsets) - 1, 0)
+    return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+
+
+def _segment_frame(lane_map: LaneMap) -> tuple[np.ndarray, np.ndarray]:
+    """Unit tangents `[S, 2]` and lengths `[S]`."""
+    length = lane_map.seg_length
+    u = (lane_map.seg_end - lane_map.seg_start) / np.maximum(length, 1e-300)[:, None]
+    return u, length
+
+
+def clamped_segment_distance(
+    points: np.ndarray,
+    start: np.ndarray,
+    u: np.ndarray,
+    length: np.ndarray,
+) -> np.ndarray:
+    """Clamped distance (m) from points `[..., 2]` to segments (broadcasting `[..., 2]`)."""
+    rx = points[..., 0] - start[..., 0]
+    ry = points[..., 1] - start[..., 1]
+    t = np.clip(rx * u[..., 0] + ry * u[..., 1], 0.0, length)
+    dx = rx - t * u[..., 0]
+    dy = ry - t * u[..., 1]
+    return np.hypot(dx, dy)
+
+
+def _project_chosen(
+    points: np.ndarray,
+    start: np.ndarray,
+    u: np.ndarray,
+    length: np.ndarray,
+    s0: np.ndarray,
+    first: np.ndarray,
+    last: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Project points onto their chosen segments, extrapolating at lane ends.
+
+    All arrays broadcast over leading dims. Returns s, d, foot `[..., 2]`, clamped distance.
+    """
+    rx = points[..., 0] - start[..., 0]
+    ry = points[..., 1] - start[..., 1]
+    along = rx * u[..., 0] + ry * u[..., 1]
+    lo = np.where(first, -np.inf, 0.0)
+    hi = np.where(last, np.inf, length)
+    t = np.clip(along, lo, hi)
+    # d = cross(u, p - a): left of the driving direction is positive.
+    d = u[..., 0] * ry - u[..., 1] * rx
+    foot = start + t[..., None] * u
+    tc = np.clip(along, 0.0, length)
+    dist = np.hypot(rx - tc * u[..., 0], ry - tc * u[..., 1])
+    return s0 + t, d, foot, dist
+
+
+def project_onto_segments(lane_map: LaneMap, points: np.ndarray, seg: np.ndarray) -> Projection:
+    """Project points `[N, 2]` (m) onto given segments `[N]` (indices into `seg_*`).
+
+    Rows with `seg < 0` are invalid (finite zeros).
+    """
+    p = _as_points(points)
+    seg = np.asarray(seg, dtype=np.int64).reshape(p.shape[0])
+    valid = seg >= 0
+    if lane_map.num_segments == 0:
+        valid = np.zeros(p.shape[0], dtype=bool)
+    k = np.where(valid, seg, 0)
+    n = p.shape[0]
+    if lane_map.num_segments == 0 or n == 0:
+        z = np.zeros(n)
+        return Projection(
+            lane=np.full(n, -1, np.int64),
+            seg=np.full(n, -1, np.int64),
+            s=z,
+            d=z.copy(),
+            heading=z.copy(),
+            curvature=z.copy(),
+            foot=np.zeros((n, 2)),
+            distance=z.copy(),
+            valid=valid,
+        )
+    if np.any(seg >= lane_map.num_segments):
+        raise ValueError(f"segment index {int(seg.max())} >= num_segments {lane_map.num_segments}")
+    u, length = _segment_frame(lane_map)
+    s, d, foot, dist = _project_chosen(
+        p,
+        lane_map.seg_start[k],
+        u[k],
+        length[k],
+        lane_map.seg_s0[k],
+        lane_map.seg_first[k],
+        lane_map.seg_last[k],
+    )
+    zero = ~valid
+    return Projection(
+        lane=np.where(valid, lane_map.seg_lane[k], -1),
+        seg=np.where(valid, k, -1),
+        s=np.where(zero, 0.0, s),
+        d=np.where(zero, 0.0, d),
+        heading=np.where(zero, 0.0, lane_map.seg_heading[k]),
+        curvature=np.where(zero, 0.0, lane_map.seg_curvature[k]),
+        foot=np.where(zero[:, None], 0.0, foot),
+        distance=np.where(zero, 0.0, dist),
+        valid=valid,
+    )
+
+
+def _nearest_among(
+    lane_map: LaneMap, p: np.ndarray, cand: np.ndarray, cand_ok: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """For each row, the candidate segment `[n, k]` with the smallest clamped distance."""
+    n, k = cand.shape
+    best = np.full(n, -1, np.int64)
+    best_dist = np.full(n, np.inf)
+    if n == 0 or k == 0:
+        return best, best_dist
+    u, length = _segment_frame(lane_map)
+    rows = max(1, _CHUNK // max(k, 1))
+    for i in range(0, n, rows):
+        c = cand[i : i + rows]
+        ok = cand_ok[i : i + rows]
+        cc = np.where(ok, c, 0)
+        dist = clamped_segment_distance(
+            p[i : i + rows, None, :], lane_map.seg_start[cc], u[cc], length[cc]
+        )
+        dist = np.where(ok, dist, np.inf)
+        j = np.argmin(dist, axis=1)
+        bd = np.take_along_axis(dist, j[:, None], axis=1)[:, 0]
+        best[i : i + rows] = np.where(
+            np.isfinite(bd), np.take_along_axis(cc, j[:, None], 1)[:, 0], -1
+        )
+        best_dist[i : i + rows] = bd
+    return best, best_dist
+
+
+_TREES: weakref.WeakKeyDictionary[LaneMap, tuple[cKDTree, float]] = weakref.WeakKeyDictionary()
+
+
+def segment_tree(lane_map: LaneMap) -> tuple[cKDTree, float]:
+    """A KD-tree over segment midpoints and half the longest segment (m), cached per map."""
+    hit = _TREES.get(lane_map)
+    if hit is None:
+        mid = 0.5 * (lane_map.seg_start + lane_map.seg_end)
+        hit = (cKDTree(mid), 0.5 * float(lane_map.seg_length.max(initial=0.0)))
+        _TREES[lane_map] = hit
+    return hit
+
+
+def nearest_segments(
+    lane_map: LaneMap, points: np.ndarray, k: int = 8
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact nearest segment (clamped distance) of each point `[N, 2]`: `(seg [N], dist [N])`.
+
+    A KD-tree over segment midpoints proposes the k nearest; the answer is provably exact when
+    the best clamped distance D satisfies `D <= r_k - L_max / 2` (r_k: k-th midpoint distance),
+    and rows failing that check fall back to a brute-force scan of all segments.
+    """
+    p = _as_points(points)
+    n, s_count = p.shape[0], lane_map.num_segments
+    if s_count == 0 or n == 0:
+        return np.full(n, -1, np.int64), np.full(n, np.inf)
+    tree, half = segment_tree(lane_map)
+    k = min(k, s_count)
+    r, idx = tree.query(p, k=k)
+    r = r.reshape(n, k)
+    idx = idx.reshape(n, k).astype(np.int64)
+    best, dist = _nearest_among(lane_map, p, idx, np.ones_like(idx, dtype=bool))
+    if k < s_count:
+        unsure = np.flatnonzero(dist > r[:, -1] - half)
+        if unsure.size:
+            allseg = np.broadcast_to(np.arange(s_count), (unsure.size, s_count))
+            b2, d2 = _nearest_among(lane_map, p[unsure], allseg, np.ones(allseg.shape, bool))
+            best[unsure] = b2
+            dist[unsure] = d2
+    return best, dist
+
+
+def project_onto_map(lane_map: LaneMap, points: np.ndarray) -> Projection:
+    """Project points `[N, 2]` (m) onto the nearest lane of the whole map.
+
+    The nearest segment (clamped distance) decides the lane; see the module docstring for
+    the s/d conventions. Empty maps give `valid = False` everywhere.
+    """
+    p = _as_points(points)
+    seg, _ = nearest_segments(lane_map, p)
+    return project_onto_segments(lane_map, p, seg)
+
+
+def project_onto_lanes(lane_map: LaneMap, points: np.ndarray, lanes: np.ndarray) -> Projection:
+    """Project points `[N, 2]` (m) onto given lanes `[N]` (lane indices; -1 = none).
+
+    Rows whose lane is -1 or has no segment are invalid (finite zeros).
+
+    Raises:
+        ValueError: naming the lane index when it is out of range.
+    """
+    p = _as_points(points)
+    lanes = np.asarray(lanes, dtype=np.int64).reshape(p.shape[0])
+    bad = (lanes < -1) | (lanes >= lane_map.num_lanes)
+    if np.any(bad):
+        raise ValueError(
+            f"lane index {int(lanes[bad][0])} out of range for a map of {lane_map.num_lanes} lanes"
+        )
+    off = lane_segment_offsets(lane_map)
+    lo = np.where(lanes >= 0, off[np.maximum(lanes, 0)], 0)
+    hi = np.where(lanes >= 0, off[np.maximum(lanes, 0) + 1], 0)
+    count = hi - lo
+    width = int(count.max(initial=0))
+    if width == 0:
+        return project_onto_segments(lane_map, p, np.full(p.shape[0], -1))
+    ar = np.arange(width)
+    cand = lo[:, None] + ar
+    ok = ar < count[:, None]
+    seg, _ = _nearest_among(lane_map, p, cand, ok)
+    return project_onto_segments(lane_map, p, seg)
+
+
+def cartesian_velocity_to_frenet(
+    velocity: np.ndarray, heading: np.ndarray, d: np.ndarray, curvature: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cartesian velocity `[N, 2]` (m/s) -> Frenet rates `(s_dot [N], d_dot [N])` (m/s).
+
+    `v_t = v . u`, `v_n = v . n` with `u = (cos th, sin th)`, `n = (-sin th, cos th)`;
+    `s_dot = v_t / (1 - kappa d)` (the Frenet-Serret speed along the centre line; the factor
+    is floored at 1e-3 so points beyond the centre of curvature stay finite), `d_dot = v_n`.
+    """
+    v = np.asarray(velocity, dtype=np.float64)
+    c, s = np.cos(heading), np.sin(heading)
+    vt = v[..., 0] * c + v[..., 1] * s
+    vn = -v[..., 0] * s + v[..., 1] * c
+    scale = np.maximum(1.0 - np.asarray(curvature) * np.asarray(d), 1e-3)
+    return vt / scale, vn
+
+
+def frenet_velocity_to_cartesian(
+    s_dot: np.ndarray, d_dot: np.ndarray, heading: np.ndarray, d: np.ndarray, curvature: np.ndarray
+) -> np.ndarray:
+    """Frenet rates `(s_dot, d_dot)` `[N]` (m/s) -> Cartesian velocity `[N, 2]` (m/s).
+
+    Inverse of `cartesian_velocity_to_frenet`: `v = s_dot (1 - kappa d) u + d_dot n`.
+    """
+    scale = np.maximum(1.0 - np.asarray(curvature) * np.asarray(d), 1e-3)
+    vt = np.asarray(s_dot) * scale
+    c, s = np.cos(heading), np.sin(heading)
+    return np.stack([vt * c - d_dot * s, vt * s + d_dot * c], axis=-1)

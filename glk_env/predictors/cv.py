@@ -1,0 +1,156 @@
+"""Constant velocity (CV), the paper's eq. cv_model, with its Gaussian covariance.
+
+    X_t = A X_{t-1} + eps_cv,   A = [[1, 0, dt, 0], [0, 1, 0, dt], [0, 0, 1, 0], [0, 0, 0, 1]]
+    mu_t = A mu_{t-1},          Sigma_t = A Sigma_{t-1} A^T + Sigma_cv,   Sigma_0 = 0
+
+Variances are per prediction step (the paper's constants), applied as m^2 to positions and
+(m/s)^2 to velocities. With Sigma_0 = 0 and a diagonal Sigma_cv = diag(q_p, q_p, q_v, q_v)
+per axis the recursion has the closed form used below (t = 1..T steps):
+
+    V_t = t q_v,   C_t = dt q_v t (t - 1) / 2,   P_t = t q_p + dt^2 q_v (t - 1) t (2t - 1) / 6
+
+(P: position variance, C: position-velocity covariance, V: velocity variance).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from glk_env.predictors.base import Prediction, Predictor, register, time_grid
+from glk_env.scene import Scene
+
+__all__ = [
+    "DEFAULT_SIGMA_CV2",
+    "ConstantVelocity",
+    "as_variances",
+    "cv_moments",
+    "cv_transition",
+    "empty_prediction",
+    "scene_state",
+]
+
+DEFAULT_SIGMA_CV2 = 0.2  # per step, m^2 and (m/s)^2; at dt = 0.1 s: ~12 m std after 6 s
+
+
+def cv_transition(dt: float) -> np.ndarray:
+    """`[4, 4]` the constant-velocity transition A of eq. cv_model for step `dt` s."""
+    a = np.eye(4)
+    a[0, 2] = a[1, 3] = dt
+    return a
+
+
+def as_variances(value: float | np.ndarray, rows: int, name: str) -> np.ndarray:
+    """A scalar, `[4]` or `[R, 4]` per-step variance -> `[R, 4]`; ValueError naming `name`.
+
+    Variances must be finite and > 0 (zero would make the GLK blend 0/0).
+    """
+    v = np.asarray(value, dtype=np.float64)
+    if v.ndim == 0:
+        v = np.full(4, float(v))
+    if v.shape not in ((4,), (rows, 4)):
+        raise ValueError(f"{name} must be a scalar, [4] or [{rows}, 4], got shape {v.shape}")
+    if not np.all(np.isfinite(v)) or np.any(v <= 0):
+        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+    return np.broadcast_to(v, (rows, 4))
+
+
+def cv_moments(
+    state: np.ndarray,
+    dt: float,
+    steps: int,
+    sigma_cv2: float | np.ndarray = DEFAULT_SIGMA_CV2,
+    out_mean: np.ndarray | None = None,
+    out_cov: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """CV mean `[R, T, 4]` and covariance `[R, T, 4, 4]` of states `[R, 4]` (m, m/s).
+
+    `sigma_cv2`: scalar, `[4]` or `[R, 4]` per-step variances. `out_*` (optional) receive the
+    result (any views of those shapes).
+    """
+    x = np.asarray(state, dtype=np.float64)
+    r = x.shape[0]
+    q = as_variances(sigma_cv2, r, "sigma_cv2")
+    t = np.arange(1, steps + 1, dtype=np.float64)
+    mean = np.empty((r, steps, 4)) if out_mean is None else out_mean
+    # mu_t = A^t mu_0: positions move by t dt v, velocities stay.
+    mean[:, :, 0:2] = x[:, None, 0:2] + (dt * t)[None, :, None] * x[:, None, 2:4]
+    mean[:, :, 2:4] = x[:, None, 2:4]
+    cov = np.empty((r, steps, 4, 4)) if out_cov is None else out_cov
+    if r == 0:
+        return mean, cov
+    shared = bool(np.all(q == q[0]))
+    qq = q[:1] if shared else q
+    tp = t[None, :, None]
+    qp, qv = qq[:, None, 0:2], qq[:, None, 2:4]
+    p = tp * qp + dt * dt * qv * ((tp - 1) * tp * (2 * tp - 1) / 6.0)
+    c = dt * qv * (tp * (tp - 1) / 2.0)
+    v = tp * qv
+    block = np.zeros((qq.shape[0], steps, 4, 4))
+    for axis in (0, 1):
+        block[:, :, axis, axis] = p[..., axis]
+        block[:, :, axis, axis + 2] = c[..., axis]
+        block[:, :, axis + 2, axis] = c[..., axis]
+        block[:, :, axis + 2, axis + 2] = v[..., axis]
+    cov[:] = block  # one pass over the output (the same block for every row when shared)
+    return mean, cov
+
+
+def scene_state(scene: Scene) -> np.ndarray:
+    """`[N, 4]` (x, y, vx, vy) with invalid agents zeroed (they may hold NaN)."""
+    return np.where(scene.valid[:, None], np.nan_to_num(scene.state), 0.0)
+
+
+def empty_prediction(scene: Scene, times: np.ndarray, modes: int, model: str) -> Prediction:
+    """A zero-filled `Prediction` for the scene's agents, `modes` modes, no valid mode.
+
+    `mean [N, M, T, 4]` and `cov [N, M, T, 4, 4]` are time-major in memory (transposed views
+    of `[T, N, M, ...]` buffers): a step-wise rollout then writes one contiguous block per
+    step instead of N scattered rows (about 1 ms per step at N = 10000). Shapes and values
+    are as documented; use `np.ascontiguousarray` where agent-major memory is needed.
+    """
+    n, t = scene.num_agents, times.shape[0]
+    return Prediction(
+        ids=scene.ids.copy(),
+        times=times,
+        mean=np.zeros((t, n, modes, 4)).transpose(1, 2, 0, 3),
+        cov=np.zeros((t, n, modes, 4, 4)).transpose(1, 2, 0, 3, 4),
+        prob=np.zeros((n, modes)),
+        valid=np.zeros((n, modes), bool),
+        lane=np.full((n, modes), -1, np.int64),
+        model=model,
+    )
+
+
+class ConstantVelocity(Predictor):
+    """`cv`: constant velocity with Gaussian noise; M = 1, lane = -1 for every agent.
+
+    Args:
+        sigma_cv2: per-step variance, scalar or `[4]` (px, py, vx, vy), m^2 / (m/s)^2.
+    """
+
+    def __init__(self, sigma_cv2: float | np.ndarray = DEFAULT_SIGMA_CV2) -> None:
+        self.sigma_cv2 = as_variances(sigma_cv2, 1, "sigma_cv2")[0].copy()
+
+    def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
+        times = time_grid(horizon_s, dt)
+        pred = empty_prediction(scene, times, 1, self.name or "cv")
+        cv_moments(
+            scene_state(scene),
+            dt,
+            times.shape[0],
+            self.sigma_cv2,
+            out_mean=pred.mean[:, 0],
+            out_cov=pred.cov[:, 0],
+        )
+        pred.valid[:, 0] = scene.valid
+        pred.prob[:, 0] = scene.valid
+        mask = ~scene.valid
+        if mask.any():
+            pred.mean[mask] = 0.0
+            pred.cov[mask] = 0.0
+        return pred
+
+
+@register("cv")
+def _make_cv(**params: object) -> Predictor:
+    return ConstantVelocity(**params)  # type: ignore[arg-type]

@@ -1,0 +1,54 @@
+"""Lane snapping with constant velocity (LS-CV): constant velocity in Frenet coordinates.
+
+    mu_t = g(mu_{t-1})                          (eq. ls-cv without the noise)
+    Sigma_t = grad_g Sigma_{t-1} grad_g^T + Sigma_ls,   Sigma_0 = 0
+
+i.e. GLK with K = I (`glk_env.predictors.glk.blend_rollout`). Agents without a usable lane
+fall back to CV (lane = -1). Default sigma_ls2 = 0.2 per step (as CV's sigma_cv2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from glk_env.geometry.routes import DEFAULT_WINDOW, RouteBatch
+from glk_env.predictors.base import Predictor, register
+from glk_env.predictors.cv import DEFAULT_SIGMA_CV2, as_variances
+from glk_env.predictors.glk import LaneFollowingPredictor, blend_rollout
+
+__all__ = ["DEFAULT_SIGMA_LS2_SNAP", "LaneSnapping", "lane_snap_rollout"]
+
+DEFAULT_SIGMA_LS2_SNAP = DEFAULT_SIGMA_CV2  # per step, m^2 and (m/s)^2
+
+
+def lane_snap_rollout(
+    mu0: np.ndarray,
+    routes: RouteBatch,
+    dt: float,
+    steps: int,
+    sigma_ls2: float | np.ndarray = DEFAULT_SIGMA_LS2_SNAP,
+    seg_hint: np.ndarray | None = None,
+    window: int = DEFAULT_WINDOW,
+    route_index: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """LS-CV for R states `mu0 [R, 4]` on their routes: mean `[R, T, 4]`, cov `[R, T, 4, 4]`."""
+    r = np.asarray(mu0).shape[0]
+    noise = as_variances(sigma_ls2, r, "sigma_ls2")
+    return blend_rollout(
+        mu0, routes, dt, steps, np.ones((r, 4)), noise, seg_hint, window, route_index=route_index
+    )
+
+
+class LaneSnapping(LaneFollowingPredictor):
+    """`ls-cv` (options: see `LaneFollowingPredictor`; `sigma_ls2` is Sigma_ls here)."""
+
+    def __init__(self, **params: object) -> None:
+        params.setdefault("sigma_ls2", DEFAULT_SIGMA_LS2_SNAP)
+        super().__init__(blend="ls", **params)  # type: ignore[arg-type]
+
+
+@register("ls-cv")
+def _make_ls(**params: object) -> Predictor:
+    if "blend" in params or "max_modes" in params:
+        raise TypeError("ls-cv fixes blend and max_modes; use ls-cv-mm for modes")
+    return LaneSnapping(max_modes=1, **params)
