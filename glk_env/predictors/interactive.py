@@ -1,0 +1,408 @@
+"""Interactive predictions (paper, Sec. "Interactive Predictions"): LS-IDM and GLK-IDM.
+
+LS-IDM and GLK-IDM are LS-CV and GLK-CV whose speed comes from the IDM
+(`glk_env.predictors.idm`) when a leader is ahead; without a leader the speed stays constant
+(the paper: a stopped car with nobody ahead usually stays stopped). Registered names:
+`ls-idm`, `glk-idm` (one mode) and `ls-idm-mm`, `glk-idm-mm` (one mode per lane/route, as
+`ls-cv-mm` / `glk-cv-mm`).
+
+How the IDM speed enters the rollout (rows r = (agent, mode) following route r, all rows
+stepped jointly, one Python loop over time steps only):
+
+1. At prediction start: lanes, routes and modes exactly as `LaneFollowingPredictor` (agents
+   without a usable lane get the CV fallback, lane = -1). Each row's leader is found once
+   (`glk_env.predictors.leaders.find_leaders`: nearest agent ahead on the row's route within
+   `lookahead`, `lateral_tol`, `heading_tol`), with the bumper-to-bumper gap `gap_0`.
+2. At step t, with `v_r = |velocity part of mu_r|`, the follower's progress
+   `p_r(t) = s_r(t) - s_r(0)` (arc length of its predicted mean projected on its route) and the
+   leader's predicted progress `p_l(t)` and speed `v_l(t)` (from the leader's first mode; a
+   CV-fallback leader keeps its speed: `p_l = |v_l| t dt`), the gap along the follower's route
+   is `gap(t) = gap_0 + p_l(t) - p_r(t)`. Then
+       a = idm_acceleration(v_r, gap(t), v_l(t); theta_agent)        (eq. IDM_a, IDM_s)
+       v_{t+1} = max(v_t + a dt, 0)                                  (paper: v + a dt)
+   and the velocity part of mu is rescaled to `v_{t+1}` (along the route where the car is
+   stopped) before the LS step (`lane_snap_step`, K = I) or the GLK step (Theorem 1,
+   `glk_step`'s blend) moves it. So a queue brakes together: every leader's speed and position
+   used at step t are its own predicted ones.
+3. Rows without a leader, or whose agent's filter has seen fewer than `min_observations`
+   informative updates (2 s at the default 0.1 s update interval: the paper's convergence
+   period), are not rescaled: they are exactly the CV counterpart (LS-CV / GLK-CV).
+
+The IDM parameters `theta = (v0, s0, s1, T, a_max, b)` of every agent come from the online
+particle filter (`glk_env.predictors.particle_filter.IDMParticleFilter`) that `observe(scene)`
+feeds: at every observed scene (time order, at least `update_interval_s` apart; closer scenes
+are skipped, `dt <= 0` too) each agent's leader is found on its first route and the filter is
+updated with its speed, gap and the leader's speed. The highest-weight particle drives the
+prediction (the paper); `estimate="mean"` uses the weighted mean.
+
+Known simplification: routes are built as long as `LaneFollowingPredictor` builds them (the
+agent's lanes up to `s + |v| horizon + route_margin`); a leader beyond the route's end is found
+on the linear extrapolation of its last segment.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from glk_env.geometry.association import associate
+from glk_env.geometry.projection import lane_segment_offsets
+from glk_env.geometry.routes import DEFAULT_WINDOW, RouteBatch, build_routes, project_on_routes
+from glk_env.predictors.base import Prediction, Predictor, register, time_grid
+from glk_env.predictors.cv import cv_moments, cv_transition, empty_prediction, scene_state
+from glk_env.predictors.glk import LaneFollowingPredictor, glk_gain, glk_jacobian, lane_snap_step
+from glk_env.predictors.idm import MAX_DECEL, MIN_GAP, IDMParams, idm_acceleration
+from glk_env.predictors.lane_snap import DEFAULT_SIGMA_LS2_SNAP
+from glk_env.predictors.leaders import (
+    DEFAULT_HEADING_TOL,
+    DEFAULT_LATERAL_TOL,
+    DEFAULT_LOOKAHEAD,
+    DEFAULT_VEHICLE_LENGTH,
+    find_leaders,
+    vehicle_lengths,
+)
+from glk_env.predictors.multimodal import DEFAULT_MAX_MODES
+from glk_env.predictors.particle_filter import IDMParticleFilter, IDMPrior
+from glk_env.scene import Scene
+
+__all__ = [
+    "DEFAULT_MIN_OBSERVATIONS",
+    "InteractivePredictor",
+    "blend_step",
+    "idm_rollout",
+]
+
+DEFAULT_MIN_OBSERVATIONS = 20  # informative filter updates (2 s at 0.1 s) before IDM is used
+_STOPPED = 1e-6  # m/s, below it the velocity direction is taken from the route
+
+
+def blend_step(
+    mu: np.ndarray,
+    sigma: np.ndarray,
+    routes: RouteBatch,
+    dt: float,
+    gain: np.ndarray,
+    noise: np.ndarray,
+    seg_hint: np.ndarray | None = None,
+    window: int = DEFAULT_WINDOW,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One step of the GLK blend with diagonal gain `K [R, 4]` and noise `Sigma [R, 4]`.
+
+    K = 1 is LS (mu_t = g(mu)), K from `glk_gain` is GLK (Theorem 1). `mu [R, 4]` m, m/s;
+    `sigma [R, 4, 4]`. Returns `(mu_t [R, 4], Sigma_t [R, 4, 4], seg [R])`.
+    """
+    g, theta_l, seg = lane_snap_step(mu, routes, dt, seg_hint, window)
+    a = cv_transition(dt)
+    cv = mu @ a.T  # A mu
+    # mu_t = (I - K) A mu + K g(mu)
+    mu_t = cv + gain * (g - cv)
+    # M = (I - K) A + K grad_g(mu)   (K diagonal: it scales rows)
+    m = gain[:, :, None] * glk_jacobian(theta_l, mu[:, 2:4], dt) + (1.0 - gain)[:, :, None] * a
+    # Sigma_t = M Sigma_{t-1} M^T + Sigma
+    sigma_t = m @ sigma @ m.transpose(0, 2, 1)
+    sigma_t[:, np.arange(4), np.arange(4)] += noise
+    return mu_t, sigma_t, seg
+
+
+def idm_rollout(
+    mu0: np.ndarray,
+    routes: RouteBatch,
+    dt: float,
+    steps: int,
+    gain: np.ndarray,
+    noise: np.ndarray,
+    params: IDMParams,
+    use_idm: np.ndarray,
+    gap0: np.ndarray,
+    lead_row: np.ndarray,
+    lead_speed: np.ndarray,
+    seg_hint: np.ndarray | None = None,
+    window: int = DEFAULT_WINDOW,
+    *,
+    min_gap: float = MIN_GAP,
+    max_decel: float = MAX_DECEL,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Joint rollout of R rows with IDM speeds (see the module docstring, step 2).
+
+    Args:
+        mu0: `[R, 4]` initial states (m, m/s).
+        routes: R routes.
+        gain, noise: `[R, 4]` blend gain K and per-step noise (see `blend_step`).
+        params: IDM parameters broadcastable to `[R]`.
+        use_idm: `[R]` bool, rows whose speed follows the IDM (others: CV counterpart).
+        gap0: `[R]` m initial bumper-to-bumper gap to the leader (ignored where not use_idm).
+        lead_row: `[R]` int row of the leader (its predicted progress and speed), -1 for a
+            leader without a row (it keeps `lead_speed`) or no leader.
+        lead_speed: `[R]` m/s the constant speed of a row-less leader.
+        seg_hint: `[R]` route segment near mu0.
+
+    Returns:
+        mean `[R, T, 4]`, cov `[R, T, 4, 4]` (Sigma_0 = 0).
+    """
+    mu = np.asarray(mu0, dtype=np.float64).copy()
+    r = mu.shape[0]
+    mean = np.empty((r, steps, 4))
+    cov = np.empty((r, steps, 4, 4))
+    if r == 0:
+        return mean, cov
+    gain = np.broadcast_to(gain, (r, 4))
+    noise = np.broadcast_to(noise, (r, 4))
+    use_idm = np.asarray(use_idm, dtype=bool).reshape(r)
+    lead_row = np.asarray(lead_row, dtype=np.int64).reshape(r)
+    has_row = lead_row >= 0
+    lr = np.where(has_row, lead_row, 0)
+    lead_speed = np.where(use_idm, np.asarray(lead_speed, dtype=np.float64).reshape(r), 0.0)
+    gap0 = np.where(use_idm, np.asarray(gap0, dtype=np.float64).reshape(r), 1e3)
+    proj = project_on_routes(routes, mu[:, 0:2], seg_hint, window)
+    s0 = proj.s
+    theta = proj.heading
+    hint = proj.seg
+    progress = np.zeros(r)
+    sigma = np.zeros((r, 4, 4))
+    for t in range(steps):
+        v = np.hypot(mu[:, 2], mu[:, 3])
+        if np.any(use_idm):
+            # gap(t) = gap_0 + p_l(t) - p_r(t); v_l(t) from the leader's own rollout
+            lead_progress = np.where(has_row, progress[lr], lead_speed * (t * dt))
+            v_lead = np.where(has_row, v[lr], lead_speed)
+            gap = gap0 + lead_progress - progress
+            a = idm_acceleration(
+                v, gap, v_lead, params, has_leader=use_idm, min_gap=min_gap, max_decel=max_decel
+            )
+            v_next = np.maximum(v + a * dt, 0.0)  # v_{t+1} = v_t + a dt, no reversing
+            moving = v > _STOPPED
+            scale = np.where(moving, v_next / np.where(moving, v, 1.0), 0.0)
+            along = np.stack([np.cos(theta), np.sin(theta)], axis=1) * v_next[:, None]
+            rescaled = np.where(moving[:, None], mu[:, 2:4] * scale[:, None], along)
+            mu[:, 2:4] = np.where(use_idm[:, None], rescaled, mu[:, 2:4])
+        mu, sigma, hint = blend_step(mu, sigma, routes, dt, gain, noise, hint, window)
+        mean[:, t] = mu
+        cov[:, t] = sigma
+        if t + 1 < steps:
+            proj = project_on_routes(routes, mu[:, 0:2], hint, window)
+            progress = proj.s - s0
+            theta = proj.heading
+    return mean, cov
+
+
+def _row_routes(plan: dict[str, np.ndarray]) -> RouteBatch:
+    """One route per plan row (the plan may hold shared route templates plus a row index)."""
+    routes: RouteBatch = plan["routes"]  # type: ignore[assignment]
+    index = plan.get("route_index", plan.get("routes_index"))
+    if index is None:
+        return routes
+    index = np.asarray(index, dtype=np.int64)
+    if index.shape[0] == routes.num_routes and np.array_equal(index, np.arange(index.shape[0])):
+        return routes
+    return routes.take(index)
+
+
+class InteractivePredictor(LaneFollowingPredictor):
+    """`ls-idm`, `glk-idm` (+ `-mm`): lane following with IDM speeds behind leaders.
+
+    Args (besides `LaneFollowingPredictor`'s):
+        num_particles: particles per vehicle of the IDM filter.
+        min_observations: informative filter updates an agent needs before its IDM is used.
+        estimate: "best" (highest-weight particle, the paper) or "mean".
+        lookahead, lateral_tol, heading_tol: leader search (m, m, rad), see `leaders`.
+        default_length: m, vehicle length where the scene's size is NaN.
+        prior, speed_sigma, accel_sigma, jitter, update_interval_s, forget_after_s, seed:
+            passed to `IDMParticleFilter`.
+    """
+
+    def __init__(
+        self,
+        *,
+        num_particles: int = 500,
+        min_observations: int = DEFAULT_MIN_OBSERVATIONS,
+        estimate: str = "best",
+        lookahead: float = DEFAULT_LOOKAHEAD,
+        lateral_tol: float = DEFAULT_LATERAL_TOL,
+        heading_tol: float = DEFAULT_HEADING_TOL,
+        default_length: float = DEFAULT_VEHICLE_LENGTH,
+        prior: IDMPrior | None = None,
+        speed_sigma: float = 0.15,
+        accel_sigma: float = 0.5,
+        jitter: float = 0.02,
+        update_interval_s: float = 0.1,
+        forget_after_s: float = 3.0,
+        seed: int | None = 0,
+        **lane_params: object,
+    ) -> None:
+        super().__init__(**lane_params)  # type: ignore[arg-type]
+        if int(min_observations) < 0:
+            raise ValueError(f"min_observations must be >= 0, got {min_observations!r}")
+        if estimate not in ("best", "mean"):
+            raise ValueError(f"estimate must be 'best' or 'mean', got {estimate!r}")
+        for name, value in (("lookahead", lookahead), ("lateral_tol", lateral_tol),
+                            ("heading_tol", heading_tol), ("default_length", default_length)):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        self.min_observations = int(min_observations)
+        self.estimate = estimate
+        self.lookahead = float(lookahead)
+        self.lateral_tol = float(lateral_tol)
+        self.heading_tol = float(heading_tol)
+        self.default_length = float(default_length)
+        self.filter = IDMParticleFilter(
+            num_particles, prior=prior, speed_sigma=speed_sigma, accel_sigma=accel_sigma,
+            jitter=jitter, update_interval_s=update_interval_s, forget_after_s=forget_after_s,
+            seed=seed,
+        )
+        self._last_time: float | None = None
+
+    def reset(self) -> None:
+        self.filter.reset()
+        self._last_time = None
+
+    # ------------------------------------------------------------------ observing
+
+    def _agent_leaders(self, scene: Scene, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`(leader [N], gap [N])` of every agent on its first usable lane's route (-1, inf)."""
+        n = scene.num_agents
+        leader = np.full(n, -1, dtype=np.int64)
+        gap = np.full(n, np.inf)
+        lm = scene.lanes
+        if lm is None or lm.num_segments == 0 or n < 2:
+            return leader, gap
+        assoc = associate(
+            lm, state[:, 0:2], np.where(scene.valid, np.nan_to_num(scene.heading), 0.0),
+            max_lateral=self.max_lateral, max_heading=self.max_heading,
+        )
+        usable = (
+            assoc.valid
+            & (np.abs(assoc.heading_diff) <= self.heading_threshold)
+            & scene.valid[:, None]
+        )
+        agent = np.flatnonzero(usable.any(axis=1))
+        if agent.size == 0:
+            return leader, gap
+        col = np.argmax(usable, axis=1)[agent]
+        lane = assoc.lane[agent, col]
+        s = assoc.s[agent, col]
+        need = np.maximum(s, 0.0) + self.lookahead + self.lateral_tol + self.route_margin
+        routes, rq, _ = build_routes(lm, lane, need, 1)
+        hint = assoc.seg[agent, col] - lane_segment_offsets(lm)[lane]
+        found = find_leaders(
+            routes, agent[rq], s[rq], state[:, 0:2], scene.heading,
+            vehicle_lengths(scene.size, self.default_length), scene.valid,
+            seg_hint=hint[rq], lookahead=self.lookahead, lateral_tol=self.lateral_tol,
+            heading_tol=self.heading_tol,
+        )
+        leader[agent[rq]] = found.leader
+        gap[agent[rq]] = found.gap
+        return leader, gap
+
+    def observe(self, scene: Scene) -> None:
+        """Feed the IDM filter with one scene (time order; see the module docstring)."""
+        t = float(scene.time)
+        if self._last_time is not None:
+            elapsed = t - self._last_time
+            if elapsed <= 0 or elapsed < self.filter.update_interval_s - 1e-6:
+                return
+        self._last_time = t
+        state = scene_state(scene)
+        leader, gap = self._agent_leaders(scene, state)
+        valid = np.flatnonzero(scene.valid)
+        speed = np.hypot(state[:, 2], state[:, 3])
+        has = leader >= 0
+        lead_speed = np.where(has, speed[np.maximum(leader, 0)], 0.0)
+        self.filter.update(
+            scene.ids[valid], t, speed[valid], np.where(has, gap, 1e3)[valid],
+            lead_speed[valid], has[valid],
+        )
+
+    # ------------------------------------------------------------------ predicting
+
+    def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
+        times = time_grid(horizon_s, dt)
+        steps = times.shape[0]
+        n = scene.num_agents
+        state = scene_state(scene)
+        plan = self._plan(scene, state, horizon_s)
+        agent = plan["agent"]
+        m = int(plan["mode"].max()) + 1 if agent.size else 1
+        pred = empty_prediction(scene, times, m, self.name or f"{self.blend}-idm")
+
+        lane_agent = np.zeros(n, bool)
+        lane_agent[agent] = True
+        fallback = np.flatnonzero(scene.valid & ~lane_agent)
+        if fallback.size:
+            mean_f, cov_f = cv_moments(state[fallback], dt, steps, self.sigma_cv2)
+            pred.mean[fallback, 0] = mean_f
+            pred.cov[fallback, 0] = cov_f
+            pred.prob[fallback, 0] = 1.0
+            pred.valid[fallback, 0] = True
+        if agent.size == 0:
+            return pred
+
+        mode = plan["mode"]
+        routes = _row_routes(plan)
+        r = agent.shape[0]
+        if self.blend == "glk":
+            ls2 = np.broadcast_to(self.sigma_ls2, (r, 4))
+            if self.remark1:
+                # Remark 1: sigma_ls2 (1 + (d0/l)^2 + (dtheta0/h)^2)
+                grow = (
+                    1.0
+                    + (plan["d0"] / self.remark1_lateral_scale) ** 2
+                    + (plan["dh0"] / self.remark1_heading_scale) ** 2
+                )
+                ls2 = ls2 * grow[:, None]
+            gain, noise = glk_gain(self.sigma_cv2, ls2, r)
+        else:
+            gain = np.ones((r, 4))
+            noise = np.broadcast_to(self.sigma_ls2, (r, 4))
+
+        mu0 = state[agent]
+        hint = plan["hint"]
+        s0 = project_on_routes(routes, mu0[:, 0:2], hint, self.window).s
+        speed = np.hypot(state[:, 2], state[:, 3])
+        found = find_leaders(
+            routes, agent, s0, state[:, 0:2], scene.heading,
+            vehicle_lengths(scene.size, self.default_length), scene.valid,
+            seg_hint=hint, lookahead=self.lookahead, lateral_tol=self.lateral_tol,
+            heading_tol=self.heading_tol,
+        )
+        theta, count = self.filter.estimate(scene.ids, self.estimate)
+        use = found.has_leader & (count[agent] >= self.min_observations)
+        first_row = np.full(n, -1, dtype=np.int64)
+        first_row[agent[mode == 0]] = np.flatnonzero(mode == 0)
+        lead = np.maximum(found.leader, 0)
+        lead_row = np.where(found.has_leader, first_row[lead], -1)
+        mean_r, cov_r = idm_rollout(
+            mu0, routes, dt, steps, gain, noise, IDMParams.from_array(theta[agent]), use,
+            found.gap, lead_row, speed[lead], hint, self.window,
+        )
+        pred.mean[agent, mode] = mean_r
+        pred.cov[agent, mode] = cov_r
+        pred.prob[agent, mode] = plan["prob"]
+        pred.valid[agent, mode] = True
+        pred.lane[agent, mode] = plan["lane"]
+        return pred
+
+
+def _factory(blend: str, multimodal: bool, name: str) -> Callable[..., Predictor]:
+    def make(**params: object) -> Predictor:
+        if "blend" in params or (not multimodal and "max_modes" in params):
+            fixed = "blend" if multimodal else "blend and max_modes"
+            raise TypeError(f"{name} fixes {fixed}")
+        if blend == "ls":
+            params.setdefault("sigma_ls2", DEFAULT_SIGMA_LS2_SNAP)
+        if multimodal:
+            params.setdefault("max_modes", DEFAULT_MAX_MODES)
+        else:
+            params["max_modes"] = 1
+        return InteractivePredictor(blend=blend, **params)  # type: ignore[arg-type]
+
+    return make
+
+
+for _name, _blend, _mm in (
+    ("ls-idm", "ls", False),
+    ("glk-idm", "glk", False),
+    ("ls-idm-mm", "ls", True),
+    ("glk-idm-mm", "glk", True),
+):
+    register(_name)(_factory(_blend, _mm, _name))

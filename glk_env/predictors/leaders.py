@@ -1,0 +1,310 @@
+"""Leader detection: for every follower row (an agent on one route), the nearest agent ahead.
+
+A candidate j leads follower row r (agent i on route r) when, with j's centre projected onto
+route r (Frenet `s_j`, lateral distance `d_j`, route heading `theta_r(s_j)` there):
+
+    0 < s_j - s_i <= lookahead                        (ahead, within `lookahead` m, centres)
+    |d_j| <= lateral_tol                               (on the follower's lane, m)
+    |wrap(psi_j - theta_r(s_j))| <= heading_tol        (driving the same way, rad)
+
+and is the one with the smallest `s_j - s_i`. The bumper-to-bumper gap is
+`gap = (s_j - s_i) - (length_i + length_j) / 2`, with `default_length` (4.5 m) for a NaN size;
+it can be negative when boxes overlap (the IDM floors it).
+
+Why geometry and not lane ids: lanes derived from tracks (CitySim) are whole paths that overlap
+on their shared approach, so two cars queued on one approach may be associated with different
+"lanes"; projecting the candidate onto the follower's route finds the leader either way,
+including through successors (the route chains them) and on whichever branch is followed.
+
+Cost: candidate pairs come from a KD-tree over agent positions (every pair within
+`lookahead + lateral_tol` m, as arc length along a route is never shorter than the straight
+distance), are pruned by the bounding box of the follower's route window (grown by
+`lateral_tol`; exact, it only drops pairs that cannot pass), then each pair is projected onto
+the follower's route over the route segments that cover `[s_i - 1 m, s_i + lookahead]` (a
+window per row, so O(pairs x window), not O(N^2 K)).
+Pairs are processed in chunks of at most `_CHUNK` (pair x segment) entries.
+
+`nearest_ahead` is the pure selection on given Frenet coordinates (any source); `find_leaders`
+does the geometry on a `RouteBatch`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from glk_env.geometry.routes import RouteBatch, locate_on_routes
+
+__all__ = [
+    "DEFAULT_HEADING_TOL",
+    "DEFAULT_LATERAL_TOL",
+    "DEFAULT_LOOKAHEAD",
+    "DEFAULT_VEHICLE_LENGTH",
+    "Leaders",
+    "find_leaders",
+    "nearest_ahead",
+    "vehicle_lengths",
+]
+
+DEFAULT_LOOKAHEAD = 60.0  # m, centre to centre along the follower's route
+DEFAULT_LATERAL_TOL = 1.5  # m, |d| of the leader's centre from the follower's route
+DEFAULT_HEADING_TOL = np.pi / 4  # rad
+DEFAULT_VEHICLE_LENGTH = 4.5  # m, used where a size is NaN
+_CHUNK = 1 << 21
+
+
+@dataclass(frozen=True)
+class Leaders:
+    """The leader of each of R follower rows.
+
+    Attributes:
+        leader: `[R]` int agent index of the leader, -1 where none.
+        gap: `[R]` m bumper-to-bumper gap (+inf where none; may be < 0 on overlap).
+        ds: `[R]` m centre-to-centre arc length along the follower's route (+inf where none).
+    """
+
+    leader: np.ndarray
+    gap: np.ndarray
+    ds: np.ndarray
+
+    @property
+    def has_leader(self) -> np.ndarray:
+        """`[R]` bool."""
+        return self.leader >= 0
+
+
+def vehicle_lengths(size: np.ndarray, default_length: float = DEFAULT_VEHICLE_LENGTH) -> np.ndarray:
+    """`[N]` m, the length column of `size [N, 2]` with `default_length` where NaN or <= 0."""
+    length = np.asarray(size, dtype=np.float64).reshape(-1, 2)[:, 0]
+    return np.where(np.isfinite(length) & (length > 0), length, default_length)
+
+
+def _check(name: str, value: float) -> float:
+    v = float(value)
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return v
+
+
+def nearest_ahead(
+    num_rows: int,
+    row: np.ndarray,
+    candidate: np.ndarray,
+    ds: np.ndarray,
+    d: np.ndarray,
+    heading_diff: np.ndarray,
+    half_lengths: np.ndarray,
+    *,
+    lookahead: float = DEFAULT_LOOKAHEAD,
+    lateral_tol: float = DEFAULT_LATERAL_TOL,
+    heading_tol: float = DEFAULT_HEADING_TOL,
+) -> Leaders:
+    """Pick each row's leader among candidate pairs given in Frenet coordinates.
+
+    Args:
+        num_rows: R.
+        row: `[Q]` int follower row of each pair.
+        candidate: `[Q]` int candidate agent index.
+        ds: `[Q]` m, candidate's arc length minus the follower's, along the follower's route.
+        d: `[Q]` m, candidate's lateral offset from the follower's route.
+        heading_diff: `[Q]` rad, candidate heading minus route heading (wrapped or not).
+        half_lengths: `[Q]` m, (follower length + candidate length) / 2.
+
+    Returns:
+        `Leaders` of the R rows: the admissible pair (see module docstring) of smallest `ds`.
+    """
+    lookahead = _check("lookahead", lookahead)
+    lateral_tol = _check("lateral_tol", lateral_tol)
+    heading_tol = _check("heading_tol", heading_tol)
+    row = np.asarray(row, dtype=np.int64).reshape(-1)
+    q = row.shape[0]
+    candidate = np.asarray(candidate, dtype=np.int64).reshape(q)
+    ds = np.asarray(ds, dtype=np.float64).reshape(q)
+    d = np.asarray(d, dtype=np.float64).reshape(q)
+    dh = (np.asarray(heading_diff, dtype=np.float64).reshape(q) + np.pi) % (2 * np.pi) - np.pi
+    half = np.asarray(half_lengths, dtype=np.float64).reshape(q)
+    ok = (
+        (ds > 0)
+        & (ds <= lookahead)
+        & (np.abs(d) <= lateral_tol)
+        & (np.abs(dh) <= heading_tol)
+        & np.isfinite(ds)
+    )
+    leader = np.full(num_rows, -1, dtype=np.int64)
+    best_ds = np.full(num_rows, np.inf)
+    gap = np.full(num_rows, np.inf)
+    if np.any(ok):
+        r, c, s, h = row[ok], candidate[ok], ds[ok], half[ok]
+        order = np.lexsort((c, s, r))  # by row, then nearest (ties: lowest index)
+        r, c, s, h = r[order], c[order], s[order], h[order]
+        first = np.ones(r.shape[0], dtype=bool)
+        first[1:] = r[1:] != r[:-1]
+        leader[r[first]] = c[first]
+        best_ds[r[first]] = s[first]
+        # gap = (s_j - s_i) - (length_i + length_j) / 2
+        gap[r[first]] = s[first] - h[first]
+    return Leaders(leader=leader, gap=gap, ds=best_ds)
+
+
+def _pair_frenet(
+    routes: RouteBatch, prow: np.ndarray, points: np.ndarray, lo: np.ndarray, width: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Project `points [Q, 2]` onto routes `prow [Q]` over segments `lo .. lo + width - 1`.
+
+    Returns `(s [Q] m, d [Q] m (distance to the chosen, end-extrapolated segment, signed left
+    positive), theta [Q] rad)`. Route ends extrapolate as in `project_on_routes`.
+    """
+    nseg = routes.num_segments[prow]
+    cand = lo[:, None] + np.arange(width)
+    ok = cand < nseg[:, None]
+    cand = np.minimum(cand, np.maximum(nseg - 1, 0)[:, None])
+    rr = prow[:, None]
+    a = routes.vertices[rr, cand]  # [Q, W, 2]
+    h = routes.seg_heading[rr, cand]
+    ln = routes.seg_length[rr, cand]
+    ux, uy = np.cos(h), np.sin(h)
+    rx = points[:, None, 0] - a[..., 0]
+    ry = points[:, None, 1] - a[..., 1]
+    along = rx * ux + ry * uy
+    tc = np.clip(along, 0.0, ln)
+    dist2 = np.where(ok, (rx - tc * ux) ** 2 + (ry - tc * uy) ** 2, np.inf)
+    j = np.argmin(dist2, axis=1)
+    qq = np.arange(prow.shape[0])
+    seg = cand[qq, j]
+    lo_t = np.where(seg == 0, -np.inf, 0.0)
+    hi_t = np.where(seg >= nseg - 1, np.inf, ln[qq, j])
+    t = np.clip(along[qq, j], lo_t, hi_t)
+    cx, cy = ux[qq, j], uy[qq, j]
+    px = rx[qq, j] - t * cx
+    py = ry[qq, j] - t * cy
+    # |d| is the distance to the (extrapolated) segment; its sign is cross(u, p - a).
+    sign = np.where(cx * ry[qq, j] - cy * rx[qq, j] >= 0, 1.0, -1.0)
+    d = sign * np.hypot(px, py)
+    s = routes.s[prow, seg] + t
+    return s, d, h[qq, j]
+
+
+def _window_boxes(
+    routes: RouteBatch, seg_lo: np.ndarray, width: int, reach: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned boxes `([R, 2], [R, 2])` m of each row's window segments.
+
+    A window starting on the route's first segment or ending on its last is extended by
+    `reach` m along that segment (where `_pair_frenet` extrapolates).
+    """
+    r = routes.num_routes
+    nseg = routes.num_segments
+    last_v = np.maximum(routes.num_vertices - 1, 0)
+    vidx = np.minimum(seg_lo[:, None] + np.arange(width + 1), last_v[:, None])
+    pts = routes.vertices[np.arange(r)[:, None], vidx]  # [R, W + 1, 2]
+    lo = pts.min(axis=1)
+    hi = pts.max(axis=1)
+    rr = np.arange(r)
+    h0 = routes.seg_heading[rr, 0]
+    first_ext = routes.vertices[rr, 0] - reach * np.stack([np.cos(h0), np.sin(h0)], 1)
+    hl = routes.seg_heading[rr, np.maximum(nseg - 1, 0)]
+    last_ext = routes.vertices[rr, last_v] + reach * np.stack([np.cos(hl), np.sin(hl)], 1)
+    at_start = (seg_lo == 0)[:, None]
+    at_end = (seg_lo + width - 1 >= nseg - 1)[:, None]
+    lo = np.where(at_start, np.minimum(lo, first_ext), lo)
+    hi = np.where(at_start, np.maximum(hi, first_ext), hi)
+    lo = np.where(at_end, np.minimum(lo, last_ext), lo)
+    hi = np.where(at_end, np.maximum(hi, last_ext), hi)
+    return lo, hi
+
+
+def find_leaders(
+    routes: RouteBatch,
+    row_agent: np.ndarray,
+    row_s: np.ndarray,
+    position: np.ndarray,
+    heading: np.ndarray,
+    length: np.ndarray,
+    valid: np.ndarray | None = None,
+    *,
+    seg_hint: np.ndarray | None = None,
+    lookahead: float = DEFAULT_LOOKAHEAD,
+    lateral_tol: float = DEFAULT_LATERAL_TOL,
+    heading_tol: float = DEFAULT_HEADING_TOL,
+) -> Leaders:
+    """Leaders of R follower rows among N agents.
+
+    Args:
+        routes: R routes, row r followed by agent `row_agent[r]`.
+        row_agent: `[R]` int agent index of each row.
+        row_s: `[R]` m, the follower's arc length on its route.
+        position: `[N, 2]` m agent centres.
+        heading: `[N]` rad.
+        length: `[N]` m (see `vehicle_lengths` for NaN sizes).
+        valid: `[N]` bool, invalid agents never lead (default all valid).
+        seg_hint: `[R]` route segment near `row_s` (speeds up locating it), or None.
+        lookahead, lateral_tol, heading_tol: see the module docstring (m, m, rad).
+
+    Returns:
+        `Leaders` of the R rows (agent indices into the N agents; never the row's own agent).
+    """
+    lookahead = _check("lookahead", lookahead)
+    lateral_tol = _check("lateral_tol", lateral_tol)
+    heading_tol = _check("heading_tol", heading_tol)
+    p = np.asarray(position, dtype=np.float64).reshape(-1, 2)
+    n = p.shape[0]
+    r = routes.num_routes
+    row_agent = np.asarray(row_agent, dtype=np.int64).reshape(r)
+    row_s = np.asarray(row_s, dtype=np.float64).reshape(r)
+    heading = np.asarray(heading, dtype=np.float64).reshape(n)
+    length = np.asarray(length, dtype=np.float64).reshape(n)
+    valid = np.ones(n, dtype=bool) if valid is None else np.asarray(valid, dtype=bool).reshape(n)
+    empty = nearest_ahead(r, np.zeros(0, np.int64), np.zeros(0, np.int64), *(np.zeros(0),) * 4,
+                          lookahead=lookahead, lateral_tol=lateral_tol, heading_tol=heading_tol)
+    idx = np.flatnonzero(valid)
+    if r == 0 or idx.size < 2 or routes.seg_length.shape[1] == 0:
+        return empty
+    # Agent pairs within reach (both orders), then every row of the follower agent.
+    tree = cKDTree(p[idx])
+    pairs = tree.query_pairs(lookahead + lateral_tol, output_type="ndarray")
+    if pairs.shape[0] == 0:
+        return empty
+    a_f = np.concatenate([idx[pairs[:, 0]], idx[pairs[:, 1]]])
+    a_c = np.concatenate([idx[pairs[:, 1]], idx[pairs[:, 0]]])
+    order = np.argsort(row_agent, kind="stable")
+    rows_sorted = order
+    agent_sorted = row_agent[order]
+    start = np.searchsorted(agent_sorted, a_f, side="left")
+    stop = np.searchsorted(agent_sorted, a_f, side="right")
+    count = stop - start
+    keep = count > 0
+    a_f, a_c, start, count = a_f[keep], a_c[keep], start[keep], count[keep]
+    if a_f.size == 0:
+        return empty
+    rep = np.repeat(np.arange(a_f.size), count)
+    offs = np.arange(rep.size) - np.repeat(np.cumsum(count) - count, count)
+    prow = rows_sorted[start[rep] + offs]
+    cand = a_c[rep]
+    # The segment window of each row covering [s - 1 m, s + lookahead + lateral_tol].
+    seg_lo = locate_on_routes(routes, row_s - 1.0, seg_hint)
+    seg_hi = locate_on_routes(routes, row_s + lookahead + lateral_tol, seg_lo)
+    width = int(np.max(seg_hi - seg_lo)) + 1 if r else 1
+    # Cheap exact prefilter: a candidate within lateral_tol of the window's segments lies in
+    # the window's bounding box grown by lateral_tol (route ends extrapolate, so the two end
+    # segments are stretched by the reach first). Parallel lanes drop out here.
+    lo_box, hi_box = _window_boxes(routes, seg_lo, width, lookahead + lateral_tol)
+    pc = p[cand]
+    inside = np.all((pc >= lo_box[prow] - lateral_tol) & (pc <= hi_box[prow] + lateral_tol), axis=1)
+    prow, cand = prow[inside], cand[inside]
+    q = prow.shape[0]
+    s_c = np.empty(q)
+    d_c = np.empty(q)
+    th_c = np.empty(q)
+    step = max(1, _CHUNK // max(width, 1))
+    for i in range(0, q, step):
+        sl = slice(i, i + step)
+        s_c[sl], d_c[sl], th_c[sl] = _pair_frenet(
+            routes, prow[sl], p[cand[sl]], seg_lo[prow[sl]], width
+        )
+    half = 0.5 * (length[row_agent[prow]] + length[cand])
+    return nearest_ahead(
+        r, prow, cand, s_c - row_s[prow], d_c, heading[cand] - th_c, half,
+        lookahead=lookahead, lateral_tol=lateral_tol, heading_tol=heading_tol,
+    )
