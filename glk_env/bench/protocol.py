@@ -1,0 +1,505 @@
+"""The evaluation protocol of the paper (Section "Evaluation") as a pure function of one recording.
+
+`evaluate_recording(recording, models, protocol)` returns a `BenchResult`: a plain,
+JSON-ready `record` dict plus the per-prediction error arrays (kept in memory for the plots,
+optionally saved as `.npz`). Each recording is an independent task: nothing is shared between
+calls, so recordings can be spread over processes or a cluster without touching the models.
+
+The protocol (paper defaults; `Protocol` documents every choice):
+
+- issue instants t0 = start + k * interval_s, k = 0, 1, ..., with t0 < start + duration_s
+  (half-open window "first 100 s of each" recording; the ground truth of a prediction issued
+  near the end of the window may lie after it), each matched to the nearest frame;
+- each prediction covers horizon_s; errors are taken at step_s, 2 step_s, ..., horizon_s
+  (12 points for 6 s / 0.5 s) and only for agents of `agent_types` whose ground truth exists
+  at all of those points ("complete future");
+- predictions issued less than ignore_first_s after an agent first appears
+  (`Recording.first_time`) are dropped (Table 2 uses 2 s);
+- ground truth at t0 + j step_s is the recording's nearest frame (`Recording.positions_at`;
+  exact when step_s is a whole number of frames, e.g. 0.5 s at 10 or 30 fps);
+- predictors run at predict_dt (must divide step_s) and are sampled at the step points;
+- stateful predictors (those overriding `Predictor.observe`, e.g. the IDM particle filter) are
+  `reset()` at the start of the recording and fed `observe(recording.scene_at(t))` on the frames
+  t = start + k * observe_dt (plus every issue instant) in time order, up to and including the
+  instant of each prediction, before it is made.
+
+Definitions of the numbers (see `glk_env.metrics`): "ade"/"fde" use each prediction's most
+probable mode (the only one for unimodal models); "min_ade"/"min_fde" the best mode (the paper:
+"the prediction closest to the ground truth is used"); "miss_rate" is the fraction with
+minFDE > miss_threshold_m; "nll" is the Gaussian-mixture NLL of the true positions, averaged over
+the step points and then over predictions. A model with no prediction has count 0 and NaN
+values (written as null in JSON).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time as _time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from glk_env.data.recording import Recording
+from glk_env.metrics.displacement import (
+    DEFAULT_MISS_THRESHOLD_M,
+    ade,
+    masked_mean,
+    min_ade,
+    min_fde,
+    weighted_ade,
+    weighted_fde,
+)
+from glk_env.metrics.probabilistic import mixture_nll
+from glk_env.predictors.base import Prediction, Predictor, available, make, time_grid
+
+__all__ = [
+    "DEFAULT_AGENT_TYPES",
+    "PAPER_MODELS",
+    "BenchResult",
+    "ModelErrors",
+    "Protocol",
+    "drop_first_seconds",
+    "evaluate_path",
+    "evaluate_recording",
+    "is_stateful",
+    "resolve_models",
+]
+
+PAPER_MODELS: tuple[str, ...] = ("cv", "ls-cv", "glk-cv", "ls-idm", "glk-idm")
+"""The five baselines of the paper's Tables 1 and 2."""
+
+DEFAULT_AGENT_TYPES: tuple[str, ...] = (
+    "vehicle", "car", "truck", "bus", "motorcycle", "motorcyclist",
+)
+"""Agent types evaluated by default: the paper evaluates "vehicle trajectories" only."""
+
+_EPS = 1e-9
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """How predictions are issued and scored (paper defaults).
+
+    Attributes:
+        horizon_s: prediction horizon, s (6).
+        interval_s: time between issue instants, s (0.5).
+        step_s: spacing of the scored points, s (0.5, so 12 points over 6 s).
+        duration_s: length of the evaluated window from the recording's start, s (100).
+        ignore_first_s: drop predictions issued within this time of an agent's first
+            appearance, s (0; Table 2: 2).
+        predict_dt: the predictors' internal step, s; must divide step_s (0.1).
+        observe_dt: spacing of the scenes fed to stateful predictors, s (0.1; rounded to
+            whole frames, at least one frame).
+        miss_threshold_m: miss when the best mode's FDE exceeds it, m (2).
+        agent_types: evaluated agent types (None: all). Scenes given to the predictors
+            always hold every agent (leaders for IDM may be of any type).
+        history_s: length of the `AgentHistory` attached to the scenes, s (1).
+    """
+
+    horizon_s: float = 6.0
+    interval_s: float = 0.5
+    step_s: float = 0.5
+    duration_s: float = 100.0
+    ignore_first_s: float = 0.0
+    predict_dt: float = 0.1
+    observe_dt: float = 0.1
+    miss_threshold_m: float = DEFAULT_MISS_THRESHOLD_M
+    agent_types: tuple[str, ...] | None = DEFAULT_AGENT_TYPES
+    history_s: float = 1.0
+
+    def validate(self) -> None:
+        """Raise ValueError naming the parameter when the protocol is inconsistent."""
+        for name in ("horizon_s", "interval_s", "step_s", "duration_s", "predict_dt",
+                     "observe_dt"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"Protocol.{name} must be a finite number > 0, got {value!r}")
+        for name in ("ignore_first_s", "miss_threshold_m", "history_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"Protocol.{name} must be a finite number >= 0, got {value!r}")
+        try:
+            time_grid(self.horizon_s, self.step_s)
+        except ValueError as exc:
+            raise ValueError(f"Protocol: horizon_s must be a multiple of step_s ({exc})") from None
+        ratio = self.step_s / self.predict_dt
+        if abs(ratio - round(ratio)) > 1e-6 * max(1.0, ratio) or round(ratio) < 1:
+            raise ValueError(
+                f"Protocol.predict_dt={self.predict_dt} must divide step_s={self.step_s}"
+            )
+
+    @property
+    def score_times(self) -> np.ndarray:
+        """`[T]` s after the issue instant: step_s, 2 step_s, ..., horizon_s."""
+        return time_grid(self.horizon_s, self.step_s)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["agent_types"] = None if self.agent_types is None else list(self.agent_types)
+        return d
+
+
+@dataclass(frozen=True)
+class ModelErrors:
+    """Per-prediction numbers of one model, aligned with `BenchResult.agent` / `.t0`.
+
+    Attributes (P predictions, T score points):
+        errors: `[P, T]` m, displacement of the most probable mode at each score point.
+        ade, fde: `[P]` m, of the most probable mode.
+        min_ade, min_fde: `[P]` m, over valid modes.
+        weighted_ade, weighted_fde: `[P]` m, probability-weighted over modes.
+        miss: `[P]` 1.0 / 0.0, minFDE > threshold.
+        nll: `[P]` nats, mixture NLL averaged over the score points.
+        num_modes: the largest number of modes the model returned.
+        predict_s: wall time spent in `predict`, s.
+        observe_s: wall time spent in `observe`, s (0 for stateless models).
+    NaN marks a prediction the model did not return (no valid mode for that agent).
+    """
+
+    errors: np.ndarray
+    ade: np.ndarray
+    fde: np.ndarray
+    min_ade: np.ndarray
+    min_fde: np.ndarray
+    weighted_ade: np.ndarray
+    weighted_fde: np.ndarray
+    miss: np.ndarray
+    nll: np.ndarray
+    num_modes: int
+    predict_s: float
+    observe_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class BenchResult:
+    """One recording's evaluation.
+
+    Attributes:
+        record: JSON-ready summary (see `evaluate_recording`).
+        agent: `[P]` int64 agent id of each prediction.
+        t0: `[P]` s, issue instant of each prediction.
+        models: model name -> its `ModelErrors` (same P for every model).
+    """
+
+    record: dict[str, Any]
+    agent: np.ndarray
+    t0: np.ndarray
+    models: dict[str, ModelErrors] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return str(self.record["recording"])
+
+    def save_npz(self, path: str | Path) -> Path:
+        """Write the per-prediction arrays as `<model>/<field>` entries of one .npz file."""
+        arrays: dict[str, np.ndarray] = {"agent": self.agent, "t0": self.t0}
+        for name, m in self.models.items():
+            for f in dataclasses.fields(m):
+                value = getattr(m, f.name)
+                if isinstance(value, np.ndarray):
+                    arrays[f"{name}/{f.name}"] = value
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, **arrays)  # type: ignore[arg-type]
+        return path
+
+
+def drop_first_seconds(
+    result: BenchResult, recording: Recording, ignore_first_s: float
+) -> BenchResult:
+    """The result `evaluate_recording` gives with `ignore_first_s` raised, without re-running.
+
+    Dropping predictions issued in an agent's first seconds only filters the scored set (the
+    models, their state and what they observe are unchanged), so Table 2 is a subset of
+    Table 1: keep the predictions with t0 - first_time(agent) >= ignore_first_s. The record's
+    protocol and summaries are recomputed; "predict_s"/"observe_s" stay those of the full run.
+
+    Raises:
+        ValueError: when `ignore_first_s` is below the protocol the result was made with.
+    """
+    done = float(result.record["protocol"]["ignore_first_s"])
+    if not (math.isfinite(ignore_first_s) and ignore_first_s >= done):
+        raise ValueError(f"ignore_first_s must be >= the result's own {done}, got "
+                         f"{ignore_first_s!r}")
+    keep = result.t0 - recording.first_time(result.agent) >= ignore_first_s - _EPS
+    fields = set(_FIELDS)
+    models = {
+        name: dataclasses.replace(m, **{f: getattr(m, f)[keep] for f in fields})
+        for name, m in result.models.items()
+    }
+    proto = dict(result.record["protocol"], ignore_first_s=float(ignore_first_s))
+    t_count = round(proto["horizon_s"] / proto["step_s"])
+    record = dict(result.record, protocol=proto, n_predictions=int(keep.sum()),
+                  models={n: _summary(m, t_count) for n, m in models.items()})
+    return BenchResult(record=record, agent=result.agent[keep], t0=result.t0[keep],
+                       models=models)
+
+
+def is_stateful(predictor: Predictor) -> bool:
+    """True when the predictor overrides `Predictor.observe` (it needs every scene)."""
+    return type(predictor).observe is not Predictor.observe
+
+
+def resolve_models(
+    models: Sequence[str | Predictor] | None,
+) -> tuple[list[tuple[str, Predictor]], list[str]]:
+    """Names or instances -> ([(name, predictor)], skipped names).
+
+    `None` means the paper's five (`PAPER_MODELS`) restricted to the registered ones; the
+    missing ones are returned as skipped. Explicit unknown names raise ValueError listing the
+    available ones; duplicated names raise ValueError.
+    """
+    skipped: list[str] = []
+    if models is None:
+        known = set(available())
+        skipped = [m for m in PAPER_MODELS if m not in known]
+        models = [m for m in PAPER_MODELS if m in known]
+    out: list[tuple[str, Predictor]] = []
+    for m in models:
+        if isinstance(m, Predictor):
+            out.append((m.name or type(m).__name__, m))
+        elif isinstance(m, str):
+            out.append((m, make(m)))
+        else:
+            raise ValueError(f"a model must be a registry name or a Predictor, got {m!r}")
+    names = [n for n, _ in out]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ValueError(f"duplicated model names {dup}; give instances distinct .name values")
+    return out, skipped
+
+
+def _issue_frames(recording: Recording, protocol: Protocol) -> np.ndarray:
+    """Frames of the issue instants that can still have a complete future."""
+    start = recording.start_time
+    last = min(start + protocol.duration_s - _EPS, recording.end_time - protocol.horizon_s + _EPS)
+    if recording.num_rows == 0 or last < start - _EPS:
+        return np.zeros(0, dtype=np.int64)
+    k = np.arange(math.floor((last - start) / protocol.interval_s + 1e-9) + 1)
+    t = start + k * protocol.interval_s
+    t = t[t < start + protocol.duration_s - _EPS]
+    return np.unique(recording.frame_at(t))
+
+
+def _observe_frames(recording: Recording, protocol: Protocol, issue: np.ndarray) -> np.ndarray:
+    if issue.size == 0:
+        return issue
+    step = max(1, round(protocol.observe_dt * recording.fps))
+    f0 = int(recording.frame_at(recording.start_time))
+    grid = np.arange(f0, int(issue[-1]) + 1, step, dtype=np.int64)
+    return np.union1d(np.intersect1d(grid, recording.frames), issue)
+
+
+def _eligible(
+    recording: Recording, scene_ids: np.ndarray, frame: int, protocol: Protocol
+) -> tuple[np.ndarray, np.ndarray]:
+    """(index into the scene `[n]`, truth `[n, T, 2]`) of the agents scored at `frame`."""
+    t0 = frame / recording.fps
+    ids = scene_ids
+    keep = np.ones(ids.shape[0], dtype=bool)
+    if protocol.agent_types is not None and ids.size:
+        rows, _ = recording.rows_at(ids, np.full(ids.shape, frame))
+        keep &= np.isin(recording.agent_type[rows], np.asarray(protocol.agent_types))
+    if protocol.ignore_first_s > 0 and ids.size:
+        keep &= t0 - recording.first_time(ids) >= protocol.ignore_first_s - _EPS
+    truth, found = recording.positions_at(ids, t0 + protocol.score_times)
+    keep &= found.all(axis=1)  # complete future: every score point observed
+    idx = np.flatnonzero(keep)
+    return idx, truth[idx]
+
+
+def _score(
+    pred: Prediction, ids: np.ndarray, truth: np.ndarray, sample: np.ndarray, protocol: Protocol
+) -> dict[str, np.ndarray]:
+    """Per-prediction numbers of `pred` for agents `ids [n]` against `truth [n, T, 2]`."""
+    n, t = truth.shape[:2]
+    # match by id: a model may return its agents in any order, or leave some out
+    if pred.ids.size:
+        order = np.argsort(pred.ids, kind="stable")
+        pos = np.clip(np.searchsorted(pred.ids[order], ids), 0, pred.ids.size - 1)
+        found = pred.ids[order][pos] == ids
+        row = order[pos]
+    else:
+        found, row = np.zeros(n, bool), np.zeros(n, np.int64)
+    m = max(pred.num_modes, 1)
+    if pred.ids.size and pred.num_modes:
+        xy = pred.xy[row][:, :, sample]  # [n, M, T, 2]
+        cov = pred.position_cov[row][:, :, sample]  # [n, M, T, 2, 2]
+        prob = pred.prob[row]
+        mode_valid = pred.valid[row] & found[:, None]
+    else:
+        xy, cov = np.zeros((n, m, t, 2)), np.zeros((n, m, t, 2, 2))
+        prob, mode_valid = np.zeros((n, m)), np.zeros((n, m), bool)
+    finite = np.isfinite(xy).all(axis=(2, 3))
+    mode_valid = mode_valid & finite
+    xy = np.where(mode_valid[:, :, None, None], xy, 0.0)
+    per_mode_ade = ade(xy, truth)  # [n, M]
+    best = np.argmax(np.where(mode_valid, prob, -1.0), axis=1)  # most probable valid mode
+    has = mode_valid.any(axis=1)
+    diff = np.take_along_axis(xy, best[:, None, None, None], axis=1)[:, 0] - truth
+    errors = np.where(has[:, None], np.hypot(diff[..., 0], diff[..., 1]), np.nan)
+    take = np.take_along_axis
+    mfde = min_fde(xy, truth, None, mode_valid)
+    return {
+        "errors": errors,
+        "ade": np.where(has, take(per_mode_ade, best[:, None], axis=1)[:, 0], np.nan),
+        "fde": errors[:, -1],
+        "min_ade": min_ade(xy, truth, None, mode_valid),
+        "min_fde": mfde,
+        "weighted_ade": weighted_ade(xy, truth, prob, None, mode_valid),
+        "weighted_fde": weighted_fde(xy, truth, prob, None, mode_valid),
+        "miss": np.where(np.isfinite(mfde), (mfde > protocol.miss_threshold_m) * 1.0, np.nan),
+        "nll": mixture_nll(xy, np.where(mode_valid[:, :, None, None, None], cov, 0.0), truth,
+                           prob, None, mode_valid),
+    }
+
+
+_FIELDS = ("errors", "ade", "fde", "min_ade", "min_fde", "weighted_ade", "weighted_fde", "miss",
+           "nll")
+
+
+def _summary(m: ModelErrors, t: int) -> dict[str, Any]:
+    mean_ade, count = masked_mean(m.ade)
+    out: dict[str, Any] = {
+        "ade": mean_ade,
+        "fde": masked_mean(m.fde)[0],
+        "n_predictions": count,
+        "ade_per_horizon": [masked_mean(m.errors[:, j])[0] for j in range(t)],
+        "nll": masked_mean(m.nll)[0],
+        "num_modes": m.num_modes,
+        "predict_s": m.predict_s,
+        "observe_s": m.observe_s,
+    }
+    if m.num_modes > 1:
+        out["min_ade"] = masked_mean(m.min_ade)[0]
+        out["min_fde"] = masked_mean(m.min_fde)[0]
+        out["weighted_ade"] = masked_mean(m.weighted_ade)[0]
+        out["weighted_fde"] = masked_mean(m.weighted_fde)[0]
+        out["miss_rate"] = masked_mean(m.miss)[0]
+    return out
+
+
+def evaluate_recording(
+    recording: Recording,
+    models: Sequence[str | Predictor] | None = None,
+    protocol: Protocol | None = None,
+    *,
+    progress: bool = False,
+) -> BenchResult:
+    """Evaluate `models` on one recording under `protocol` (see the module docstring).
+
+    Args:
+        recording: the recording (its own lane map is used by the predictors).
+        models: registry names and/or `Predictor` instances; None for the paper's five
+            restricted to the registered ones.
+        protocol: default `Protocol()` (the paper's Table 1).
+        progress: show a tqdm progress bar.
+
+    Returns:
+        A `BenchResult` whose `record` is
+        `{"recording": name, "protocol": {...}, "models": {name: {"ade", "fde",
+        "n_predictions", "ade_per_horizon" [T], "nll", "num_modes", "predict_s", "observe_s",
+        and for multimodal models "min_ade", "min_fde", "weighted_ade", "weighted_fde",
+        "miss_rate"}}, "skipped_models": [...], "n_issue_times": int, "n_predictions": int,
+        "fps": float, "start_time_s": float, "end_time_s": float, "num_agents": int}`.
+    """
+    protocol = protocol or Protocol()
+    protocol.validate()
+    resolved, skipped = resolve_models(models)
+    for _, p in resolved:
+        p.reset()
+    stateful = [(n, p) for n, p in resolved if is_stateful(p)]
+    issue = _issue_frames(recording, protocol)
+    frames = _observe_frames(recording, protocol, issue) if stateful else issue
+    is_issue = np.isin(frames, issue)
+    t_count = protocol.score_times.shape[0]
+    pred_times = time_grid(protocol.horizon_s, protocol.predict_dt)
+    sample = np.array([int(np.argmin(np.abs(pred_times - s))) for s in protocol.score_times])
+
+    parts: dict[str, dict[str, list[np.ndarray]]] = {
+        n: {f: [] for f in _FIELDS} for n, _ in resolved
+    }
+    modes = dict.fromkeys(parts, 1)
+    seconds = dict.fromkeys(parts, 0.0)
+    observe_seconds = dict.fromkeys(parts, 0.0)
+    agents: list[np.ndarray] = []
+    t0s: list[np.ndarray] = []
+    bar = tqdm(frames, desc=f"bench {recording.name}", unit="frame", disable=not progress,
+               leave=False)
+    for frame, issuing in zip(bar, is_issue, strict=True):
+        t = float(frame) / recording.fps
+        scene = recording.scene_at(t, history_s=protocol.history_s)
+        for name, p in stateful:
+            tic = _time.perf_counter()
+            p.observe(scene)
+            observe_seconds[name] += _time.perf_counter() - tic
+        if not issuing:
+            continue
+        idx, truth = _eligible(recording, scene.ids, int(frame), protocol)
+        if idx.size == 0:
+            continue
+        ids = scene.ids[idx]
+        agents.append(ids)
+        t0s.append(np.full(ids.shape, t))
+        for name, p in resolved:
+            tic = _time.perf_counter()
+            pred = p.predict(scene, protocol.horizon_s, protocol.predict_dt)
+            seconds[name] += _time.perf_counter() - tic
+            if pred.times.shape != pred_times.shape or not np.allclose(pred.times, pred_times):
+                raise ValueError(f"model {name!r} returned times {pred.times[:3]}..., expected "
+                                 f"time_grid({protocol.horizon_s}, {protocol.predict_dt})")
+            modes[name] = max(modes[name], pred.num_modes)
+            for f, v in _score(pred, ids, truth, sample, protocol).items():
+                parts[name][f].append(v)
+    bar.close()
+
+    agent = np.concatenate(agents) if agents else np.zeros(0, np.int64)
+    t0 = np.concatenate(t0s) if t0s else np.zeros(0)
+    results: dict[str, ModelErrors] = {}
+    for name in parts:
+        arrays = {
+            f: (np.concatenate(v) if v else np.zeros((0, t_count) if f == "errors" else 0))
+            for f, v in parts[name].items()
+        }
+        results[name] = ModelErrors(**arrays, num_modes=modes[name], predict_s=seconds[name],
+                                    observe_s=observe_seconds[name])
+    record: dict[str, Any] = {
+        "recording": recording.name,
+        "protocol": protocol.to_dict(),
+        "models": {n: _summary(m, t_count) for n, m in results.items()},
+        "skipped_models": skipped,
+        "n_issue_times": int(issue.size),
+        "n_predictions": int(agent.size),
+        "fps": recording.fps,
+        "start_time_s": recording.start_time,
+        "end_time_s": recording.end_time,
+        "num_agents": int(recording.agent_ids.size),
+    }
+    return BenchResult(record=record, agent=agent, t0=t0, models=results)
+
+
+def evaluate_path(
+    path: str | Path,
+    models: Sequence[str | Predictor] | None = None,
+    protocol: Protocol | None = None,
+    *,
+    lanes: str | Path | None = None,
+    fps: float | None = None,
+    progress: bool = False,
+) -> BenchResult:
+    """Load a recording file with `glk_env.data.io.load_recording` and evaluate it.
+
+    The task form for spreading recordings over workers: only paths, names and a frozen
+    `Protocol` cross the boundary. The record gets an extra key "path".
+    """
+    from glk_env.data.io import load_recording  # the loaders pull in pandas/pyarrow
+
+    recording = load_recording(path, fps=fps, lanes=lanes)
+    result = evaluate_recording(recording, models, protocol, progress=progress)
+    result.record["path"] = str(path)
+    return result

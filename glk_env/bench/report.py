@@ -1,0 +1,214 @@
+"""Reports of `glk-bench`: results.json, results.md (Table-1-like), sorted-error PNGs, a summary.
+
+All functions take the `BenchResult`s of `glk_env.bench.protocol.evaluate_recording` and do no
+evaluation of their own. JSON has no NaN: undefined numbers (a model with no prediction) are
+written as null.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from glk_env.bench.protocol import BenchResult
+
+__all__ = [
+    "PAIRED_REFERENCE",
+    "console_summary",
+    "json_ready",
+    "results_json",
+    "results_markdown",
+    "write_plots",
+    "write_results",
+]
+
+PAIRED_REFERENCE = "ls-cv"
+"""The paper sorts the paired error plots by LS-CV."""
+
+
+def json_ready(value: Any) -> Any:
+    """A copy of `value` with numpy scalars/arrays as Python objects and NaN/inf as None."""
+    if isinstance(value, dict):
+        return {str(k): json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_ready(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return json_ready(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def results_json(results: Sequence[BenchResult]) -> dict[str, Any]:
+    """`{"recordings": [record, ...]}`, plus the single record's own keys when there is one."""
+    records = [json_ready(r.record) for r in results]
+    doc: dict[str, Any] = {"recordings": records}
+    if len(records) == 1:
+        doc.update({k: v for k, v in records[0].items() if k != "recordings"})
+    return doc
+
+
+def _fmt(value: Any, digits: int = 2) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    if isinstance(value, int):
+        return str(value)
+    return f"{value:.{digits}f}"
+
+
+def _model_order(results: Sequence[BenchResult]) -> list[str]:
+    names: list[str] = []
+    for r in results:
+        names.extend(n for n in r.record["models"] if n not in names)
+    return names
+
+
+def _short(name: str, width: int = 24) -> str:
+    """A table label: the file name without suffixes, cut to `width` characters."""
+    stem = Path(name).name.split(".")[0] or name
+    return stem if len(stem) <= width else stem[: width - 1] + "…"
+
+
+def _label(result: BenchResult, index: int, results: Sequence[BenchResult]) -> str:
+    name = _short(result.name)
+    dupes = sum(_short(r.name) == name for r in results)
+    return f"{name} #{index + 1}" if dupes > 1 else name
+
+
+def results_markdown(results: Sequence[BenchResult]) -> str:
+    """Table-1-like markdown: rows = models, an ADE/FDE column pair per recording (m), then a
+    table of counts, NLL and, for multimodal models, minADE/minFDE/miss rate."""
+    lines: list[str] = ["# glk-bench results", ""]
+    if not results:
+        return "\n".join([*lines, "No recordings evaluated.", ""])
+    proto = results[0].record["protocol"]
+    lines.append(
+        f"Protocol: horizon {proto['horizon_s']} s, predictions every {proto['interval_s']} s, "
+        f"errors every {proto['step_s']} s, first {proto['duration_s']} s of each recording, "
+        f"predictions in an agent's first {proto['ignore_first_s']} s ignored, "
+        f"models stepped at {proto['predict_dt']} s. ADE/FDE in m (most probable mode)."
+    )
+    lines.append("")
+    labels = [_label(r, i, results) for i, r in enumerate(results)]
+    models = _model_order(results)
+    head = "| Model | " + " | ".join(f"{lab} ADE | {lab} FDE" for lab in labels) + " |"
+    lines += [head, "|---|" + "---:|---:|" * len(results)]
+    for name in models:
+        cells = []
+        for r in results:
+            m = r.record["models"].get(name, {})
+            cells += [_fmt(m.get("ade")), _fmt(m.get("fde"))]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", "| Recording | Model | n | NLL (nats) | minADE | minFDE | miss rate |",
+              "|---|---|---:|---:|---:|---:|---:|"]
+    for lab, r in zip(labels, results, strict=True):
+        for name, m in r.record["models"].items():
+            lines.append(
+                f"| {lab} | {name} | {m['n_predictions']} | {_fmt(m.get('nll'))} | "
+                f"{_fmt(m.get('min_ade'))} | {_fmt(m.get('min_fde'))} | "
+                f"{_fmt(m.get('miss_rate'), 3)} |"
+            )
+    skipped = sorted({s for r in results for s in r.record.get("skipped_models", [])})
+    lines.append("")
+    if skipped:
+        lines.append(f"Skipped (not registered): {', '.join(skipped)}.")
+    lines.append("minADE/minFDE/miss rate (minFDE > "
+                 f"{proto['miss_threshold_m']} m) only for multimodal models.")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def _slug(text: str) -> str:
+    stem = Path(text).name.split(".")[0]  # "x.csv.gz" -> "x"
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", stem).strip("_") or "recording"
+
+
+def write_plots(
+    result: BenchResult, out_dir: str | Path, *, tag: str | None = None
+) -> list[Path]:
+    """Sorted ADE, sorted FDE and paired sorted ADE/FDE PNGs of one recording; returns paths.
+
+    The paired plots use `PAIRED_REFERENCE` (ls-cv) when evaluated, else the first model.
+    File names: `sorted_ade_<tag>.png`, `sorted_fde_<tag>.png`, `paired_ade_<tag>.png`,
+    `paired_fde_<tag>.png` (tag defaults to the recording's file name without suffixes).
+    """
+    from glk_env.metrics.plots import paired_sorted_error_curve, sorted_error_curve
+
+    out = Path(out_dir)
+    tag = tag or _slug(result.name)
+    paths: list[Path] = []
+    if not result.models:
+        return paths
+    label = Path(result.name).name
+    ref = PAIRED_REFERENCE if PAIRED_REFERENCE in result.models else next(iter(result.models))
+    for metric in ("ade", "fde"):
+        errs = {n: getattr(m, metric) for n, m in result.models.items()}
+        paths.append(sorted_error_curve(
+            errs, out / f"sorted_{metric}_{tag}.png",
+            title=f"Sorted {metric.upper()} – {label}", ylabel=f"{metric.upper()} (m)"))
+        paths.append(paired_sorted_error_curve(
+            errs, ref, out / f"paired_{metric}_{tag}.png",
+            title=f"{metric.upper()} sorted by {ref} – {label}", ylabel=f"{metric.upper()} (m)"))
+    return paths
+
+
+def console_summary(results: Sequence[BenchResult], out_dir: str | Path | None = None) -> str:
+    """A one-screen text summary: per recording, per model ADE / FDE / n."""
+    lines: list[str] = []
+    for lab, r in zip([_label(r, i, results) for i, r in enumerate(results)], results,
+                      strict=True):
+        rec = r.record
+        lines.append(f"{lab}: {rec['n_predictions']} predictions at {rec['n_issue_times']} "
+                     f"instants, {rec['num_agents']} agents")
+        lines.append(f"  {'model':<12} {'ADE':>7} {'FDE':>7} {'NLL':>8} {'n':>6} "
+                     f"{'pred s':>7} {'obs s':>6}")
+        for name, m in rec["models"].items():
+            lines.append(f"  {name:<12} {_fmt(m['ade']):>7} {_fmt(m['fde']):>7} "
+                         f"{_fmt(m['nll']):>8} {m['n_predictions']:>6} "
+                         f"{_fmt(m['predict_s'], 1):>7} {_fmt(m.get('observe_s'), 1):>6}")
+        if rec.get("skipped_models"):
+            lines.append(f"  skipped (not registered): {', '.join(rec['skipped_models'])}")
+    if out_dir is not None:
+        lines.append(f"results in {out_dir}")
+    return "\n".join(lines)
+
+
+def write_results(
+    results: Sequence[BenchResult],
+    out_dir: str | Path,
+    *,
+    plots: bool = True,
+    npz: bool = False,
+) -> dict[str, Any]:
+    """Write results.json, results.md, and (optionally) PNG plots and per-recording .npz.
+
+    Returns `{"json": Path, "markdown": Path, "plots": [Path], "npz": [Path]}`.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    json_path = out / "results.json"
+    json_path.write_text(json.dumps(results_json(results), indent=2, allow_nan=False) + "\n")
+    md_path = out / "results.md"
+    md_path.write_text(results_markdown(results))
+    tags: list[str] = []
+    for r in results:
+        tag = _slug(r.name)
+        if tag in tags:
+            tag = f"{tag}_{len(tags) + 1}"
+        tags.append(tag)
+    plot_paths: list[Path] = []
+    npz_paths: list[Path] = []
+    for r, tag in zip(results, tags, strict=True):
+        if plots:
+            plot_paths += write_plots(r, out, tag=tag)
+        if npz:
+            npz_paths.append(r.save_npz(out / f"errors_{tag}.npz"))
+    return {"json": json_path, "markdown": md_path, "plots": plot_paths, "npz": npz_paths}

@@ -1,0 +1,117 @@
+"""`glk-bench`: evaluate predictors on recordings with the paper's protocol and write reports.
+
+    glk-bench                                  # the embedded default recording, paper's models
+    glk-bench --recording a.csv --recording b.csv --lanes lanes.json --ignore-first 2
+    glk-bench --recording scenario_x.parquet --models cv,glk-cv --duration 20 --out results/av2
+
+Thin: options -> `Protocol`, files -> `Recording` (`glk_env.data.io.load_recording`),
+evaluation in `glk_env.bench.protocol`, output in `glk_env.bench.report`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from glk_env.bench.protocol import PAPER_MODELS, Protocol, evaluate_recording
+from glk_env.bench.report import console_summary, write_results
+
+__all__ = ["build_parser", "main"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = Protocol()
+    p = argparse.ArgumentParser(
+        prog="glk-bench",
+        description="ADE/FDE tables and sorted-error plots of trajectory predictors on "
+        "recordings (Isele et al., Gaussian Lane Keeping, Section Evaluation).",
+    )
+    p.add_argument("--recording", action="append", type=Path, metavar="PATH",
+                   help="CitySim CSV(.gz) or AV2 scenario parquet; repeatable (one ADE/FDE "
+                   "column pair each). Default: the embedded synthetic recording.")
+    p.add_argument("--lanes", action="append", type=Path, metavar="PATH",
+                   help="glk-lanes/1 JSON; one for all recordings or one per --recording. "
+                   "Default: the recording's own map, else lanes derived from the tracks.")
+    p.add_argument("--fps", type=float, default=None, help="override the file's frame rate")
+    p.add_argument("--horizon", type=float, default=d.horizon_s, help="s (default %(default)s)")
+    p.add_argument("--interval", type=float, default=d.interval_s,
+                   help="s between predictions (default %(default)s)")
+    p.add_argument("--step", type=float, default=d.step_s,
+                   help="s between scored points (default %(default)s)")
+    p.add_argument("--duration", type=float, default=d.duration_s,
+                   help="s of each recording evaluated from its start (default %(default)s)")
+    p.add_argument("--ignore-first", type=float, default=d.ignore_first_s,
+                   help="s after an agent appears without scored predictions (Table 2: 2)")
+    p.add_argument("--models", type=str, default=None,
+                   help=f"comma list of registry names (default: {','.join(PAPER_MODELS)}, "
+                   "those available)")
+    p.add_argument("--predict-dt", type=float, default=d.predict_dt,
+                   help="s, the models' internal step; must divide --step (default %(default)s)")
+    p.add_argument("--out", type=Path, default=Path("results/bench"),
+                   help="output directory (default %(default)s)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--npz", action="store_true", help="also save per-prediction errors (.npz)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    return p
+
+
+def _inputs(
+    args: argparse.Namespace, parser: argparse.ArgumentParser
+) -> list[tuple[Path, Path | None]]:
+    if args.recording:
+        recordings = list(args.recording)
+        lanes = list(args.lanes or [])
+        if len(lanes) == 1:
+            lanes = lanes * len(recordings)
+        elif lanes and len(lanes) != len(recordings):
+            parser.error(f"give one --lanes for all recordings or one per --recording "
+                         f"({len(recordings)}), got {len(lanes)}")
+        return list(zip(recordings, lanes or [None] * len(recordings), strict=True))
+    from glk_env.data.synthetic import default_recording_paths
+
+    csv_path, lanes_path = default_recording_paths()
+    return [(csv_path, args.lanes[0] if args.lanes else lanes_path)]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    protocol = Protocol(horizon_s=args.horizon, interval_s=args.interval, step_s=args.step,
+                        duration_s=args.duration, ignore_first_s=args.ignore_first,
+                        predict_dt=args.predict_dt)
+    try:
+        protocol.validate()
+    except ValueError as exc:
+        parser.error(str(exc))
+    models = None
+    if args.models:
+        models = [m.strip() for m in args.models.split(",") if m.strip()]
+        from glk_env.predictors import available
+
+        unknown = [m for m in models if m not in available()]
+        if unknown:
+            parser.error(f"unknown model(s) {unknown}; available: {', '.join(available())}")
+
+    from glk_env.data.io import load_recording
+
+    tic = time.perf_counter()
+    results = []
+    for rec_path, lanes_path in _inputs(args, parser):
+        recording = load_recording(rec_path, fps=args.fps, lanes=lanes_path)
+        result = evaluate_recording(recording, models, protocol, progress=not args.quiet)
+        result.record["path"] = str(rec_path)
+        result.record["lanes_path"] = None if lanes_path is None else str(lanes_path)
+        results.append(result)
+    written = write_results(results, args.out, plots=not args.no_plots, npz=args.npz)
+    if not args.quiet:
+        print(console_summary(results, args.out))
+        print(f"wall time {time.perf_counter() - tic:.1f} s; wrote {written['json']}, "
+              f"{written['markdown']} and {len(written['plots'])} plots")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

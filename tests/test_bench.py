@@ -1,0 +1,442 @@
+"""glk-bench: protocol on hand-made recordings (exact CV, hand counts), reports, CLI end to end."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from glk_env.bench import (
+    BenchResult,
+    Protocol,
+    drop_first_seconds,
+    evaluate_recording,
+    is_stateful,
+    resolve_models,
+)
+from glk_env.data.recording import Recording
+from glk_env.geometry import LaneMap
+from glk_env.predictors.base import Prediction, Predictor, time_grid
+from glk_env.scene import Scene
+
+FPS = 10.0
+
+
+class ExactCV(Predictor):
+    """Constant velocity with a growing isotropic covariance (test-only)."""
+
+    name = "test-cv"
+
+    def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
+        times = time_grid(horizon_s, dt)
+        n, t = scene.num_agents, times.size
+        mean = np.zeros((n, 1, t, 4))
+        mean[:, 0, :, :2] = scene.position[:, None] + scene.velocity[:, None] * times[:, None]
+        mean[:, 0, :, 2:] = scene.velocity[:, None]
+        cov = np.zeros((n, 1, t, 4, 4))
+        cov[..., [0, 1, 2, 3], [0, 1, 2, 3]] = times[None, None, :, None]
+        return Prediction(scene.ids, times, mean, cov, np.ones((n, 1)), np.ones((n, 1), bool),
+                          np.full((n, 1), -1), self.name)
+
+
+class TwoModes(ExactCV):
+    """Mode 0 exact (p = 0.3), mode 1 offset laterally by 5 m (p = 0.7)."""
+
+    name = "test-mm"
+
+    def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
+        p = super().predict(scene, horizon_s, dt)
+        mean = np.concatenate([p.mean, p.mean], axis=1)
+        mean[:, 1, :, 1] += 5.0
+        n = scene.num_agents
+        return Prediction(p.ids, p.times, mean, np.concatenate([p.cov, p.cov], axis=1),
+                          np.tile([0.3, 0.7], (n, 1)), np.ones((n, 2), bool),
+                          np.full((n, 2), -1), self.name)
+
+
+class Recorder(ExactCV):
+    """A stateful predictor that checks it saw the scene it is asked to predict."""
+
+    name = "test-stateful"
+
+    def __init__(self) -> None:
+        self.seen: list[float] = []
+        self.resets = 0
+
+    def reset(self) -> None:
+        self.seen = []
+        self.resets += 1
+
+    def observe(self, scene: Scene) -> None:
+        assert not self.seen or scene.time > self.seen[-1]
+        self.seen.append(scene.time)
+
+    def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
+        assert self.seen and math.isclose(self.seen[-1], scene.time)
+        return super().predict(scene, horizon_s, dt)
+
+
+def _track(agent: int, t0: float, t1: float, kind: str) -> dict[str, np.ndarray]:
+    frames = np.arange(round(t0 * FPS), round(t1 * FPS) + 1)
+    t = frames / FPS
+    if kind == "straight":  # 10 m/s along +x on y = 3.5 * agent
+        x, y = 10.0 * t, np.full(t.shape, 3.5 * agent)
+        vx, vy = np.full(t.shape, 10.0), np.zeros(t.shape)
+    elif kind == "diagonal":
+        x, y = 2.0 * t, 2.0 * t + 50.0
+        vx, vy = np.full(t.shape, 2.0), np.full(t.shape, 2.0)
+    else:  # circle of radius 20 m at 5 m/s, counter-clockwise
+        w = 5.0 / 20.0
+        x, y = 20.0 * np.cos(w * t) + 200.0, 20.0 * np.sin(w * t)
+        vx, vy = -5.0 * np.sin(w * t), 5.0 * np.cos(w * t)
+    return {"frame": frames, "agent": np.full(frames.shape, agent), "x": x, "y": y, "vx": vx,
+            "vy": vy}
+
+
+def _recording(*tracks: dict[str, np.ndarray], types: list[str] | None = None) -> Recording:
+    cols = {k: np.concatenate([tr[k] for tr in tracks]) for k in tracks[0]}
+    agent_type = None
+    if types is not None:
+        agent_type = np.concatenate(
+            [np.full(tr["frame"].shape, ty) for tr, ty in zip(tracks, types, strict=True)])
+    lanes = LaneMap.from_polylines([[(-10.0, 0.0), (400.0, 0.0)], [(-10.0, 3.5), (400.0, 3.5)]])
+    return Recording.from_columns("hand", FPS, agent_type=agent_type, lanes=lanes, **cols)
+
+
+@pytest.fixture(scope="module")
+def straight() -> Recording:
+    # agent 0 on [0, 20] s, agent 1 on [5, 20] s, agent 2 on [0, 4] s (never a complete future)
+    return _recording(_track(0, 0, 20, "straight"), _track(1, 5, 20, "straight"),
+                      _track(2, 0, 4, "straight"))
+
+
+@pytest.mark.parametrize(
+    ("ignore_first", "expected"),
+    # issue instants 0, 0.5, ..., 14 (t0 + 6 <= 20); agent 1 from 5 s; agent 2 never
+    [(0.0, 29 + 19), (2.0, 25 + 15), (5.0, 19 + 9)],
+    ids=["table1", "ignore-2s", "ignore-5s"],
+)
+def test_exact_cv_scores_zero_and_counts_match_hand_count(straight, ignore_first, expected):
+    res = evaluate_recording(straight, [ExactCV()], Protocol(ignore_first_s=ignore_first))
+    m = res.record["models"]["test-cv"]
+    assert m["n_predictions"] == expected == res.agent.size
+    assert m["ade"] == pytest.approx(0.0, abs=1e-9)
+    assert m["fde"] == pytest.approx(0.0, abs=1e-9)
+    assert len(m["ade_per_horizon"]) == 12
+    assert np.isfinite(m["nll"])
+    assert res.record["n_issue_times"] == 29
+    assert res.record["protocol"]["ignore_first_s"] == ignore_first
+    first = np.where(res.agent == 1, 5.0, 0.0)
+    assert np.all(res.t0 - first >= ignore_first - 1e-9)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    spans=st.lists(st.tuples(st.integers(0, 150), st.integers(0, 150)), min_size=1, max_size=4),
+    ignore_tenths=st.integers(0, 30),
+    duration=st.sampled_from([3.0, 7.5, 100.0]),
+)
+def test_prediction_count_matches_the_closed_form(spans, ignore_tenths, duration):
+    # agent i lives on [a, b] (tenths of a second); it is scored at t0 = 0.5 k when
+    # t0 >= a + ignore, t0 + 6 <= b, t0 < start + duration; start = first frame of all.
+    tracks = [_track(i, min(a, b) / 10, max(a, b) / 10, "straight")
+              for i, (a, b) in enumerate(spans)]
+    rec = _recording(*tracks)
+    ignore = ignore_tenths / 10
+    start = rec.start_time
+    expected = 0
+    for a, b in spans:
+        lo, hi = min(a, b) / 10, max(a, b) / 10
+        for k in range(400):
+            t0 = start + 0.5 * k
+            if t0 >= lo - 1e-9 and t0 >= lo + ignore - 1e-9 and t0 + 6 <= hi + 1e-9 \
+                    and t0 < start + duration - 1e-9:
+                expected += 1
+    res = evaluate_recording(rec, [ExactCV()],
+                             Protocol(ignore_first_s=ignore, duration_s=duration))
+    assert res.record["models"]["test-cv"]["n_predictions"] == expected
+    assert np.nanmax(np.abs(res.models["test-cv"].errors), initial=0.0) < 1e-9
+
+
+def test_duration_and_interval_limit_issue_instants(straight):
+    # window [0, 3) with interval 1 s: t0 = 0, 1, 2 for agent 0 only
+    res = evaluate_recording(straight, [ExactCV()], Protocol(duration_s=3.0, interval_s=1.0))
+    assert sorted(res.t0.tolist()) == [0.0, 1.0, 2.0] and set(res.agent.tolist()) == {0}
+    # agent 0 on a frame grid: errors at 0.5 s steps with predict_dt 0.25 still exact
+    res = evaluate_recording(straight, [ExactCV()], Protocol(duration_s=3.0, predict_dt=0.25))
+    assert res.models["test-cv"].errors.shape == (6, 12)
+
+
+def test_agent_types_filter(straight):
+    rec = _recording(_track(0, 0, 20, "straight"), _track(1, 0, 20, "diagonal"),
+                     types=["vehicle", "pedestrian"])
+    res = evaluate_recording(rec, [ExactCV()], Protocol(duration_s=5.0))
+    assert set(res.agent.tolist()) == {0}
+    res = evaluate_recording(rec, [ExactCV()], Protocol(duration_s=5.0, agent_types=None))
+    assert set(res.agent.tolist()) == {0, 1}
+
+
+def test_circle_cv_has_growing_error_and_fde_above_ade():
+    rec = _recording(_track(0, 0, 30, "circle"))
+    res = evaluate_recording(rec, [ExactCV()], Protocol())
+    m = res.record["models"]["test-cv"]
+    # CV along the tangent of a circle of radius R at speed v: chord error grows with time;
+    # at t = 6 s the CV point is at distance sqrt(R^2 + (v t)^2) - R from ... the circle's point
+    w, r, v, t = 0.25, 20.0, 5.0, 6.0
+    truth = r * np.array([np.cos(w * t), np.sin(w * t)])
+    cv = np.array([r, v * t])  # from angle 0
+    assert m["fde"] == pytest.approx(np.linalg.norm(cv - truth), rel=1e-6)
+    assert m["fde"] > m["ade"] > 0
+    assert np.all(np.diff(m["ade_per_horizon"]) > 0)
+
+
+def test_multimodal_fields(straight):
+    res = evaluate_recording(straight, [TwoModes()], Protocol(duration_s=5.0))
+    m = res.record["models"]["test-mm"]
+    assert m["num_modes"] == 2
+    assert m["ade"] == pytest.approx(5.0)  # most probable mode is the offset one
+    assert m["min_ade"] == pytest.approx(0.0, abs=1e-9)
+    assert m["min_fde"] == pytest.approx(0.0, abs=1e-9)
+    assert m["weighted_ade"] == pytest.approx(0.7 * 5.0)
+    assert m["miss_rate"] == 0.0
+    assert np.isfinite(m["nll"])
+
+
+def test_stateful_models_observe_every_frame_in_order(straight):
+    rec_model = Recorder()
+    assert is_stateful(rec_model) and not is_stateful(ExactCV())
+    res = evaluate_recording(straight, [rec_model, ExactCV()], Protocol(duration_s=3.0))
+    assert rec_model.resets == 1
+    # every 0.1 s frame from 0 to the last issue instant 2.5 s
+    np.testing.assert_allclose(rec_model.seen, np.arange(26) / FPS)
+    a, b = res.models["test-stateful"], res.models["test-cv"]
+    np.testing.assert_allclose(a.ade, b.ade)
+
+
+def test_empty_and_too_short_recordings_give_count_zero():
+    short = _recording(_track(0, 0, 3, "straight"))
+    res = evaluate_recording(short, [ExactCV()], Protocol())
+    m = res.record["models"]["test-cv"]
+    assert m["n_predictions"] == 0 and math.isnan(m["ade"]) and math.isnan(m["nll"])
+    assert res.models["test-cv"].errors.shape == (0, 12)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [({"predict_dt": 0.3}, "predict_dt"), ({"horizon_s": 6.2}, "multiple of step_s"),
+     ({"interval_s": 0.0}, "interval_s"), ({"ignore_first_s": -1.0}, "ignore_first_s")],
+    ids=["dt-not-dividing", "horizon", "interval", "ignore"],
+)
+def test_bad_protocol_is_refused(straight, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        evaluate_recording(straight, [ExactCV()], Protocol(**kwargs))
+
+
+def test_resolve_models_defaults_and_errors():
+    resolved, skipped = resolve_models(None)
+    names = [n for n, _ in resolved]
+    assert set(names) | set(skipped) == {"cv", "ls-cv", "glk-cv", "ls-idm", "glk-idm"}
+    with pytest.raises(ValueError, match="unknown predictor"):
+        resolve_models(["no-such-model"])
+    with pytest.raises(ValueError, match="duplicated"):
+        resolve_models([ExactCV(), ExactCV()])
+
+
+def test_npz_roundtrip(straight, tmp_path):
+    res = evaluate_recording(straight, [ExactCV()], Protocol(duration_s=2.0))
+    assert isinstance(res, BenchResult)
+    path = res.save_npz(tmp_path / "r.npz")
+    with np.load(path) as z:
+        assert z["test-cv/errors"].shape == res.models["test-cv"].errors.shape
+        np.testing.assert_array_equal(z["agent"], res.agent)
+
+
+def test_record_is_json_ready(straight):
+    from glk_env.bench.report import results_json
+
+    res = evaluate_recording(straight, [ExactCV()], Protocol(duration_s=2.0))
+    doc = json.loads(json.dumps(results_json([res]), allow_nan=False))
+    assert doc["recording"] == "hand" and "test-cv" in doc["models"]
+    assert len(doc["recordings"]) == 1
+
+
+def _default_paths() -> tuple[Path, Path] | None:
+    try:
+        from glk_env.data.synthetic import default_recording_paths
+        return default_recording_paths()
+    except (ImportError, FileNotFoundError):
+        return None
+
+
+# ------------------------------------------------------------------ CLI end to end
+
+FT = 0.3048
+
+
+def _citysim_csv(path: Path) -> Path:
+    """A hand-made CitySim-format CSV at 30 fps: two straight cars and one on a circle."""
+    import pandas as pd
+
+    rows = []
+    for agent, kind, t1 in ((0, "straight", 20.0), (1, "straight", 20.0), (2, "circle", 20.0)):
+        frames = np.arange(0, round(t1 * 30) + 1)
+        t = frames / 30.0
+        if kind == "straight":
+            x, y = 10.0 * t, np.full(t.shape, 3.5 * agent)
+        else:
+            x, y = 20.0 * np.cos(0.25 * t) + 200.0, 20.0 * np.sin(0.25 * t)
+        rows.append(pd.DataFrame({"frameNum": frames, "carId": agent, "carCenterXft": x / FT,
+                                  "carCenterYft": y / FT}))
+    pd.concat(rows).sort_values(["frameNum", "carId"]).to_csv(path, index=False)
+    return path
+
+
+def _check_doc(doc: dict, models: set[str]) -> None:
+    assert set(doc["models"]) == models
+    for rec in doc["recordings"]:
+        assert set(rec["protocol"]) >= {"horizon_s", "interval_s", "step_s", "duration_s",
+                                        "ignore_first_s"}
+        for m in rec["models"].values():
+            assert m["n_predictions"] > 0
+            for key in ("ade", "fde", "nll"):
+                assert isinstance(m[key], float) and math.isfinite(m[key])
+            assert len(m["ade_per_horizon"]) == round(
+                rec["protocol"]["horizon_s"] / rec["protocol"]["step_s"])
+
+
+def test_cli_on_a_small_csv(tmp_path, capsys):
+    pytest.importorskip("glk_env.data.io")
+    from glk_env.cli.bench import main
+    from glk_env.data.lanes_json import write_lanes
+
+    csv = _citysim_csv(tmp_path / "hand.csv")
+    lanes = write_lanes(
+        LaneMap.from_polylines([[(-10.0, 0.0), (400.0, 0.0)], [(-10.0, 3.5), (400.0, 3.5)]]),
+        tmp_path / "lanes.json")
+    out = tmp_path / "out"
+    assert main(["--recording", str(csv), "--lanes", str(lanes), "--duration", "10",
+                 "--models", "cv,glk-cv", "--out", str(out), "--npz"]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    _check_doc(doc, {"cv", "glk-cv"})
+    assert doc["models"]["cv"]["n_predictions"] == 3 * 20  # t0 = 0 .. 9.5 s, 3 cars
+    assert doc["models"]["cv"]["fde"] > doc["models"]["cv"]["ade"] > 0  # the circle car
+    md = (out / "results.md").read_text()
+    assert "| cv |" in md and "hand ADE" in md
+    for name in ("sorted_ade_hand.png", "sorted_fde_hand.png", "paired_ade_hand.png"):
+        assert (out / name).stat().st_size > 1000
+    assert (out / "errors_hand.npz").is_file()
+    assert "cv" in capsys.readouterr().out
+
+
+def test_cli_refuses_bad_options(tmp_path):
+    from glk_env.cli.bench import main
+
+    with pytest.raises(SystemExit):
+        main(["--models", "no-such-model", "--out", str(tmp_path), "--quiet"])
+    with pytest.raises(SystemExit):
+        main(["--predict-dt", "0.3", "--out", str(tmp_path), "--quiet"])
+
+
+def _av2_path() -> Path | None:
+    for d in (Path("/work/shared/data/av2"), Path(__file__).resolve().parents[2] / "shared"
+              / "data" / "av2"):
+        found = sorted(d.glob("scenario_*.parquet")) if d.is_dir() else []
+        if found:
+            return found[0]
+    return None
+
+
+def test_cli_on_av2_two_recordings_shape(tmp_path):
+    pytest.importorskip("glk_env.data.io")
+    from glk_env.cli.bench import main
+
+    av2 = _av2_path()
+    if av2 is None:
+        pytest.skip("AV2 scenario not available")
+    out = tmp_path / "av2"
+    assert main(["--recording", str(av2), "--recording", str(av2), "--models", "cv,ls-cv",
+                 "--out", str(out), "--no-plots", "--quiet", "--ignore-first", "2"]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert len(doc["recordings"]) == 2 and "models" not in doc
+    for rec in doc["recordings"]:
+        assert rec["protocol"]["ignore_first_s"] == 2.0
+        cv = rec["models"]["cv"]
+        assert cv["fde"] > cv["ade"] > 0 and math.isfinite(cv["nll"])
+    assert "#1 ADE" in (out / "results.md").read_text()
+
+
+def test_cli_on_the_default_recording(tmp_path):
+    pytest.importorskip("glk_env.data.io")
+    if _default_paths() is None:
+        pytest.skip("the embedded default recording is not generated yet")
+    from glk_env.cli.bench import main
+
+    out = tmp_path / "default"
+    assert main(["--duration", "20", "--models", "cv,glk-cv", "--out", str(out), "--quiet"]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    _check_doc(doc, {"cv", "glk-cv"})
+    assert doc["models"]["cv"]["fde"] > doc["models"]["cv"]["ade"]
+
+
+def test_recording_lookups_the_bench_relies_on():
+    # regression: a recording whose first frame is not 0 used to look up the wrong frame, and
+    # the default agent_type was truncated to "v" (so no "vehicle" was ever scored)
+    rec = _recording(_track(0, 0.7, 9.0, "straight"))
+    xy, found = rec.positions_at(np.array([0]), np.array([1.0, 2.0]))
+    assert found.all() and xy[0, :, 0].tolist() == [10.0, 20.0]
+    assert set(rec.agent_type.tolist()) == {"vehicle"}
+
+
+def test_drop_first_seconds_equals_a_direct_run():
+    rec = _recording(_track(0, 0, 20, "circle"), _track(1, 3, 20, "straight"))
+    full = evaluate_recording(rec, [ExactCV(), TwoModes()], Protocol())
+    direct = evaluate_recording(rec, [ExactCV(), TwoModes()], Protocol(ignore_first_s=2.0))
+    view = drop_first_seconds(full, rec, 2.0)
+    np.testing.assert_array_equal(view.agent, direct.agent)
+    np.testing.assert_array_equal(view.t0, direct.t0)
+    for name, m in direct.record["models"].items():
+        got = view.record["models"][name]
+        for key in ("ade", "fde", "nll", "n_predictions", "ade_per_horizon"):
+            np.testing.assert_allclose(got[key], m[key])
+    assert view.record["protocol"] == direct.record["protocol"]
+    with pytest.raises(ValueError, match="ignore_first_s"):
+        drop_first_seconds(direct, rec, 1.0)
+
+
+def test_evaluate_path_is_a_self_contained_task(tmp_path):
+    pytest.importorskip("glk_env.data.io")
+    from glk_env.bench import evaluate_path
+    from glk_env.data.lanes_json import write_lanes
+
+    csv = _citysim_csv(tmp_path / "task.csv")
+    lanes = write_lanes(LaneMap.from_polylines([[(-10.0, 0.0), (400.0, 0.0)]]),
+                        tmp_path / "lanes.json")
+    res = evaluate_path(csv, ["cv"], Protocol(duration_s=2.0), lanes=lanes)
+    assert res.record["path"] == str(csv)
+    assert res.record["models"]["cv"]["n_predictions"] == 3 * 4
+
+
+def test_paper_tables_script_smoke(tmp_path):
+    import importlib.util
+
+    if _default_paths() is None:
+        pytest.skip("the embedded default recording is not generated yet")
+    script = Path(__file__).resolve().parents[1] / "experiments" / "paper_tables.py"
+    spec = importlib.util.spec_from_file_location("paper_tables", script)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["--duration", "3", "--models", "cv", "--out", str(tmp_path),
+                     "--no-plots"]) == 0
+    text = (tmp_path / "paper_tables.md").read_text()
+    assert "## Table 1" in text and "## Table 2" in text and "| cv |" in text
+    t1 = json.loads((tmp_path / "table1" / "results.json").read_text())
+    t2 = json.loads((tmp_path / "table2" / "results.json").read_text())
+    for a, b in zip(t1["recordings"], t2["recordings"], strict=True):
+        assert b["models"]["cv"]["n_predictions"] <= a["models"]["cv"]["n_predictions"]
+        assert b["protocol"]["ignore_first_s"] == 2.0

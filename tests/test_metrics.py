@@ -1,0 +1,276 @@
+"""Metrics: closed forms on hand-computable trajectories, masks, hypothesis properties, plots."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from glk_env.metrics import (
+    COV_FLOOR_M2,
+    ade,
+    best_mode,
+    displacement_errors,
+    fde,
+    gaussian_nll,
+    is_miss,
+    masked_mean,
+    min_ade,
+    min_fde,
+    miss_rate,
+    mixture_nll,
+    mixture_nll_per_step,
+    weighted_ade,
+    weighted_fde,
+)
+from glk_env.metrics.plots import (
+    paired_order,
+    paired_sorted_error_curve,
+    sorted_error_curve,
+    sorted_errors,
+)
+
+T = 12
+TIMES = 0.5 * np.arange(1, T + 1)
+
+
+def _truth(kind: str) -> np.ndarray:
+    """`[1, T, 2]` hand-made ground truths."""
+    if kind == "stationary":
+        xy = np.zeros((T, 2)) + np.array([3.0, -2.0])
+    elif kind == "straight":
+        xy = np.stack([10.0 * TIMES, np.zeros(T)], axis=1)
+    else:  # diagonal at 45 degrees, 2 m/s
+        xy = np.stack([np.sqrt(2.0) * TIMES, np.sqrt(2.0) * TIMES], axis=1)
+    return xy[None]
+
+
+@pytest.mark.parametrize("kind", ["stationary", "straight", "diagonal"],
+                         ids=["stationary", "straight", "diagonal"])
+@pytest.mark.parametrize("offset", [(0.0, 0.0), (3.0, 4.0), (0.0, -1.5)],
+                         ids=["exact", "offset-5m", "lateral-1.5m"])
+def test_constant_offset_gives_ade_equal_fde_equal_offset(kind, offset):
+    truth = _truth(kind)
+    pred = (truth + np.asarray(offset))[:, None]
+    dist = float(np.hypot(*offset))
+    np.testing.assert_allclose(ade(pred, truth), [[dist]], atol=1e-12)
+    np.testing.assert_allclose(fde(pred, truth), [[dist]], atol=1e-12)
+    np.testing.assert_allclose(displacement_errors(pred, truth), np.full((1, 1, T), dist),
+                               atol=1e-12)
+
+
+def test_linearly_growing_error_closed_form():
+    # truth moves at 10 m/s, prediction stays put: e_t = 10 t, ADE = 10 mean(t), FDE = 10 * 6
+    truth = _truth("straight")
+    pred = np.zeros((1, 1, T, 2))
+    np.testing.assert_allclose(ade(pred, truth), [[10.0 * TIMES.mean()]])
+    np.testing.assert_allclose(fde(pred, truth), [[60.0]])
+
+
+def test_diagonal_prediction_of_straight_truth():
+    # prediction along 45 deg at the same speed: e_t = 2 v t sin(22.5 deg)
+    truth = _truth("straight")
+    v = 10.0
+    pred = np.stack([v * TIMES / np.sqrt(2), v * TIMES / np.sqrt(2)], axis=1)[None, None]
+    expected = 2 * v * TIMES * np.sin(np.pi / 8)
+    np.testing.assert_allclose(displacement_errors(pred, truth)[0, 0], expected)
+    np.testing.assert_allclose(fde(pred, truth), [[expected[-1]]])
+
+
+def test_masks_drop_invalid_instants_and_garbage_truth():
+    truth = _truth("straight").copy()
+    pred = np.zeros((1, 1, T, 2))
+    valid = np.ones((1, T), bool)
+    valid[0, 6:] = False
+    truth[0, 6:] = np.nan  # must not leak
+    np.testing.assert_allclose(ade(pred, truth, valid), [[10.0 * TIMES[:6].mean()]])
+    np.testing.assert_allclose(fde(pred, truth, valid), [[10.0 * TIMES[5]]])
+    assert np.all(np.isfinite(displacement_errors(pred, truth, valid)))
+
+
+def test_all_masked_and_empty_are_nan_not_crash():
+    truth = _truth("straight")
+    pred = np.zeros((1, 2, T, 2))
+    valid = np.zeros((1, T), bool)
+    assert np.isnan(ade(pred, truth, valid)).all()
+    assert np.isnan(fde(pred, truth, valid)).all()
+    assert np.isnan(min_ade(pred, truth, valid)).all()
+    empty_pred, empty_truth = np.zeros((0, 3, T, 2)), np.zeros((0, T, 2))
+    assert ade(empty_pred, empty_truth).shape == (0, 3)
+    assert min_fde(empty_pred, empty_truth).shape == (0,)
+    assert np.isnan(miss_rate(empty_pred, empty_truth))
+    assert masked_mean(np.zeros(0)) == (pytest.approx(np.nan, nan_ok=True), 0)
+    assert masked_mean(np.array([np.nan, 1.0, 3.0])) == (2.0, 2)
+
+
+def test_min_over_modes_picks_the_right_mode_and_skips_invalid_ones():
+    truth = _truth("straight")
+    offsets = np.array([5.0, 1.0, 0.0, 3.0])  # lateral offset per mode
+    pred = np.repeat(truth[:, None], 4, axis=1).copy()
+    pred[..., 1] += offsets[None, :, None]
+    mode_valid = np.array([[True, True, False, True]])  # the exact mode is padding
+    np.testing.assert_allclose(min_ade(pred, truth, None, mode_valid), [1.0])
+    np.testing.assert_allclose(min_fde(pred, truth, None, mode_valid), [1.0])
+    assert best_mode(ade(pred, truth), mode_valid).tolist() == [1]
+    assert best_mode(np.zeros((2, 0))).tolist() == [-1, -1]
+    prob = np.array([[0.5, 0.25, 0.0, 0.25]])
+    np.testing.assert_allclose(weighted_ade(pred, truth, prob, None, mode_valid),
+                               [0.5 * 5 + 0.25 * 1 + 0.25 * 3])
+    np.testing.assert_allclose(weighted_fde(pred, truth, prob, None, mode_valid), [3.5])
+
+
+@pytest.mark.parametrize(("offset", "threshold", "miss"),
+                         [(1.0, 2.0, 0.0), (2.5, 2.0, 1.0), (2.5, 3.0, 0.0)],
+                         ids=["hit", "miss", "hit-wider"])
+def test_miss_rate_threshold(offset, threshold, miss):
+    truth = _truth("diagonal")
+    pred = (truth + np.array([offset, 0.0]))[:, None]
+    assert miss_rate(pred, truth, threshold_m=threshold) == miss
+    assert is_miss(pred, truth, threshold_m=threshold).tolist() == [miss]
+    with pytest.raises(ValueError, match="threshold_m"):
+        miss_rate(pred, truth, threshold_m=-1.0)
+
+
+def test_shape_errors_are_clear():
+    with pytest.raises(ValueError, match="pred must have shape"):
+        ade(np.zeros((2, 3, 2)), np.zeros((2, 3, 2)))
+    with pytest.raises(ValueError, match="truth must have shape"):
+        ade(np.zeros((2, 1, 3, 2)), np.zeros((2, 4, 2)))
+    with pytest.raises(ValueError, match="valid must have shape"):
+        fde(np.zeros((2, 1, 3, 2)), np.zeros((2, 3, 2)), np.ones((3, 3), bool))
+
+
+# ----------------------------------------------------------------------- NLL
+
+
+@pytest.mark.parametrize("dist", [0.0, 1.0, 2.5], ids=["at-mean", "1-sigma", "2.5-sigma"])
+@pytest.mark.parametrize("direction", [(1.0, 0.0), (0.6, 0.8)], ids=["x", "oblique"])
+def test_unit_gaussian_nll_closed_form(dist, direction):
+    truth = np.asarray(direction) * dist
+    # unit covariance minus the floor so that S' = I exactly
+    cov = np.eye(2) * (1.0 - COV_FLOOR_M2)
+    got = gaussian_nll(np.zeros(2), cov, truth)
+    assert got == pytest.approx(0.5 * dist**2 + np.log(2 * np.pi))
+
+
+def test_anisotropic_and_correlated_gaussian_matches_direct_formula():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(5, 2, 2))
+    cov = a @ np.swapaxes(a, -1, -2) + 0.1 * np.eye(2)
+    mean, truth = rng.normal(size=(5, 2)), rng.normal(size=(5, 2))
+    s = cov + COV_FLOOR_M2 * np.eye(2)
+    d = truth - mean
+    direct = 0.5 * np.einsum("ni,nij,nj->n", d, np.linalg.inv(s), d) + 0.5 * np.log(
+        np.linalg.det(s)) + np.log(2 * np.pi)
+    np.testing.assert_allclose(gaussian_nll(mean, cov, truth), direct, rtol=1e-10)
+
+
+def test_singular_covariance_is_floored_and_finite():
+    nll = gaussian_nll(np.zeros(2), np.zeros((2, 2)), np.array([0.0, 0.0]))
+    assert nll == pytest.approx(0.5 * 2 * np.log(COV_FLOOR_M2) + np.log(2 * np.pi))
+    nll = gaussian_nll(np.zeros(2), np.diag([4.0, 0.0]), np.array([1.0, 0.01]))
+    assert np.isfinite(nll)
+    assert np.isnan(gaussian_nll(np.zeros(2), np.full((2, 2), np.nan), np.zeros(2)))
+
+
+def test_mixture_nll_reduces_to_gaussian_and_log_sum_exp():
+    truth = np.zeros((1, 3, 2))
+    truth[0, :, 0] = 1.0  # one metre from the origin
+    cov = np.broadcast_to(np.eye(2) * (1.0 - COV_FLOOR_M2), (1, 2, 3, 2, 2))
+    pred = np.zeros((1, 2, 3, 2))
+    pred[0, 1, :, 0] = 1.0  # mode 1 is exact, mode 0 one metre away
+    single = mixture_nll(pred[:, :1], cov[:, :1], truth)
+    assert single[0] == pytest.approx(0.5 + np.log(2 * np.pi))
+    p = np.array([[0.3, 0.7]])
+    expected = -np.log(0.3 * np.exp(-0.5) + 0.7) + np.log(2 * np.pi)
+    assert mixture_nll(pred, cov, truth, p)[0] == pytest.approx(expected)
+    # an invalid mode is dropped and the weights renormalised
+    got = mixture_nll(pred, cov, truth, p, mode_valid=np.array([[False, True]]))
+    assert got[0] == pytest.approx(np.log(2 * np.pi))
+    # no valid instant / no valid mode: NaN, no warning-crash
+    assert np.isnan(mixture_nll(pred, cov, truth, p, valid=np.zeros((1, 3), bool)))[0]
+    assert np.isnan(mixture_nll(pred, cov, truth, p, mode_valid=np.zeros((1, 2), bool)))[0]
+    steps = mixture_nll_per_step(pred, cov, truth, p, valid=np.array([[True, False, True]]))
+    assert np.isnan(steps[0, 1]) and np.isfinite(steps[0, [0, 2]]).all()
+
+
+def test_mixture_nll_far_away_stays_finite():
+    # exp(-nll) underflows to 0 for both modes: log-sum-exp keeps it finite
+    truth = np.full((1, 2, 2), 1e4)
+    pred = np.zeros((1, 2, 2, 2))
+    cov = np.zeros((1, 2, 2, 2, 2))
+    out = mixture_nll(pred, cov, truth, np.array([[0.5, 0.5]]))
+    assert np.isfinite(out).all() and out[0] > 1e10
+
+
+# ------------------------------------------------------------------ properties
+
+coords = st.floats(-1e3, 1e3, allow_nan=False)
+
+
+@st.composite
+def batches(draw):
+    n, m, t = draw(st.integers(1, 4)), draw(st.integers(1, 4)), draw(st.integers(1, 6))
+    pred = draw(arrays(np.float64, (n, m, t, 2), elements=coords))
+    truth = draw(arrays(np.float64, (n, t, 2), elements=coords))
+    valid = draw(arrays(np.bool_, (n, t)))
+    mode_valid = draw(arrays(np.bool_, (n, m)))
+    return pred, truth, valid, mode_valid
+
+
+@settings(max_examples=60, deadline=None)
+@given(batches())
+def test_ade_bounded_by_max_error_and_min_bounded_by_every_mode(batch):
+    pred, truth, valid, mode_valid = batch
+    err = displacement_errors(pred, truth, valid)
+    a, f = ade(pred, truth, valid), fde(pred, truth, valid)
+    has = valid.any(axis=1)
+    assert np.isfinite(a[has]).all() and np.isnan(a[~has]).all()
+    assert np.all(a[has] <= err.max(axis=2)[has] + 1e-9)
+    assert np.all(a[has] >= 0) and np.all(f[has] <= err.max(axis=2)[has] + 1e-9)
+    ma, mf = min_ade(pred, truth, valid, mode_valid), min_fde(pred, truth, valid, mode_valid)
+    ok = has & mode_valid.any(axis=1)
+    assert np.isfinite(ma[ok]).all() and np.isnan(ma[~ok]).all()
+    big = np.where(mode_valid, a, np.inf)
+    assert np.all(ma[ok, None] <= big[ok] + 1e-9)
+    assert np.all(mf[ok, None] <= np.where(mode_valid, f, np.inf)[ok] + 1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(batches(), st.floats(0.0, 1e3))
+def test_nll_finite_for_any_psd_covariance(batch, scale):
+    pred, truth, valid, mode_valid = batch
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(*pred.shape[:3], 2, 2)) * scale
+    cov = a @ np.swapaxes(a, -1, -2)  # PSD, possibly (near) singular when scale is 0
+    prob = rng.random(pred.shape[:2])
+    steps = mixture_nll_per_step(pred, cov, truth, prob, valid, mode_valid)
+    defined = valid & mode_valid.any(axis=1)[:, None]
+    assert np.isfinite(steps[defined]).all() and np.isnan(steps[~defined]).all()
+
+
+# ----------------------------------------------------------------------- plots
+
+
+def test_sorted_helpers():
+    assert sorted_errors(np.array([3.0, np.nan, 1.0, 2.0])).tolist() == [1.0, 2.0, 3.0]
+    assert paired_order(np.array([3.0, np.nan, 1.0, 1.0])).tolist() == [2, 3, 0]
+
+
+def test_plots_write_nonempty_png(tmp_path):
+    rng = np.random.default_rng(0)
+    errs = {"cv": rng.random(50) * 5, "ls-cv": rng.random(50), "glk-cv": rng.random(50)}
+    errs["cv"][3] = np.nan
+    p1 = sorted_error_curve(errs, tmp_path / "a" / "sorted.png", title="ADE")
+    p2 = paired_sorted_error_curve(errs, "ls-cv", tmp_path / "paired.png", x="rank")
+    p3 = sorted_error_curve({}, tmp_path / "empty.png")
+    for p in (p1, p2, p3):
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 1000
+    with pytest.raises(ValueError, match="reference model"):
+        paired_sorted_error_curve(errs, "nope", tmp_path / "x.png")
+    with pytest.raises(ValueError, match="same length"):
+        paired_sorted_error_curve({"a": np.zeros(2), "b": np.zeros(3)}, "a", tmp_path / "x.png")
+    with pytest.raises(ValueError, match="x must be"):
+        sorted_error_curve(errs, tmp_path / "x.png", x="bogus")
