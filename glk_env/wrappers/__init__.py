@@ -1,0 +1,23 @@
+"""Adapters between simulators and glk_env: highway-env -> `Scene`, prediction wrappers."""
+
+from glk_env.wrappers.highway import (
+    HighwaySceneAdapter,
+    lane_id_of,
+    lane_map_from_road,
+    sample_lane,
+    scene_from_env,
+)
+
+__all__ = [
+    "HighwaySceneAdapter",
+    "lane_id_of",
+    "lane_map_from_road",
+    "sample_lane",
+    "scene_from_env",
+]
+
+# PredictionWrapper / OnlineScorer (the "highway-env plug-in")
+from glk_env.wrappers.prediction import PredictionWrapper
+from glk_env.wrappers.scoring import OnlineScorer
+
+__all__ += ["OnlineScorer", "PredictionWrapper"]
