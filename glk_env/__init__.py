@@ -7,3 +7,4 @@ from glk_env.scene import AgentHistory, Scene
 __version__ = "0.1.0"
 
 __all__ = ["AgentHistory", "LaneMap", "Prediction", "Predictor", "Scene", "available", "make"]
+import glk_env.envs  # noqa: F401  (registers glk_env/CitySimReplay-v0)

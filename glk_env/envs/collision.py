@@ -1,0 +1,92 @@
+"""Oriented-box overlap by the separating axis theorem (SAT), batched.
+
+A box is its centre `(x, y)` (m), heading `theta` (rad, counter-clockwise from +x, along the
+box's length) and size `(length, width)` (m). Two convex boxes are disjoint iff one of the four
+edge normals (two per box) separates their projections:
+
+    |(c_b - c_a) . k| >= r_a(k) + r_b(k),   r(k) = L/2 |u . k| + W/2 |n . k|
+
+with `u = (cos theta, sin theta)` and `n = (-sin theta, cos theta)` the box's own axes. Boxes that
+only touch (equality) count as not overlapping.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["DEFAULT_VEHICLE_SIZE", "box_corners", "boxes_overlap", "fill_sizes"]
+
+DEFAULT_VEHICLE_SIZE = (5.0, 2.0)  # m (length, width), highway-env's Vehicle.LENGTH / WIDTH
+
+
+def fill_sizes(size: np.ndarray) -> np.ndarray:
+    """`[N, 2]` (length, width) m with NaN or non-positive entries replaced by the defaults."""
+    size = np.array(size, dtype=np.float64, copy=True).reshape(-1, 2)
+    default = np.asarray(DEFAULT_VEHICLE_SIZE)
+    bad = ~(np.isfinite(size) & (size > 0))
+    return np.where(bad, default, size)
+
+
+def box_corners(center: np.ndarray, heading: np.ndarray, size: np.ndarray) -> np.ndarray:
+    """Corners of boxes: center `[..., 2]` m, heading `[...]` rad, size `[..., 2]` m.
+
+    Returns `[..., 4, 2]` m in counter-clockwise order: front-right, front-left, rear-left,
+    rear-right.
+    """
+    center = np.asarray(center, dtype=np.float64)
+    heading = np.asarray(heading, dtype=np.float64)
+    size = np.asarray(size, dtype=np.float64)
+    c, s = np.cos(heading)[..., None], np.sin(heading)[..., None]
+    half_l = 0.5 * size[..., 0:1]
+    half_w = 0.5 * size[..., 1:2]
+    sl = np.array([1.0, 1.0, -1.0, -1.0])
+    sw = np.array([-1.0, 1.0, 1.0, -1.0])
+    lx = sl * half_l
+    wy = sw * half_w
+    x = center[..., 0:1] + lx * c - wy * s
+    y = center[..., 1:2] + lx * s + wy * c
+    return np.stack([x, y], axis=-1)
+
+
+def boxes_overlap(
+    center_a: np.ndarray,
+    heading_a: np.ndarray,
+    size_a: np.ndarray,
+    center_b: np.ndarray,
+    heading_b: np.ndarray,
+    size_b: np.ndarray,
+) -> np.ndarray:
+    """Whether box a overlaps box b, broadcast over the leading dimensions.
+
+    Args:
+        center_a, center_b: `[..., 2]` m.
+        heading_a, heading_b: `[...]` rad.
+        size_a, size_b: `[..., 2]` (length, width) m, finite and > 0 (see `fill_sizes`).
+
+    Returns:
+        `[...]` bool, True where the interiors intersect (SAT over the four edge normals).
+    """
+    ca = np.asarray(center_a, dtype=np.float64)
+    cb = np.asarray(center_b, dtype=np.float64)
+    ha = np.asarray(heading_a, dtype=np.float64)
+    hb = np.asarray(heading_b, dtype=np.float64)
+    sa = np.asarray(size_a, dtype=np.float64)
+    sb = np.asarray(size_b, dtype=np.float64)
+    dx = cb[..., 0] - ca[..., 0]
+    dy = cb[..., 1] - ca[..., 1]
+    cos_a, sin_a = np.cos(ha), np.sin(ha)
+    cos_b, sin_b = np.cos(hb), np.sin(hb)
+    la, wa = 0.5 * sa[..., 0], 0.5 * sa[..., 1]
+    lb, wb = 0.5 * sb[..., 0], 0.5 * sb[..., 1]
+    # |u_a . u_b| = |cos(ha - hb)|, |u_a . n_b| = |n_a . u_b| = |sin(ha - hb)|
+    cd = np.abs(cos_a * cos_b + sin_a * sin_b)
+    sd = np.abs(sin_a * cos_b - cos_a * sin_b)
+    # axis u_a: r_a = la, r_b = lb |cos| + wb |sin|
+    sep = np.abs(dx * cos_a + dy * sin_a) >= la + lb * cd + wb * sd
+    # axis n_a: r_a = wa, r_b = lb |sin| + wb |cos|
+    sep |= np.abs(-dx * sin_a + dy * cos_a) >= wa + lb * sd + wb * cd
+    # axis u_b: r_b = lb, r_a = la |cos| + wa |sin|
+    sep |= np.abs(dx * cos_b + dy * sin_b) >= lb + la * cd + wa * sd
+    # axis n_b: r_b = wb, r_a = la |sin| + wa |cos|
+    sep |= np.abs(-dx * sin_b + dy * cos_b) >= wb + la * sd + wa * cd
+    return ~sep
