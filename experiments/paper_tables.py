@@ -23,7 +23,7 @@ from glk_env.bench import Protocol, drop_first_seconds, evaluate_recording
 from glk_env.bench.report import console_summary, results_markdown, write_results
 
 REPO = Path(__file__).resolve().parents[1]
-AV2_DIRS = (Path("/work/shared/data/av2"), REPO.parent / "shared" / "data" / "av2")
+AV2_DIRS = (REPO / "data" / "av2",)
 
 PAPER = """\
 The paper's numbers on CitySim Intersection B (6 s horizon; not reproducible here):

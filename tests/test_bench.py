@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import AV2_SCENARIO
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -265,14 +266,6 @@ def test_record_is_json_ready(straight):
     assert len(doc["recordings"]) == 1
 
 
-def _default_paths() -> tuple[Path, Path] | None:
-    try:
-        from glk_env.data.synthetic import default_recording_paths
-        return default_recording_paths()
-    except (ImportError, FileNotFoundError):
-        return None
-
-
 # ------------------------------------------------------------------ CLI end to end
 
 FT = 0.3048
@@ -310,7 +303,6 @@ def _check_doc(doc: dict, models: set[str]) -> None:
 
 
 def test_cli_on_a_small_csv(tmp_path, capsys):
-    pytest.importorskip("glk_env.data.io")
     from glk_env.cli.bench import main
     from glk_env.data.lanes_json import write_lanes
 
@@ -342,22 +334,10 @@ def test_cli_refuses_bad_options(tmp_path):
         main(["--predict-dt", "0.3", "--out", str(tmp_path), "--quiet"])
 
 
-def _av2_path() -> Path | None:
-    for d in (Path("/work/shared/data/av2"), Path(__file__).resolve().parents[2] / "shared"
-              / "data" / "av2"):
-        found = sorted(d.glob("scenario_*.parquet")) if d.is_dir() else []
-        if found:
-            return found[0]
-    return None
-
-
 def test_cli_on_av2_two_recordings_shape(tmp_path):
-    pytest.importorskip("glk_env.data.io")
     from glk_env.cli.bench import main
 
-    av2 = _av2_path()
-    if av2 is None:
-        pytest.skip("AV2 scenario not available")
+    av2 = AV2_SCENARIO
     out = tmp_path / "av2"
     assert main(["--recording", str(av2), "--recording", str(av2), "--models", "cv,ls-cv",
                  "--out", str(out), "--no-plots", "--quiet", "--ignore-first", "2"]) == 0
@@ -371,9 +351,6 @@ def test_cli_on_av2_two_recordings_shape(tmp_path):
 
 
 def test_cli_on_the_default_recording(tmp_path):
-    pytest.importorskip("glk_env.data.io")
-    if _default_paths() is None:
-        pytest.skip("the embedded default recording is not generated yet")
     from glk_env.cli.bench import main
 
     out = tmp_path / "default"
@@ -409,7 +386,6 @@ def test_drop_first_seconds_equals_a_direct_run():
 
 
 def test_evaluate_path_is_a_self_contained_task(tmp_path):
-    pytest.importorskip("glk_env.data.io")
     from glk_env.bench import evaluate_path
     from glk_env.data.lanes_json import write_lanes
 
@@ -424,8 +400,6 @@ def test_evaluate_path_is_a_self_contained_task(tmp_path):
 def test_paper_tables_script_smoke(tmp_path):
     import importlib.util
 
-    if _default_paths() is None:
-        pytest.skip("the embedded default recording is not generated yet")
     script = Path(__file__).resolve().parents[1] / "experiments" / "paper_tables.py"
     spec = importlib.util.spec_from_file_location("paper_tables", script)
     assert spec is not None and spec.loader is not None

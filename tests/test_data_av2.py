@@ -1,23 +1,20 @@
-"""AV2 reader on the shipped scenario (/work/shared/data/av2) and its error cases."""
+"""AV2 reader on the shipped scenario (data/av2 in the repository) and its error cases."""
 
 from __future__ import annotations
 
 import json
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import AV2_DIR
 
 from glk_env.data import read_av2
 from glk_env.data.av2 import AV2_AGENT_SIZES, av2_track_ids, find_av2_map, read_av2_map
 
-AV2_DIR = Path("/work/shared/data/av2")
 SCENARIO = AV2_DIR / "scenario_0a1e6f0a-1817-4a98-b02e-db8c9327d151.parquet"
 MAP = AV2_DIR / "log_map_archive_0a1e6f0a-1817-4a98-b02e-db8c9327d151.json"
-
-pytestmark = pytest.mark.skipif(not SCENARIO.is_file(), reason="AV2 sample data not present")
 
 
 def polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:

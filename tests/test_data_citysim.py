@@ -329,7 +329,8 @@ def test_missing_file(tmp_path):
 @pytest.fixture(scope="module")
 def synthetic_csv(tmp_path_factory):
     """The shipped synthetic default (or, until it ships, a short one generated here)."""
-    synthetic = pytest.importorskip("glk_env.data.synthetic")
+    from glk_env.data import synthetic
+
     try:
         return synthetic.default_recording_paths()
     except FileNotFoundError:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import AV2_SCENARIO
 from test_data_citysim import make_citysim_rows, write_csv
 
 from glk_env.data import (
@@ -328,9 +329,7 @@ def test_load_recording_sidecar(generated, tmp_path):
 
 
 def test_load_recording_av2():
-    scenario = Path("/work/shared/data/av2/scenario_0a1e6f0a-1817-4a98-b02e-db8c9327d151.parquet")
-    if not scenario.is_file():
-        pytest.skip("AV2 sample data not present")
+    scenario = AV2_SCENARIO
     rec = load_recording(scenario)
     direct = read_av2(scenario)
     assert rec.num_rows == direct.num_rows and rec.lanes.ids == direct.lanes.ids
@@ -353,7 +352,8 @@ def test_load_recording_errors(tmp_path):
 @pytest.fixture(scope="module")
 def synthetic(tmp_path_factory):
     """The shipped synthetic default (or, until it ships, a short one generated here)."""
-    synthetic = pytest.importorskip("glk_env.data.synthetic")
+    from glk_env.data import synthetic
+
     try:
         csv, lanes = synthetic.default_recording_paths()
     except FileNotFoundError:

@@ -515,14 +515,9 @@ def test_discrete_meta_without_lanes_is_an_error(straight: Recording) -> None:
     assert info["rewards"]["offroad_reward"] == 0.0
 
 
-def test_default_recording_when_available() -> None:
-    try:
-        from glk_env.data.synthetic import default_recording_paths
+def test_default_recording_without_config() -> None:
+    from glk_env.data.synthetic import default_recording_paths
 
-        default_recording_paths()
-        from glk_env.data import io  # noqa: F401
-    except (ImportError, FileNotFoundError):
-        pytest.skip("the embedded default recording or its loader has not landed")
     env = gym.make(REPLAY_ENV_ID, config={"duration": 1.0})
     obs, info = env.reset(seed=0)
     assert obs.shape == (5, 5) and info["ego_id"] >= 0

@@ -6,13 +6,10 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-import pytest
 from gymnasium.wrappers import RecordVideo
 
 import glk_env  # noqa: F401  (registers the replay env)
 from glk_env.wrappers import PredictionWrapper
-
-pytest.importorskip("moviepy", reason="RecordVideo needs moviepy (a dev dependency)")
 
 
 def _record(env: gym.Env, folder: Path, steps: int) -> list[Path]:

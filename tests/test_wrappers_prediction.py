@@ -448,8 +448,6 @@ def test_draw_polyline_and_ellipse_closed_forms():
 @pytest.mark.parametrize(("predictor", "score"), [("glk-idm", ("ls-idm",)),
                                                   ("glk-cv-mm", ("ls-cv-mm", "cv-turn"))])
 def test_real_stateful_and_multimodal_models(predictor, score):
-    if predictor not in available():
-        pytest.skip(f"{predictor} not registered")
     w = _make(predictor=predictor, score=score, horizons_s=(1.0, 2.0))
     obs, _ = w.reset(seed=0)
     for _ in range(3):
