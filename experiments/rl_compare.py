@@ -1,0 +1,406 @@
+"""Does giving a policy the predicted futures of its neighbours help?
+
+Trains every observation variant (`base`, `+cv`, `+glk-cv`, `+glk-idm`) with several seeds on
+each env under the same budget (env steps per run), evaluates each run on held-out env seeds,
+and compares each variant with `base` by Welch's t-test over training seeds (the unit of
+replication) on the mean evaluation return, with 95 % t confidence intervals.
+
+    python experiments/rl_compare.py                      # defaults: about an hour, 2 cores
+    python experiments/rl_compare.py --budget 300 --seeds 0 --episodes 1 --out /tmp/rl  # smoke
+    python experiments/rl_compare.py --envs highway roundabout --budget 20000
+
+Writes to `--out` (default `experiments/results`): `rl_compare.csv` (one row per run),
+`rl_compare.md` (table and plain-words verdicts), `rl_compare_curves.png` (learning curves:
+training episode return against env steps, mean over seeds with min-max band) and
+`rl_compare_final.png` (evaluation return and crash rate with 95 % CIs). Runs (models,
+checkpoints, TensorBoard logs) live in `--runs-dir` (default `runs/rl_compare`, git-ignored)
+as `<env>/<variant>/seed<k>`; a finished run with the same budget and evaluation settings is
+reused unless `--force`.
+
+Default budget: 4 variants x 3 seeds x 2 envs = 24 runs of 10000 env steps (2 subprocess envs)
+plus 3 x 3 evaluation episodes each. Measured cost (CPU time, which does not depend on how
+busy the machine is): about 0.02 CPU-s per highway-fast-v0 step with the prediction wrapper
+(20 s episodes at 1 Hz, scoring cv and glk-cv) and about 0.012 for the replay env, plus ~10 s
+of start-up per run: about 40 minutes of wall time on a free 2-core machine. With so few steps
+the agents are far from converged: the comparison is about early learning, and says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import time
+import warnings
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+_ROOT = Path(__file__).resolve().parents[1]
+if str(_ROOT) not in sys.path:  # run as a script from anywhere
+    sys.path.insert(0, str(_ROOT))
+
+from agents.config import load_config  # noqa: E402
+from agents.envs import VARIANTS  # noqa: E402
+from agents.evaluate import evaluate_run, mean_ci  # noqa: E402
+from agents.train import train  # noqa: E402
+
+__all__ = ["ENVS", "compare", "main", "run_grid", "summarise", "welch"]
+
+CONFIG_DIR = _ROOT / "agents" / "configs"
+# short env name -> run config
+ENVS: dict[str, str] = {
+    "highway": "highway_fast_ppo.yaml",
+    "highway-dqn": "highway_fast_dqn.yaml",
+    "intersection": "intersection_ppo.yaml",
+    "roundabout": "roundabout_ppo.yaml",
+    "replay": "citysim_replay_ppo.yaml",
+    "replay-reactive": "citysim_replay_reactive_ppo.yaml",
+}
+DEFAULT_ENVS = ("highway", "replay")
+METRICS = ("return", "crashed", "mean_speed", "length")
+
+
+def _env_available(config: Mapping[str, Any]) -> str | None:
+    """None when the env id can be made, else the reason it cannot."""
+    import gymnasium as gym
+
+    from agents.envs import _register_envs
+
+    _register_envs()
+    try:
+        gym.spec(config["env"]["id"])
+    except Exception as exc:  # gymnasium raises several NameNotFound-like errors
+        return f"{type(exc).__name__}: {exc}"
+    return None
+
+
+def run_grid(
+    envs: Sequence[str],
+    variants: Sequence[str],
+    seeds: Sequence[int],
+    budget: int,
+    episodes: int,
+    eval_seeds: Sequence[int],
+    runs: Path,
+    force: bool = False,
+    extra: Sequence[str] = (),
+) -> tuple[list[dict[str, Any]], list[str]]:
+    """Train and evaluate every (env, variant, seed) under `runs`; returns (rows, notes).
+
+    A run is reused when its `eval.json` exists and was made with the same budget, evaluation
+    seeds and episodes (unless `force`).
+    """
+    rows: list[dict[str, Any]] = []
+    notes: list[str] = []
+    for env_name in envs:
+        base_cfg = load_config(CONFIG_DIR / ENVS[env_name], extra)
+        why = _env_available(base_cfg)
+        if why is not None:
+            notes.append(f"env {env_name!r} ({base_cfg['env']['id']}) skipped: {why}")
+            print(notes[-1], file=sys.stderr)
+            continue
+        for variant in variants:
+            for seed in seeds:
+                run_dir = runs / env_name / variant.replace("+", "plus-") / f"seed{seed}"
+                overrides = [
+                    f"seed={seed}",
+                    f"observation.variant={variant}",
+                    f"algo.total_timesteps={budget}",
+                    f"train.run_dir={run_dir}",
+                    f"train.checkpoint_freq={max(budget // 2, 1)}",
+                ]
+                config = load_config(CONFIG_DIR / ENVS[env_name], [*extra, *overrides])
+                t0 = time.time()
+                try:
+                    summary = None if force else _reusable(run_dir, budget, episodes, eval_seeds)
+                    if summary is None:
+                        train(config)
+                        summary = evaluate_run(run_dir, episodes, eval_seeds)
+                except Exception as exc:  # one broken variant must not sink the grid
+                    notes.append(f"{env_name}/{variant}/seed{seed} failed: {exc!r}")
+                    print(notes[-1], file=sys.stderr)
+                    continue
+                row: dict[str, Any] = {
+                    "env": env_name,
+                    "env_id": config["env"]["id"],
+                    "variant": variant,
+                    "seed": seed,
+                    "budget": budget,
+                    "seconds": round(time.time() - t0, 1),
+                    "run_dir": str(run_dir),
+                }
+                row.update({k: v["mean"] for k, v in summary["metrics"].items()})
+                rows.append(row)
+                print(f"{env_name:>10} {variant:>9} seed{seed}: return {row['return']:.3f} "
+                      f"crash {row['crashed']:.2f} ({row['seconds']} s)", flush=True)
+    return rows, notes
+
+
+def _reusable(
+    run_dir: Path, budget: int, episodes: int, eval_seeds: Sequence[int]
+) -> dict[str, Any] | None:
+    """The saved evaluation of a finished run with these settings, else None."""
+    try:
+        summary = json.loads((run_dir / "eval.json").read_text())
+        steps = load_config(run_dir / "config.yaml")["algo"]["total_timesteps"]
+    except (OSError, ValueError):
+        return None
+    same = (
+        int(steps) == budget
+        and summary.get("episodes_per_seed") == episodes
+        and summary.get("seeds") == [int(s) for s in eval_seeds]
+    )
+    return summary if same else None
+
+
+def welch(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
+    """Welch's t statistic and two-sided p-value of mean(a) - mean(b); NaN if n < 2 each."""
+    from scipy import stats
+
+    x = np.asarray(a, dtype=np.float64)
+    y = np.asarray(b, dtype=np.float64)
+    if x.size < 2 or y.size < 2 or (np.var(x) == 0 and np.var(y) == 0):
+        return float("nan"), float("nan")
+    with warnings.catch_warnings():  # near-identical samples: scipy warns, the p-value stands
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = stats.ttest_ind(x, y, equal_var=False)
+    return float(res.statistic), float(res.pvalue)
+
+
+def summarise(rows: Sequence[Mapping[str, Any]], alpha: float = 0.05) -> list[dict[str, Any]]:
+    """One record per (env, variant): mean and 95 % CI over seeds, Welch test vs `base`."""
+    out: list[dict[str, Any]] = []
+    for env_name in dict.fromkeys(r["env"] for r in rows):
+        env_rows = [r for r in rows if r["env"] == env_name]
+        base = [r["return"] for r in env_rows if r["variant"] == "base"]
+        for variant in dict.fromkeys(r["variant"] for r in env_rows):
+            vr = [r for r in env_rows if r["variant"] == variant]
+            rec: dict[str, Any] = {"env": env_name, "variant": variant, "n_seeds": len(vr)}
+            for key in METRICS:
+                ci = mean_ci([float(r.get(key, float("nan"))) for r in vr])
+                rec[key] = ci["mean"]
+                rec[f"{key}_ci"] = ci["half_width"]
+            for key in sorted({k for r in vr for k in r if k.startswith("prediction/")}):
+                rec[key] = mean_ci([float(r.get(key, float("nan"))) for r in vr])["mean"]
+            returns = [r["return"] for r in vr]
+            if variant == "base":
+                rec["t"], rec["p"], rec["verdict"] = float("nan"), float("nan"), "reference"
+            else:
+                rec["t"], rec["p"] = welch(returns, base)
+                rec["verdict"] = _verdict(rec["p"], rec["t"], alpha)
+                if min(len(returns), len(base)) >= 2 and np.ptp(returns) == np.ptp(base) == 0:
+                    rec["verdict"] = (
+                        "no difference from base (every seed returned the same)"
+                        if np.isclose(returns[0], base[0])
+                        else "differs from base with zero spread over seeds (t-test undefined)"
+                    )
+            out.append(rec)
+    return out
+
+
+def _verdict(p: float, t: float, alpha: float) -> str:
+    if not math.isfinite(p):
+        return "not testable (need >= 2 seeds per variant)"
+    if p >= alpha:
+        return f"no significant difference from base (Welch p = {p:.3f})"
+    side = "higher" if t > 0 else "lower"
+    return f"significantly {side} return than base (Welch p = {p:.3f})"
+
+
+def _fmt(x: Any, digits: int = 3) -> str:
+    if isinstance(x, float):
+        return "nan" if not math.isfinite(x) else f"{x:.{digits}f}"
+    return str(x)
+
+
+def write_csv(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=keys)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def write_markdown(
+    summary: Sequence[Mapping[str, Any]],
+    rows: Sequence[Mapping[str, Any]],
+    notes: Sequence[str],
+    args: argparse.Namespace,
+    path: Path,
+) -> None:
+    lines = [
+        "# RL comparison: does a policy gain from its neighbours' predicted futures?",
+        "",
+        f"Budget {args.budget} env steps per run; training seeds {list(args.seeds)}; "
+        f"evaluation: {args.episodes} episodes on each of the held-out env seeds "
+        f"{list(args.eval_seeds)}, deterministic actions. Mean over training seeds with 95 % "
+        "t confidence half-widths; each variant is compared with `base` by Welch's t-test on "
+        "the per-seed mean evaluation return (alpha = 0.05).",
+        "",
+        "| env | variant | seeds | return | crash rate | mean speed (m/s) | length | Welch p |"
+        " verdict |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s in summary:
+        lines.append(
+            f"| {s['env']} | {s['variant']} | {s['n_seeds']} | "
+            f"{_fmt(s['return'])} +- {_fmt(s['return_ci'])} | "
+            f"{_fmt(s['crashed'], 2)} +- {_fmt(s['crashed_ci'], 2)} | "
+            f"{_fmt(s['mean_speed'], 2)} | {_fmt(s['length'], 1)} | {_fmt(s['p'])} | "
+            f"{s['verdict']} |"
+        )
+    pred_keys = sorted({k for s in summary for k in s
+                        if k.startswith("prediction/") and k.endswith(("/ade", "/fde"))})
+    if pred_keys:
+        names = [k.removeprefix("prediction/") for k in pred_keys]
+        lines += [
+            "",
+            "Online prediction errors during evaluation (m, mean over seeds; scored by the "
+            "prediction wrapper, so `base` runs have none):",
+            "",
+            "| env | variant | " + " | ".join(names) + " |",
+            "|---|---|" + "---|" * len(names),
+        ]
+        for s in summary:
+            if any(k in s for k in pred_keys):
+                vals = " | ".join(_fmt(s.get(k, float("nan")), 2) for k in pred_keys)
+                lines.append(f"| {s['env']} | {s['variant']} | {vals} |")
+    lines += ["", "## Result", ""]
+    tested = [s for s in summary if s["variant"] != "base"]
+    if not tested:
+        lines.append("No variant was compared with base (nothing ran, or only base).")
+    for s in tested:
+        lines.append(f"- {s['env']}, `{s['variant']}`: {s['verdict']}.")
+    if tested and all(not (math.isfinite(s["p"]) and s["p"] < 0.05) for s in tested):
+        lines += ["", "In plain words: at this budget and number of seeds, no prediction "
+                  "variant changed the evaluation return significantly compared with the base "
+                  "observation."]
+    lines += [
+        "",
+        "Caveats: a few seeds and a small budget give low power; a non-significant result "
+        "is not evidence of no effect. Learning curves: `rl_compare_curves.png`; final "
+        "metrics: `rl_compare_final.png`; per-run numbers: `rl_compare.csv`.",
+    ]
+    if notes:
+        lines += ["", "## Notes", "", *[f"- {n}" for n in notes]]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _curve(run_dir: str) -> tuple[np.ndarray, np.ndarray] | None:
+    path = Path(run_dir) / "logs" / "progress.csv"
+    if not path.exists():
+        return None
+    steps, returns = [], []
+    with path.open() as fh:
+        for rec in csv.DictReader(fh):
+            r, s = rec.get("episode/return", ""), rec.get("time/total_timesteps", "")
+            if r and s:
+                steps.append(float(s))
+                returns.append(float(r))
+    if not steps:
+        return None
+    return np.asarray(steps), np.asarray(returns)
+
+
+def plot(rows: Sequence[Mapping[str, Any]], summary: Sequence[Mapping[str, Any]],
+         out: Path, budget: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    envs = list(dict.fromkeys(r["env"] for r in rows))
+    if not envs:
+        return
+    grid = np.linspace(0.0, float(budget), 25)
+    fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 3.6), squeeze=False)
+    for ax, env_name in zip(axes[0], envs, strict=True):
+        for variant in dict.fromkeys(r["variant"] for r in rows if r["env"] == env_name):
+            curves = [c for r in rows if r["env"] == env_name and r["variant"] == variant
+                      if (c := _curve(r["run_dir"])) is not None]
+            if not curves:
+                continue
+            ys = np.stack([np.interp(grid, s, y, left=np.nan) for s, y in curves])
+            with warnings.catch_warnings():  # all-NaN columns before the first episode
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean = np.nanmean(ys, axis=0)
+                lo, hi = np.nanmin(ys, axis=0), np.nanmax(ys, axis=0)
+            ax.plot(grid, mean, label=variant)
+            ax.fill_between(grid, lo, hi, alpha=0.2)
+        ax.set_title(env_name)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("training episode return")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "rl_compare_curves.png", dpi=120)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(2, len(envs), figsize=(5 * len(envs), 6), squeeze=False)
+    for j, env_name in enumerate(envs):
+        recs = [s for s in summary if s["env"] == env_name]
+        x = np.arange(len(recs))
+        for i, (key, label) in enumerate((("return", "eval return"), ("crashed", "crash rate"))):
+            ax = axes[i][j]
+            err = [0.0 if not math.isfinite(s[f"{key}_ci"]) else s[f"{key}_ci"] for s in recs]
+            ax.bar(x, [s[key] for s in recs], yerr=err, capsize=4, color="tab:blue", alpha=0.7)
+            ax.set_xticks(x, [s["variant"] for s in recs])
+            ax.set_ylabel(f"{label} (95% CI)")
+            if key == "crashed":
+                ax.set_ylim(0.0, 1.05)
+            if i == 0:
+                ax.set_title(env_name)
+    fig.tight_layout()
+    fig.savefig(out / "rl_compare_final.png", dpi=120)
+    plt.close(fig)
+
+
+def compare(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """Run the grid, write CSV, Markdown and plots; returns the summary records."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = Path(args.runs_dir) if args.runs_dir else out / "runs"
+    rows, notes = run_grid(args.envs, args.variants, args.seeds, args.budget, args.episodes,
+                           args.eval_seeds, runs, args.force, args.set)
+    summary = summarise(rows)
+    write_csv(rows, out / "rl_compare.csv")
+    write_markdown(summary, rows, notes, args, out / "rl_compare.md")
+    plot(rows, summary, out, args.budget)
+    return summary
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", default=list(DEFAULT_ENVS), choices=sorted(ENVS))
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--budget", type=int, default=10000, help="env steps per run")
+    parser.add_argument("--episodes", type=int, default=3, help="eval episodes per eval seed")
+    parser.add_argument("--eval-seeds", nargs="+", type=int, default=[10000, 10001, 10002])
+    parser.add_argument("--out", default=str(_ROOT / "experiments" / "results"))
+    parser.add_argument("--runs-dir", default=str(_ROOT / "runs" / "rl_compare"),
+                        help="where the runs (models, logs) go; '' for OUT/runs")
+    parser.add_argument("--force", action="store_true", help="retrain runs that have results")
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="config overrides for every run, e.g. env.n_envs=1")
+    args = parser.parse_args(argv)
+    if args.budget < 1:
+        parser.error("--budget must be >= 1")
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    summary = compare(parse_args(argv))
+    for s in summary:
+        print(f"{s['env']:>10} {s['variant']:>9}: return {_fmt(s['return'])} +- "
+              f"{_fmt(s['return_ci'])}  {s['verdict']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,508 @@
+"""Tests of `agents`: config parsing, features extractor, callback, train/evaluate round trip."""
+
+from __future__ import annotations
+
+import csv
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+_ROOT = Path(__file__).resolve().parents[1]
+if str(_ROOT) not in sys.path:  # `agents` is not part of an older editable install
+    sys.path.insert(0, str(_ROOT))
+
+from agents.callbacks import EpisodeMetricsCallback, episode_prediction_metrics  # noqa: E402
+from agents.config import DEFAULTS, apply_overrides, load_config, merge, parse_override  # noqa: E402
+from agents.ego_split import EgoSplitWrapper, held_out  # noqa: E402
+from agents.envs import VARIANTS, make_env, make_vec, obs_layout, prediction_kwargs  # noqa: E402
+from agents.evaluate import evaluate_run, mean_ci, run_episodes  # noqa: E402
+from agents.features import ObsLayout, VehicleSetExtractor, masked_pool  # noqa: E402
+from agents.train import ALGORITHMS, build_model, load_model, train  # noqa: E402
+
+CONFIGS = sorted((_ROOT / "agents" / "configs").glob("*.yaml"))
+
+
+# ---------------------------------------------------------------------------------- config
+def test_parse_override_nested_and_typed() -> None:
+    assert parse_override("algo.kwargs.n_steps=32") == {"algo": {"kwargs": {"n_steps": 32}}}
+    assert parse_override("observation.horizons_s=[1.0, 2.5]") == {
+        "observation": {"horizons_s": [1.0, 2.5]}
+    }
+    assert parse_override("observation.variant=+glk-cv") == {
+        "observation": {"variant": "+glk-cv"}
+    }
+    assert parse_override("train.run_dir=") == {"train": {"run_dir": None}}
+    assert parse_override("observation.dict_obs=true") == {"observation": {"dict_obs": True}}
+
+
+@pytest.mark.parametrize("bad", ["novalue", "=3", "a..b=1", ".a=1"])
+def test_parse_override_rejects_malformed(bad: str) -> None:
+    with pytest.raises(ValueError, match=r"key\.sub=value"):
+        parse_override(bad)
+
+
+def test_overrides_apply_in_order_and_leave_defaults() -> None:
+    cfg = apply_overrides(DEFAULTS, ["seed=3", "algo.total_timesteps=10", "seed=4"])
+    assert cfg["seed"] == 4
+    assert cfg["algo"]["total_timesteps"] == 10
+    assert cfg["algo"]["name"] == DEFAULTS["algo"]["name"]
+    assert DEFAULTS["seed"] == 0  # defaults are not mutated
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [("sed=1", "'sed'"), ("algo.totl_timesteps=5", "'algo.totl_timesteps'"),
+     ("observation.variant.x=1", "observation.variant")],
+)
+def test_unknown_config_key_is_an_error(override: str, key: str) -> None:
+    with pytest.raises(ValueError, match=key):
+        apply_overrides(DEFAULTS, [override])
+
+
+def test_section_cannot_be_replaced_by_a_scalar() -> None:
+    with pytest.raises(ValueError, match="is a section"):
+        merge(DEFAULTS, {"algo": 3})
+
+
+def test_open_sections_take_any_key() -> None:
+    cfg = apply_overrides(DEFAULTS, ["env.config.lanes_count=4", "algo.kwargs.gamma=0.5"])
+    assert cfg["env"]["config"] == {"lanes_count": 4}
+    assert cfg["algo"]["kwargs"] == {"gamma": 0.5}
+
+
+def test_unknown_key_in_file_names_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "bad.yaml"
+    path.write_text("algo:\n  nmae: ppo\n")
+    with pytest.raises(ValueError, match=r"bad\.yaml.*algo\.nmae"):
+        load_config(path)
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
+def test_shipped_configs_load(path: Path) -> None:
+    cfg = load_config(path)
+    assert cfg["algo"]["name"] in ALGORITHMS
+    assert cfg["observation"]["variant"] in VARIANTS
+
+
+def test_variants_map_to_wrapper_arguments() -> None:
+    obs = dict(DEFAULTS["observation"], variant="+glk-cv", score=["cv"], vehicles=4)
+    kw = prediction_kwargs(obs)
+    assert kw == {"predictor": "glk-cv", "horizons_s": (1.0, 2.0, 3.0), "vehicles": 4,
+                  "score": ("cv",), "dict_obs": False, "predictor_params": {}}
+    assert prediction_kwargs(dict(obs, variant="base")) is None
+    with pytest.raises(ValueError, match="unknown variant"):
+        prediction_kwargs(dict(obs, variant="+magic"))
+
+
+def test_glk_idm_features_differ_from_glk_cv_with_shipped_params() -> None:
+    # at 1 Hz the default filter warm-up (20 updates) would make +glk-idm equal +glk-cv
+    cfg = load_config(_ROOT / "agents" / "configs" / "highway_fast_ppo.yaml",
+                      ["observation.dict_obs=true", "observation.score=[]"])
+    _need_models("+glk-idm")
+    preds = {}
+    for variant in ("+glk-cv", "+glk-idm"):
+        env = make_env(cfg["env"]["id"], {"duration": 10, "vehicles_density": 2},
+                       dict(cfg["observation"], variant=variant))
+        env.reset(seed=3)
+        preds[variant] = np.stack([env.step(1)[0]["predictions"] for _ in range(6)])
+        env.close()
+    assert np.abs(preds["+glk-cv"] - preds["+glk-idm"]).max() > 1e-3
+
+
+def test_env_config_typo_is_an_error() -> None:
+    with pytest.raises(ValueError, match="duraton"):
+        make_env("highway-fast-v0", {"duraton": 5})
+
+
+# ---------------------------------------------------------------------------------- features
+V, F0, K, H, F = 5, 5, 4, 3, 3
+
+
+def _box_space(k: int = K) -> gym.spaces.Box:
+    return gym.spaces.Box(-np.inf, np.inf, shape=(V * F0 + k * H * F,), dtype=np.float32)
+
+
+def _dict_space() -> gym.spaces.Dict:
+    return gym.spaces.Dict({
+        "observation": gym.spaces.Box(-np.inf, np.inf, shape=(V, F0), dtype=np.float32),
+        "predictions": gym.spaces.Box(-np.inf, np.inf, shape=(K, H, F), dtype=np.float32),
+    })
+
+
+def _rows(b: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    base = torch.as_tensor(rng.normal(size=(b, V, F0)), dtype=torch.float32)
+    base[..., 0] = 1.0
+    pred = torch.as_tensor(rng.normal(size=(b, K, H, F)), dtype=torch.float32)
+    pred[..., 0] = 1.0
+    return base, pred
+
+
+CASES = [
+    ("pooling", "mean", True),
+    ("pooling", "max", True),
+    ("attention", "mean", True),
+    ("pooling", "mean", False),
+    ("attention", "mean", False),
+]
+
+
+@pytest.mark.parametrize("mode, pool, aligned", CASES)
+@pytest.mark.parametrize("dict_obs", [False, True], ids=["box", "dict"])
+def test_extractor_shapes(mode: str, pool: str, aligned: bool, dict_obs: bool) -> None:
+    torch.manual_seed(0)
+    space = _dict_space() if dict_obs else _box_space()
+    layout = ObsLayout(V, F0, K, H * F, aligned=aligned, dict_obs=dict_obs)
+    ex = VehicleSetExtractor(space, layout, mode=mode, pool=pool, hidden=16, features_dim=24)
+    base, pred = _rows(7, np.random.default_rng(0))
+    if dict_obs:
+        obs: Any = {"observation": base, "predictions": pred}
+    else:
+        obs = torch.cat([base.reshape(7, -1), pred.reshape(7, -1)], dim=1)
+    out = ex(obs)
+    assert out.shape == (7, 24) == (7, ex.features_dim)
+    assert torch.isfinite(out).all()
+    got_base, got_pred = ex.split(obs)
+    assert torch.equal(got_base, base)
+    assert torch.equal(got_pred, pred.reshape(7, K, H * F))
+
+
+def test_extractor_box_base_only_2d() -> None:
+    space = gym.spaces.Box(-np.inf, np.inf, shape=(V, F0), dtype=np.float32)
+    ex = VehicleSetExtractor(space, ObsLayout(V, F0), hidden=8, features_dim=12)
+    base, _ = _rows(3, np.random.default_rng(1))
+    assert ex(base).shape == (3, 12)
+
+
+@pytest.mark.parametrize("mode, pool, aligned", CASES)
+def test_extractor_ignores_order_and_absent_vehicles(mode: str, pool: str, aligned: bool) -> None:
+    torch.manual_seed(0)
+    layout = ObsLayout(V, F0, K, H * F, aligned=aligned, dict_obs=True)
+    ex = VehicleSetExtractor(_dict_space(), layout, mode=mode, pool=pool, hidden=16)
+    base, pred = _rows(2, np.random.default_rng(2))
+    ref = ex({"observation": base, "predictions": pred})
+    # swap neighbours 1 and 2 (their base and prediction rows together)
+    perm = [0, 2, 1, 3, 4]
+    swapped = ex({"observation": base[:, perm], "predictions": pred[:, perm[:K]]})
+    torch.testing.assert_close(swapped, ref, rtol=1e-5, atol=1e-5)
+    # an absent vehicle's other features do not matter
+    base2, pred2 = base.clone(), pred.clone()
+    base2[:, 3, 0] = 0.0
+    pred2[:, 3, :, 0] = 0.0
+    a = ex({"observation": base2, "predictions": pred2})
+    base2[:, 3, 1:] += 5.0
+    pred2[:, 3, :, 1:] -= 3.0
+    b = ex({"observation": base2, "predictions": pred2})
+    torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    assert not torch.allclose(a, ref)  # but its presence does
+
+
+def test_extractor_layout_mismatch_is_an_error() -> None:
+    with pytest.raises(ValueError, match="V \\* F0 \\+ K \\* P"):
+        VehicleSetExtractor(_box_space(k=2), ObsLayout(V, F0, K, H * F))
+    with pytest.raises(ValueError, match="Dict"):
+        VehicleSetExtractor(_box_space(), ObsLayout(V, F0, K, H * F, dict_obs=True))
+
+
+def test_masked_pool_closed_form() -> None:
+    h = torch.tensor([[[1.0], [3.0], [100.0]], [[2.0], [4.0], [6.0]]])
+    mask = torch.tensor([[True, True, False], [False, False, False]])
+    torch.testing.assert_close(masked_pool(h, mask, "mean"), torch.tensor([[2.0], [0.0]]))
+    torch.testing.assert_close(masked_pool(h, mask, "max"), torch.tensor([[3.0], [0.0]]))
+
+
+def test_obs_layout_of_real_envs() -> None:
+    env = make_env("highway-fast-v0", {"duration": 3})
+    assert obs_layout(env) == ObsLayout(5, 5, 0, 0, base_presence=0)
+    obs_cfg = dict(DEFAULTS["observation"], variant="+cv", vehicles=4, score=[])
+    env = make_env("highway-fast-v0", {"duration": 3}, obs_cfg)
+    layout = obs_layout(env)
+    assert (layout.vehicles, layout.pred_vehicles, layout.aligned) == (5, 4, True)
+    layout.check(env.observation_space)
+    obs, _ = env.reset(seed=0)
+    ex = VehicleSetExtractor(env.observation_space, layout, hidden=8, features_dim=8)
+    base, pred = ex.split(torch.as_tensor(obs)[None])
+    assert torch.all(pred[0, :, 0] == base[0, :K, 0])  # same presence: the slots are aligned
+
+
+# ---------------------------------------------------------------------------------- callback
+class _FakeDrivingEnv(gym.Env):
+    """3-step episodes with highway-env-like infos and a scored prediction at the end."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, shape=(V, F0), dtype=np.float32)
+    action_space = gym.spaces.Discrete(3)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros((V, F0), dtype=np.float32), {}
+
+    def step(self, action: Any):
+        self.t += 1
+        done = self.t >= 3
+        info: dict[str, Any] = {
+            "speed": 20.0,
+            "crashed": done,
+            "prediction": {"cv": {"ade": 0.5, "fde": 1.0}},
+        }
+        if done:
+            info["prediction"]["episode"] = {
+                "cv": {"ade": 1.5, "fde": 3.0, "miss_rate": 0.25, "nll": float("nan")},
+            }
+        return np.zeros((V, F0), dtype=np.float32), 1.0, done, False, info
+
+
+def test_episode_prediction_metrics_skips_nan() -> None:
+    info = {"prediction": {"episode": {"cv": {"ade": 1.0, "fde": float("nan")},
+                                       "glk-cv": {"ade": 0.5, "nll": 2.0}}}}
+    assert episode_prediction_metrics(info) == {"cv/ade": 1.0, "glk-cv/ade": 0.5,
+                                                "glk-cv/nll": 2.0}
+    assert episode_prediction_metrics({}) == {}
+
+
+def test_callback_logs_episode_and_prediction_metrics(tmp_path: Path) -> None:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    env = DummyVecEnv([_FakeDrivingEnv, _FakeDrivingEnv])
+    model = PPO("MlpPolicy", env, n_steps=6, batch_size=12, n_epochs=1, seed=0)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    cb = EpisodeMetricsCallback()
+    model.learn(total_timesteps=12, callback=cb)
+    assert cb.episodes == 4  # 12 steps = 6 per env = 2 episodes of 3 steps in each of 2 envs
+    with (tmp_path / "progress.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    last = rows[-1]
+    assert float(last["episode/return"]) == pytest.approx(3.0)
+    assert float(last["episode/length"]) == pytest.approx(3.0)
+    assert float(last["episode/crashed"]) == pytest.approx(1.0)
+    assert float(last["episode/mean_speed"]) == pytest.approx(20.0)
+    assert float(last["prediction/cv/ade"]) == pytest.approx(1.5)
+    assert float(last["prediction/cv/fde"]) == pytest.approx(3.0)
+    assert float(last["prediction/cv/miss_rate"]) == pytest.approx(0.25)
+    assert float(last["prediction/cv/running_ade"]) == pytest.approx(0.5)
+    assert "prediction/cv/nll" not in last  # NaN values are not logged
+
+
+# ---------------------------------------------------------------------------------- evaluate
+def test_mean_ci_closed_form() -> None:
+    ci = mean_ci([1.0, 2.0, 3.0])
+    # t_{0.975, 2} = 4.302653; s = 1
+    assert ci["mean"] == pytest.approx(2.0)
+    assert ci["half_width"] == pytest.approx(4.302653 / math.sqrt(3.0), rel=1e-5)
+    assert ci["n"] == 3
+    assert math.isnan(mean_ci([5.0])["half_width"])
+    assert mean_ci([float("nan"), 1.0])["n"] == 1
+
+
+# ---------------------------------------------------------------------------------- training
+def _tiny(variant: str, tmp_path: Path, *extra: str) -> dict[str, Any]:
+    return load_config(
+        _ROOT / "agents" / "configs" / "highway_fast_ppo.yaml",
+        [
+            f"observation.variant={variant}",
+            "observation.score=[cv]",
+            "env.config={duration: 4, vehicles_count: 8}",
+            "env.n_envs=1",
+            "env.vec_env=dummy",
+            "algo.total_timesteps=32",
+            "algo.kwargs={n_steps: 16, batch_size: 16, n_epochs: 1}",
+            "features.hidden=8",
+            "features.features_dim=16",
+            "algo.net_arch=[16]",
+            "train.checkpoint_freq=16",
+            f"train.run_dir={tmp_path / variant.replace('+', 'plus-')}",
+            "eval.episodes=1",
+            "eval.seeds=[123]",
+            *extra,
+        ],
+    )
+
+
+def _need_models(variant: str) -> None:
+    from glk_env.predictors import available
+
+    needed = {VARIANTS[variant], "cv"} - {None}
+    missing = needed - set(available())
+    if missing:
+        pytest.skip(f"predictor(s) {sorted(missing)} not registered yet")
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_train_and_evaluate_each_variant(variant: str, tmp_path: Path) -> None:
+    _need_models(variant)
+    run_dir = train(_tiny(variant, tmp_path))
+    for name in ("config.yaml", "model.zip", "logs/progress.csv"):
+        assert (run_dir / name).is_file(), name
+    assert list((run_dir / "checkpoints").glob("model_*_steps.zip"))
+    assert load_config(run_dir / "config.yaml")["observation"]["variant"] == variant
+    summary = evaluate_run(run_dir)
+    assert (run_dir / "eval.json").is_file()
+    assert summary["seeds"] == [123]
+    assert 1.0 <= summary["metrics"]["length"]["mean"] <= 4.0
+    assert 0.0 <= summary["metrics"]["crashed"]["mean"] <= 1.0
+    if variant != "base":
+        assert any(k.startswith("prediction/cv/") for k in summary["metrics"])
+
+
+@pytest.mark.parametrize("dict_obs", [False, True], ids=["box", "dict"])
+def test_saved_model_reloads_with_same_actions(dict_obs: bool, tmp_path: Path) -> None:
+    variant = "+cv"
+    _need_models(variant)
+    cfg = _tiny(variant, tmp_path, f"observation.dict_obs={str(dict_obs).lower()}",
+                "features.extractor=attention")
+    probe = make_env(cfg["env"]["id"], cfg["env"]["config"], cfg["observation"])
+    env = make_vec(cfg)
+    model = build_model(cfg, env, probe)
+    model.learn(total_timesteps=16)
+    run_dir = tmp_path / "saved"
+    run_dir.mkdir()
+    from agents.config import save_config
+
+    save_config(cfg, run_dir / "config.yaml")
+    model.save(run_dir / "model.zip")
+    loaded = load_model(run_dir)
+    obs = env.reset()
+    for _ in range(6):
+        a, _ = model.predict(obs, deterministic=True)
+        b, _ = loaded.predict(obs, deterministic=True)
+        np.testing.assert_array_equal(a, b)
+        obs, *_ = env.step(a)
+    env.close()
+    # the same evaluation seed gives the same episodes
+    first = run_episodes(loaded, probe, seed=7, episodes=2)
+    again = run_episodes(loaded, probe, seed=7, episodes=2)
+    assert first == again
+
+
+def test_dqn_trains(tmp_path: Path) -> None:
+    cfg = load_config(
+        _ROOT / "agents" / "configs" / "highway_fast_dqn.yaml",
+        ["env.config={duration: 4}", "env.n_envs=1", "env.vec_env=dummy",
+         "algo.total_timesteps=24", "algo.kwargs.learning_starts=8",
+         "train.checkpoint_freq=0", f"train.run_dir={tmp_path / 'dqn'}"],
+    )
+    run_dir = train(cfg)
+    assert type(load_model(run_dir)).__name__ == "DQN"
+
+
+# ---------------------------------------------------------------------------------- ego split
+def test_held_out_is_a_fixed_fraction() -> None:
+    ids = np.arange(10_000)
+    mask = held_out(ids, 0.2)
+    assert 0.18 < mask.mean() < 0.22
+    np.testing.assert_array_equal(held_out(ids[::-1], 0.2), mask[::-1])  # order-free
+    assert not held_out(ids, 0.0).any()
+    with pytest.raises(ValueError, match="ego_holdout"):
+        held_out(ids, 1.0)
+
+
+class _FakeRecording:
+    agent_ids = np.arange(50)
+    name = "fake"
+
+    def first_time(self, ids: np.ndarray) -> np.ndarray:
+        return np.zeros(len(ids))
+
+    def last_time(self, ids: np.ndarray) -> np.ndarray:
+        return np.where(np.asarray(ids) % 2 == 0, 10.0, 1.0)  # odd ids are too short
+
+
+class _FakeReplayEnv(_FakeDrivingEnv):
+    def __init__(self) -> None:
+        self.config = {"ego": "random", "min_ego_track_s": 5.0}
+        self.recording = _FakeRecording()
+
+
+@pytest.mark.parametrize("role", ["train", "eval"])
+def test_ego_split_draws_from_its_side_only(role: str) -> None:
+    env = EgoSplitWrapper(_FakeReplayEnv(), 0.3, role)
+    eligible = np.arange(0, 50, 2)
+    side = held_out(eligible, 0.3) if role == "eval" else ~held_out(eligible, 0.3)
+    np.testing.assert_array_equal(env.egos, eligible[side])
+    seen = set()
+    for seed in range(40):
+        env.reset(seed=seed)
+        seen.add(env.unwrapped.config["ego"])
+    assert seen <= set(eligible[side].tolist()) and len(seen) > 1
+    env.reset(seed=3)
+    first = env.unwrapped.config["ego"]
+    env.reset(seed=3)
+    assert env.unwrapped.config["ego"] == first
+
+
+def test_replay_env_evaluates_on_held_out_egos_only() -> None:
+    cfg = load_config(_ROOT / "agents" / "configs" / "citysim_replay_ppo.yaml")
+    frac = cfg["env"]["ego_holdout"]
+    seen = {}
+    for role in ("train", "eval"):
+        env = make_env(cfg["env"]["id"], cfg["env"]["config"], cfg["observation"],
+                       ego_holdout=frac, role=role)
+        seen[role] = np.array([env.reset(seed=s)[1]["ego_id"] for s in range(6)])
+        env.close()
+    assert held_out(seen["eval"], frac).all()
+    assert not held_out(seen["train"], frac).any()
+
+
+def test_ego_split_needs_a_replay_env() -> None:
+    with pytest.raises(ValueError, match="replay env"):
+        EgoSplitWrapper(_FakeDrivingEnv(), 0.2)
+
+
+# ---------------------------------------------------------------------------------- compare
+def test_compare_statistics_state_the_result() -> None:
+    from experiments.rl_compare import summarise, welch
+
+    rng = np.random.default_rng(0)
+    rows = []
+    for variant, shift in (("base", 0.0), ("+cv", 0.0), ("+glk-cv", 5.0)):
+        for seed in range(5):
+            rows.append({"env": "highway", "variant": variant, "seed": seed,
+                         "return": 10.0 + shift + rng.normal(0.0, 0.1), "crashed": 0.1,
+                         "mean_speed": 20.0, "length": 20.0})
+    summary = {s["variant"]: s for s in summarise(rows)}
+    assert summary["base"]["verdict"] == "reference"
+    assert summary["+cv"]["verdict"].startswith("no significant difference")
+    assert summary["+glk-cv"]["verdict"].startswith("significantly higher")
+    assert summary["+glk-cv"]["return"] == pytest.approx(15.0, abs=0.2)
+    t, p = welch([1.0], [2.0, 3.0])
+    assert math.isnan(t) and math.isnan(p)
+
+
+def test_compare_writes_table_and_plots(tmp_path: Path) -> None:
+    import argparse
+
+    from experiments.rl_compare import plot, summarise, write_csv, write_markdown
+
+    rows = []
+    for variant, ret in (("base", 1.0), ("+glk-cv", 2.0)):
+        for seed in range(2):
+            run_dir = tmp_path / variant / str(seed)
+            (run_dir / "logs").mkdir(parents=True)
+            (run_dir / "logs" / "progress.csv").write_text(
+                "time/total_timesteps,episode/return\n10,0.5\n20,1.5\n"
+            )
+            row = {"env": "highway", "variant": variant, "seed": seed, "return": ret + seed,
+                   "crashed": 0.0, "mean_speed": 20.0, "length": 20.0,
+                   "run_dir": str(run_dir)}
+            if variant != "base":
+                row["prediction/cv/ade"] = 0.75
+            rows.append(row)
+    summary = summarise(rows)
+    args = argparse.Namespace(budget=20, seeds=[0, 1], episodes=1, eval_seeds=[5])
+    write_csv(rows, tmp_path / "rl_compare.csv")
+    write_markdown(summary, rows, ["a note"], args, tmp_path / "rl_compare.md")
+    plot(rows, summary, tmp_path, 20)
+    text = (tmp_path / "rl_compare.md").read_text()
+    assert "| highway | +glk-cv | 2 |" in text
+    assert "no significant difference" in text  # Welch p = 0.29 with two seeds each
+    assert "| highway | +glk-cv | 0.75 |" in text
+    assert "a note" in text
+    for name in ("rl_compare.csv", "rl_compare_curves.png", "rl_compare_final.png"):
+        assert (tmp_path / name).stat().st_size > 0
