@@ -219,6 +219,41 @@ def test_stateful_models_observe_every_frame_in_order(straight):
     np.testing.assert_allclose(a.ade, b.ade)
 
 
+def test_start_s_moves_the_window_and_the_stateful_reset(straight):
+    rec_model = Recorder()
+    res = evaluate_recording(straight, [rec_model, ExactCV()],
+                             Protocol(start_s=1.0, duration_s=2.0, interval_s=1.0))
+    # window [1, 3): t0 = 1, 2 (agent 0 only: agent 2 leaves at 4 s, agent 1 comes at 5 s)
+    assert sorted(res.t0.tolist()) == [1.0, 2.0] and set(res.agent.tolist()) == {0}
+    assert res.record["protocol"]["start_s"] == 1.0
+    assert rec_model.resets == 1
+    np.testing.assert_allclose(rec_model.seen, 1.0 + np.arange(11) / FPS)  # 1.0 .. 2.0 s
+
+
+def test_history_dt_sets_the_scene_history_spacing(straight):
+    class History(ExactCV):
+        name = "test-history"
+
+        def __init__(self) -> None:
+            self.shapes: list[tuple[float, int]] = []
+
+        def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
+            assert scene.history is not None
+            self.shapes.append((scene.history.dt, scene.history.position.shape[1]))
+            return super().predict(scene, horizon_s, dt)
+
+    model = History()
+    evaluate_recording(straight, [model], Protocol(duration_s=1.0, history_dt=0.5))
+    assert model.shapes and all(dt == 0.5 and h == 3 for dt, h in model.shapes)
+    model.shapes.clear()
+    evaluate_recording(straight, [model], Protocol(duration_s=1.0))
+    assert all(dt == pytest.approx(1.0 / FPS) and h == 11 for dt, h in model.shapes)
+    with pytest.raises(ValueError, match="history_dt"):
+        Protocol(history_dt=0.0).validate()
+    with pytest.raises(ValueError, match="start_s"):
+        Protocol(start_s=float("nan")).validate()
+
+
 def test_empty_and_too_short_recordings_give_count_zero():
     short = _recording(_track(0, 0, 3, "straight"))
     res = evaluate_recording(short, [ExactCV()], Protocol())

@@ -192,3 +192,44 @@ def test_bad_arguments_are_named(kwargs, word):
 def test_unknown_model_name_lists_available():
     with pytest.raises(ValueError, match="available"):
         OnlineScorer(["no-such-model"], horizon_s=1.0)
+
+
+def test_points_horizons_and_prediction_errors_on_an_accelerating_car():
+    """x = t^2 (a = 2 m/s^2, v0 = 0): CV issued at 0 s stays at 0, error tau^2 at offset tau."""
+    hz = (0.5, 1.0)
+
+    def run(points: str) -> OnlineScorer:
+        scorer = OnlineScorer({"cv": _CV()}, horizon_s=1.0, dt=0.1, horizons_s=hz, every=100,
+                              points=points)
+        for k in range(11):
+            t = 0.1 * k
+            scorer.step(_scene(t, [4], [[t * t, 0.0]], [[2.0 * t, 0.0]]))
+        return scorer
+
+    steps, horizons = run("steps"), run("horizons")
+    tau = 0.1 * np.arange(1, 11)
+    s_steps, s_hz = steps.summary()["cv"], horizons.summary()["cv"]
+    assert s_steps["ade"] == pytest.approx(np.mean(tau**2))  # 0.385 over 10 points
+    assert s_hz["ade"] == pytest.approx((0.25 + 1.0) / 2)  # over the 2 horizons
+    assert s_steps["fde"] == s_hz["fde"] == pytest.approx(1.0)
+    np.testing.assert_allclose(s_hz["horizon_errors"], [0.25, 1.0])
+
+    def nll(t: float, d: float) -> float:  # -log N(d; 0, (t + 0.01) I) in 2-D
+        s = t + 1e-2
+        return d * d / (2 * s) + np.log(2 * np.pi * s)
+
+    assert s_hz["nll"] == pytest.approx((nll(0.5, 0.25) + nll(1.0, 1.0)) / 2)
+    assert s_steps["nll"] == pytest.approx(np.mean([nll(t, t * t) for t in tau]))
+    per = horizons.prediction_errors("cv")
+    assert per["ids"].tolist() == [4] and per["t_issue"].tolist() == [0.0]
+    np.testing.assert_allclose(per["ade"], [0.625])
+    np.testing.assert_allclose(per["fde"], [1.0])
+    np.testing.assert_allclose(per["horizon_errors"], [[0.25, 1.0]])
+    np.testing.assert_allclose(per["nll"], [s_hz["nll"]])
+    horizons.reset()
+    assert horizons.prediction_errors("cv")["ade"].shape == (0,)
+    assert horizons.prediction_errors("cv")["horizon_errors"].shape == (0, 2)
+    with pytest.raises(ValueError, match="unknown model"):
+        horizons.prediction_errors("nope")
+    with pytest.raises(ValueError, match="points"):
+        OnlineScorer({"cv": _CV()}, horizon_s=1.0, points="every")

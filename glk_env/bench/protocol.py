@@ -9,7 +9,8 @@ The protocol (paper defaults; `Protocol` documents every choice):
 
 - issue instants t0 = start + k * interval_s, k = 0, 1, ..., with t0 < start + duration_s
   (half-open window "first 100 s of each" recording; the ground truth of a prediction issued
-  near the end of the window may lie after it), each matched to the nearest frame;
+  near the end of the window may lie after it), each matched to the nearest frame; `start` is
+  the recording's first frame, or `start_s` when given (e.g. the window of a replay episode);
 - each prediction covers horizon_s; errors are taken at step_s, 2 step_s, ..., horizon_s
   (12 points for 6 s / 0.5 s) and only for agents of `agent_types` whose ground truth exists
   at all of those points ("complete future");
@@ -19,9 +20,13 @@ The protocol (paper defaults; `Protocol` documents every choice):
   exact when step_s is a whole number of frames, e.g. 0.5 s at 10 or 30 fps);
 - predictors run at predict_dt (must divide step_s) and are sampled at the step points;
 - stateful predictors (those overriding `Predictor.observe`, e.g. the IDM particle filter) are
-  `reset()` at the start of the recording and fed `observe(recording.scene_at(t))` on the frames
+  `reset()` at `start` and fed `observe(recording.scene_at(t))` on the frames
   t = start + k * observe_dt (plus every issue instant) in time order, up to and including the
-  instant of each prediction, before it is made.
+  instant of each prediction, before it is made;
+- scenes carry `history_s` of history at `history_dt` spacing (default one frame).
+
+`docs/consistency.md` shows how the same numbers come out of the replay env with
+`PredictionWrapper` (`tests/test_consistency.py`).
 
 Definitions of the numbers (see `glk_env.metrics`): "ade"/"fde" use each prediction's most
 probable mode (the only one for unimodal models); "min_ade"/"min_fde" the best mode (the paper:
@@ -99,6 +104,11 @@ class Protocol:
         agent_types: evaluated agent types (None: all). Scenes given to the predictors
             always hold every agent (leaders for IDM may be of any type).
         history_s: length of the `AgentHistory` attached to the scenes, s (1).
+        start_s: start of the evaluated window (first issue instant, reset and first scene of
+            the stateful predictors), s on the recording's clock; None: the recording's first
+            frame. Matched to the nearest frame.
+        history_dt: spacing of that history, s; None: one frame (a replay env at
+            `policy_frequency` f gives 1 / f).
     """
 
     horizon_s: float = 6.0
@@ -111,6 +121,8 @@ class Protocol:
     miss_threshold_m: float = DEFAULT_MISS_THRESHOLD_M
     agent_types: tuple[str, ...] | None = DEFAULT_AGENT_TYPES
     history_s: float = 1.0
+    start_s: float | None = None
+    history_dt: float | None = None
 
     def validate(self) -> None:
         """Raise ValueError naming the parameter when the protocol is inconsistent."""
@@ -123,6 +135,17 @@ class Protocol:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"Protocol.{name} must be a finite number >= 0, got {value!r}")
+        if self.start_s is not None and not (
+            isinstance(self.start_s, (int, float)) and math.isfinite(self.start_s)
+        ):
+            raise ValueError(f"Protocol.start_s must be None or a finite number, got "
+                             f"{self.start_s!r}")
+        if self.history_dt is not None and not (
+            isinstance(self.history_dt, (int, float)) and math.isfinite(self.history_dt)
+            and self.history_dt > 0
+        ):
+            raise ValueError(f"Protocol.history_dt must be None or a finite number > 0, got "
+                             f"{self.history_dt!r}")
         try:
             time_grid(self.horizon_s, self.step_s)
         except ValueError as exc:
@@ -274,9 +297,14 @@ def resolve_models(
     return out, skipped
 
 
+def _window_start(recording: Recording, protocol: Protocol) -> float:
+    """s, the first issue instant: `protocol.start_s` or the recording's first frame."""
+    return recording.start_time if protocol.start_s is None else float(protocol.start_s)
+
+
 def _issue_frames(recording: Recording, protocol: Protocol) -> np.ndarray:
     """Frames of the issue instants that can still have a complete future."""
-    start = recording.start_time
+    start = _window_start(recording, protocol)
     last = min(start + protocol.duration_s - _EPS, recording.end_time - protocol.horizon_s + _EPS)
     if recording.num_rows == 0 or last < start - _EPS:
         return np.zeros(0, dtype=np.int64)
@@ -290,7 +318,7 @@ def _observe_frames(recording: Recording, protocol: Protocol, issue: np.ndarray)
     if issue.size == 0:
         return issue
     step = max(1, round(protocol.observe_dt * recording.fps))
-    f0 = int(recording.frame_at(recording.start_time))
+    f0 = int(recording.frame_at(_window_start(recording, protocol)))
     grid = np.arange(f0, int(issue[-1]) + 1, step, dtype=np.int64)
     return np.union1d(np.intersect1d(grid, recording.frames), issue)
 
@@ -433,7 +461,8 @@ def evaluate_recording(
                leave=False)
     for frame, issuing in zip(bar, is_issue, strict=True):
         t = float(frame) / recording.fps
-        scene = recording.scene_at(t, history_s=protocol.history_s)
+        scene = recording.scene_at(t, history_s=protocol.history_s,
+                                   history_dt=protocol.history_dt)
         for name, p in stateful:
             tic = _time.perf_counter()
             p.observe(scene)

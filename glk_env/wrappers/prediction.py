@@ -87,6 +87,10 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             observations.
         adapter: scene source to use instead of the default (an object with
             `scene(include_ego=True) -> Scene` and, for highway-env, `id_of(vehicle) -> int`).
+        score_horizons_s: reporting horizons of the scorer, s (sorted, unique, in
+            `(0, score_horizon_s]`); default the feature `horizons_s` within the score horizon.
+        score_points: `OnlineScorer`'s `points`: "steps" (ADE/NLL over every step) or
+            "horizons" (over `score_horizons_s` only: with a 0.5 s grid, glk-bench's ADE).
 
     Raises:
         ValueError: naming the bad argument (unknown model names list the available ones).
@@ -108,6 +112,8 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         predictor_params: Mapping[str, Mapping[str, Any]] | None = None,
         features_range: Mapping[str, Sequence[float]] | None = None,
         adapter: Any | None = None,
+        score_horizons_s: Sequence[float] | None = None,
+        score_points: str = "steps",
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self,
@@ -123,6 +129,8 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             miss_threshold_m=miss_threshold_m,
             predictor_params=predictor_params,
             features_range=features_range,
+            score_horizons_s=None if score_horizons_s is None else tuple(score_horizons_s),
+            score_points=score_points,
         )
         gym.Wrapper.__init__(self, env)
         names = available()
@@ -195,15 +203,19 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._score_horizon = on_grid(float(score_horizon_s))
         self._scorer: OnlineScorer | None = None
         if score:
-            rep = hz[hz <= self._score_horizon + 1e-9]
+            if score_horizons_s is None:
+                rep = hz[hz <= self._score_horizon + 1e-9]
+            else:
+                rep = np.asarray(tuple(score_horizons_s), dtype=np.float64)
             self._scorer = OnlineScorer(
                 {name: self._models[name] for name in score},
                 horizon_s=self._score_horizon,
                 dt=self.dt,
-                horizons_s=rep if rep.size else None,
+                horizons_s=tuple(rep.tolist()) if rep.size else None,
                 every=int(score_every),
                 miss_threshold_m=miss_threshold_m,
                 observe=False,
+                points=score_points,
             )
 
         # x/y normalisation known at construction (bounds of the space); ranges after reset
@@ -515,6 +527,12 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     @property
     def last_scene(self) -> Scene | None:
         return self._scene
+
+    @property
+    def scorer(self) -> OnlineScorer | None:
+        """The `OnlineScorer` of the scored models (None when `score` is empty); e.g.
+        `scorer.prediction_errors(name)` after an episode, before the next `reset`."""
+        return self._scorer
 
     def render(self) -> Any:
         """The wrapped env's frame with the feature model's predicted paths (every agent of the

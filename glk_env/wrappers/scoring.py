@@ -24,6 +24,13 @@ Conventions (documented choices):
   points. `nll_min_var` (m^2) keeps deterministic models (zero covariance) finite.
 - Per-horizon error for a reporting horizon `h`: the displacement at the last evaluation point
   at or just before `h` (not counted when no evaluation point precedes `h`).
+- `points="horizons"` (option): ADE and NLL average over the reporting horizons instead of
+  every evaluation point (each horizon taking the last evaluation point at or before it, as
+  above), so a 0.5 s `horizons_s` grid gives glk-bench's 12-point ADE (`docs/consistency.md`).
+  FDE, completeness and the choice of the minADE mode are as above.
+- `prediction_errors(name)`: the per-prediction numbers of the complete agent-predictions
+  of the episode so far (issue time, agent id, ADE, FDE, NLL, per-horizon errors), e.g. for
+  sorted-error plots; kept until `reset`.
 """
 
 from __future__ import annotations
@@ -97,6 +104,11 @@ class _Pending:
     nll_sum: np.ndarray  # [N]
     points: int = 0
     hz_err: np.ndarray = field(default_factory=lambda: np.zeros(0))  # [N, M, Hr]
+    hz_nll: np.ndarray = field(default_factory=lambda: np.zeros(0))  # [N, Hr] (points="horizons")
+
+
+_PER_PREDICTION = ("t_issue", "ids", "ade", "fde", "nll", "horizon_errors")
+_POINTS = ("steps", "horizons")
 
 
 @dataclass
@@ -112,10 +124,13 @@ class _Totals:
     misses: int = 0
     hz_sum: np.ndarray = field(default_factory=lambda: np.zeros(0))
     hz_count: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    # per complete agent-prediction, one array per finalised record (see `prediction_errors`)
+    parts: dict[str, list[np.ndarray]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.hz_sum = np.zeros(self.n_hz)
         self.hz_count = np.zeros(self.n_hz, dtype=np.int64)
+        self.parts = {k: [] for k in _PER_PREDICTION}
 
 
 class OnlineScorer:
@@ -133,6 +148,9 @@ class OnlineScorer:
         nll_min_var: variance added to the predicted position covariance for the NLL, m^2 (> 0).
         observe: call `observe(scene)` of every predictor in `step` (set False when the caller
             feeds stateful predictors itself, as `PredictionWrapper` does).
+        points: "steps" (default): ADE and NLL average over every evaluation point;
+            "horizons": over the reporting horizons `horizons_s` only (glk-bench's ADE with a
+            `step_s` grid of horizons; see the module docstring).
 
     Raises:
         ValueError: naming the bad argument.
@@ -148,6 +166,7 @@ class OnlineScorer:
         miss_threshold_m: float = 2.0,
         nll_min_var: float = 1e-2,
         observe: bool = True,
+        points: str = "steps",
     ) -> None:
         if isinstance(predictors, Mapping):
             models = dict(predictors)
@@ -177,6 +196,8 @@ class OnlineScorer:
             raise ValueError(f"miss_threshold_m must be > 0, got {miss_threshold_m!r}")
         if not (nll_min_var > 0):
             raise ValueError(f"nll_min_var must be > 0, got {nll_min_var!r}")
+        if points not in _POINTS:
+            raise ValueError(f"points must be one of {_POINTS}, got {points!r}")
         self.predictors: dict[str, Predictor] = models
         self.horizon_s = float(horizon_s)
         self.dt = float(dt)
@@ -185,6 +206,7 @@ class OnlineScorer:
         self.miss_threshold_m = float(miss_threshold_m)
         self.nll_min_var = float(nll_min_var)
         self.observe = bool(observe)
+        self.points = points
         self._pending: dict[str, list[_Pending]] = {}
         self._totals: dict[str, _Totals] = {}
         self._steps = 0
@@ -280,6 +302,7 @@ class OnlineScorer:
                 err_last=np.zeros((n, m)),
                 nll_sum=np.zeros(n),
                 hz_err=np.full((n, m, self.horizons_s.size), np.nan),
+                hz_nll=np.full((n, self.horizons_s.size), np.nan),
             )
         )
 
@@ -327,6 +350,8 @@ class OnlineScorer:
             # "at or just before h": overwrite the slot of every reporting horizon >= tau
             upto = self.horizons_s >= tau - _EPS_T
             rec.hz_err[:, :, upto] = err[:, :, None]
+            if self.points == "horizons":
+                rec.hz_nll[:, upto] = np.where(rec.alive, -mixture, 0.0)[:, None]
             if tau >= horizon - _EPS_T:
                 self._finalize(name, rec)
             else:
@@ -344,7 +369,19 @@ class OnlineScorer:
         if n == 0:
             return
         mode_ok = np.isfinite(rec.logp[done])
-        ade_modes = np.where(mode_ok, rec.err_sum[done] / rec.points, np.inf)  # [n, M]
+        ade_modes = rec.err_sum[done] / rec.points  # [n, M]
+        nll = rec.nll_sum[done] / rec.points  # [n]
+        if self.points == "horizons":
+            # mean over the reporting horizons (each: last evaluation point at or before it);
+            # horizons before the first evaluation point are left out
+            he, hn = rec.hz_err[done], rec.hz_nll[done]  # [n, M, Hr], [n, Hr]
+            k = np.isfinite(hn).sum(axis=1)  # [n], same count for every mode
+            use = k > 0
+            kk = np.maximum(k, 1)
+            ade_modes = np.where(use[:, None], np.where(np.isfinite(he), he, 0.0).sum(axis=2)
+                                 / kk[:, None], ade_modes)
+            nll = np.where(use, np.where(np.isfinite(hn), hn, 0.0).sum(axis=1) / kk, nll)
+        ade_modes = np.where(mode_ok, ade_modes, np.inf)
         fde_modes = np.where(mode_ok, rec.err_last[done], np.inf)
         best = np.argmin(ade_modes, axis=1)
         ade = ade_modes[np.arange(n), best]
@@ -354,10 +391,17 @@ class OnlineScorer:
         tot.ade_sum += float(ade.sum())
         tot.fde_sum += float(fde.sum())
         tot.misses += int(np.count_nonzero(fde > self.miss_threshold_m))
-        tot.nll_sum += float((rec.nll_sum[done] / rec.points).sum())
+        tot.nll_sum += float(nll.sum())
         ok = np.isfinite(hz)
         tot.hz_sum += np.where(ok, hz, 0.0).sum(axis=0)
         tot.hz_count += ok.sum(axis=0)
+        parts = tot.parts
+        parts["t_issue"].append(np.full(n, rec.t_issue))
+        parts["ids"].append(rec.ids[done])
+        parts["ade"].append(ade)
+        parts["fde"].append(fde)
+        parts["nll"].append(nll)
+        parts["horizon_errors"].append(hz)
 
     # --------------------------------------------------------------------------------------
     def running(self) -> dict[str, dict[str, Any]]:
@@ -383,6 +427,33 @@ class OnlineScorer:
                 "incomplete": tot.incomplete,
                 "pending": int(sum(r.ids.shape[0] for r in self._pending[name])),
             }
+        return out
+
+    def prediction_errors(self, name: str) -> dict[str, np.ndarray]:
+        """Per-prediction numbers of model `name` over the complete agent-predictions of the
+        episode so far (in completion order; kept after `summary`, cleared by `reset`).
+
+        Returns (P complete agent-predictions, Hr = `horizons_s.size`):
+            `{"t_issue": [P] s, "ids": [P] int64 agent id, "ade": [P] m, "fde": [P] m,
+            "nll": [P] nats, "horizon_errors": [P, Hr] m (NaN where no evaluation point
+            precedes the horizon)}`, the same numbers `running()` / `summary()` average.
+
+        Raises:
+            ValueError: naming the unknown model and listing the scored ones.
+        """
+        if name not in self._totals:
+            raise ValueError(f"unknown model {name!r}; scored models: {self.models}")
+        parts = self._totals[name].parts
+        hr = self.horizons_s.size
+        out: dict[str, np.ndarray] = {}
+        for key in _PER_PREDICTION:
+            if parts[key]:
+                out[key] = np.concatenate(parts[key])
+            elif key == "horizon_errors":
+                out[key] = np.zeros((0, hr))
+            else:
+                out[key] = np.zeros(0, dtype=np.int64 if key == "ids" else np.float64)
+        out["ids"] = out["ids"].astype(np.int64)
         return out
 
     def summary(self) -> dict[str, dict[str, Any]]:

@@ -1,0 +1,64 @@
+"""Smoke tests of the experiment scripts (short runs; the full runs live in experiments/)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _script(name: str) -> ModuleType:
+    path = REPO / "experiments" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"_experiment_{name}", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def online_scoring() -> ModuleType:
+    pytest.importorskip("highway_env")
+    return _script("online_scoring")
+
+
+def test_online_scoring_smoke(online_scoring: ModuleType, tmp_path: Path):
+    """One 8 s highway-fast-v0 episode, two models: tables, JSON and plots are written and the
+    pooled per-prediction numbers agree with the scorer's own summary."""
+    models = ["cv", "glk-cv"]
+    run = online_scoring.run_episodes("highway-fast-v0", 1, seed=3, ego="idm", models=models,
+                                      max_steps=80)
+    (episode,) = run["episodes"]
+    assert episode["steps"] == 80
+    table = online_scoring.pooled(run, models)
+    for m in models:
+        summary = episode["summary"][m]
+        row = table[m]
+        # issues at 0, 0.5, .., 2.0 s can reach 6 s within 8 s: some complete, later pending
+        assert row["n"] == summary["complete"] > 0 and row["incomplete"] > 0
+        assert row["ade"] == pytest.approx(summary["ade"])
+        assert row["fde"] == pytest.approx(summary["fde"])
+        assert row["nll"] == pytest.approx(summary["nll"])
+        assert row["miss_rate"] == pytest.approx(summary["miss_rate"])
+        assert row["ade"] > 0 and row["fde"] > 0
+        assert np.all(np.isfinite(run["errors"][m]["ade"]))
+
+    out = tmp_path / "res"
+    rc = online_scoring.main(["--env", "highway-fast-v0", "--episodes", "1", "--models",
+                              *models, "--max-steps", "70", "--out", str(out)])
+    assert rc == 0
+    md = (out / "online_scoring.md").read_text()
+    assert "## highway-fast-v0" in md and "| glk-cv |" in md and "| cv |" in md
+    doc = json.loads((out / "online_scoring.json").read_text())
+    assert doc["envs"]["highway-fast-v0"]["table"]["cv"]["n"] > 0
+    for key in ("ade", "fde"):
+        png = out / f"online_scoring_highway_fast_v0_{key}.png"
+        assert png.is_file() and png.stat().st_size > 1000
