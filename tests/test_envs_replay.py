@@ -256,8 +256,16 @@ def test_collision_terminates(straight: Recording) -> None:
     assert term and info["crashed"] and info["rewards"]["collision_reward"] == 1.0
     # front bumper at 60 - 2 - 2 = 56 m: the crash happens once x > 56
     assert env.glk_scene().position[0, 0] == pytest.approx(56.0, abs=1.0 + 1e-9)
-    # normalised over [-1 - 1, 0.4 + 0.1]: the crash costs 1 / 2.5 against the step before
-    assert rewards[-2] - rewards[-1] == pytest.approx(1.0 / 2.5)
+    # unnormalised (the default): the crash step costs the collision weight, 5
+    assert rewards[-2] - rewards[-1] == pytest.approx(5.0)
+    normalised = CitySimReplayEnv({"recording": rec, "ego": 1, "start": "first", "duration": 9.0,
+                                   "action": {"type": "ContinuousAction"},
+                                   "normalize_reward": True})
+    normalised.reset(seed=0)
+    scaled = [normalised.step(np.zeros(2, dtype=np.float32))[1] for _ in range(len(rewards))]
+    # normalised over [-5 - 5, 0.4 + 0.1]: the crash costs 5 / 10.5 against the step before
+    assert scaled[-2] - scaled[-1] == pytest.approx(5.0 / 10.5)
+    assert min(scaled) >= 0.0 and max(scaled) <= 1.0
 
 
 def test_log_replay_overlaps_are_reported_not_terminal() -> None:

@@ -36,8 +36,10 @@ Reward (highway-env style; per-term values in `info["rewards"]`):
   oriented boxes from the logged length and width, 5 m x 2 m where unknown).
 - `offroad_reward`: 1 when the ego is farther than its nearest lane's width from that lane's
   centre line (never without a LaneMap).
-The reward is `sum(config[name] * value)`; with `normalize_reward` it is mapped linearly from
-`[sum of negative weights, sum of positive weights]` to [0, 1].
+The reward is `sum(config[name] * value)`: 0 for a stopped car, up to 0.5 per step at speed
+(5-12 m/s by default: urban traffic), -5 for a collision or leaving the road. With `normalize_reward` (off by default, see
+`default_config`) it is mapped linearly from `[sum of negative weights, sum of positive
+weights]` to [0, 1] as highway-env does.
 
 End. `terminated` on collision (when `collision_terminal`; its default None means "except in
 LogReplay", where an overlap is the data's, not the agent's: recorded boxes do touch at busy
@@ -254,12 +256,19 @@ class CitySimReplayEnv(gym.Env):
             "observation": {"type": "Kinematics"},
             "action": {"type": "LogReplay"},
             "reactive": False,
-            "collision_reward": -1.0,
-            "offroad_reward": -1.0,
+            # Urban defaults, in the spirit of highway-env's intersection-v0 (collision -5,
+            # a narrow speed band): with a -1 crash and a 10-20 m/s band, PPO learned to race
+            # through the junction at 22 m/s and crash in half its episodes (rl_compare trials).
+            "collision_reward": -5.0,
+            "offroad_reward": -5.0,
             "high_speed_reward": 0.4,
             "progress_reward": 0.1,
-            "reward_speed_range": [10.0, 20.0],
-            "normalize_reward": True,
+            "reward_speed_range": [5.0, 12.0],
+            # Off by default, unlike highway-env: mapping [sum of penalties, sum of bonuses] to
+            # [0, 1] pays a standing car most of a moving one's reward every step, and in slow
+            # urban traffic PPO learned to stop (rl_compare trials). Unnormalised, a stopped car
+            # earns 0 and a moving one up to 0.5 per step.
+            "normalize_reward": False,
             "offroad_terminal": True,
             "collision_terminal": None,
             "min_ego_track_s": 5.0,
