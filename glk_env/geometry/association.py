@@ -19,17 +19,17 @@ predictor parameter, applied on top of this.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from glk_env.geometry.lane_map import LaneMap
 from glk_env.geometry.projection import (
     _as_points,
     _project_chosen,
     _segment_frame,
-    clamped_segment_distance,
-    segment_tree,
 )
 
 __all__ = [
@@ -135,46 +135,99 @@ def associate(
         lat_limit = np.full(lane_map.num_lanes, max_lateral)
     radius = float(lat_limit.max())
 
-    # Candidate segments: all segments whose clamped distance <= radius. A segment within
-    # radius has its midpoint within radius + L_max/2; the KD query is exact unless all k
-    # neighbours lie inside that bound, in which case the row is scanned in full.
-    tree, half = segment_tree(lane_map)
-    k = min(_KD_CANDIDATES, s_count)
-    r, idx = tree.query(p, k=k, distance_upper_bound=radius + half + 1e-9)
+    # Candidate segments: all segments whose clamped distance <= radius. The KD tree holds
+    # the midpoints of pieces of the segments (`_piece_tree`): a segment within radius has a
+    # piece midpoint within radius + P_max/2; the KD query is exact unless all k
+    # neighbours lie inside that bound, in which case the row asks for all of them.
+    tree, piece_seg, half = _piece_tree(lane_map)
+    p_count = piece_seg.shape[0]
+    bound = radius + half + 1e-9
+    k = min(_KD_CANDIDATES, p_count)
+    r, idx = tree.query(p, k=k, distance_upper_bound=bound)
     r = r.reshape(n, k)
     idx = idx.reshape(n, k).astype(np.int64)
     ok = np.isfinite(r)
-    full = ok[:, -1] if k < s_count else np.zeros(n, bool)
-    kd_rows = np.flatnonzero(~full)
+    full = ok[:, -1] if k < p_count else np.zeros(n, bool)
+    cand = piece_seg.take(np.where(ok, idx, 0))
     full_rows = np.flatnonzero(full)
-    parts = [(kd_rows, np.where(ok, idx, 0)[kd_rows], ok[kd_rows])]
+    scan_rows = full_rows[:0]
     if full_rows.size:
-        allseg = np.broadcast_to(np.arange(s_count), (full_rows.size, s_count))
-        parts.append((full_rows, allseg, np.ones(allseg.shape, bool)))
-
-    out = _empty(n, c)
-    fields = {f: getattr(out, f).copy() for f in out.__dataclass_fields__}
+        # Densely sampled lanes: more than k midpoints in the bound. Count them and ask
+        # for all of them (exact); scan every segment only when that is most of the map.
+        count = np.asarray(tree.query_ball_point(p[full_rows], bound, return_length=True))
+        k2 = int(count.max())
+        if k2 < s_count // 2:
+            r2, idx2 = tree.query(p[full_rows], k=k2, distance_upper_bound=bound)
+            r2 = r2.reshape(full_rows.size, k2)
+            ok2 = np.isfinite(r2)
+            width = max(k, k2)
+            cand = np.pad(cand, ((0, 0), (0, width - k)))
+            ok = np.pad(ok, ((0, 0), (0, width - k)))
+            cand[full_rows] = 0
+            ok[full_rows] = False
+            idx2 = np.where(ok2, idx2.reshape(full_rows.size, k2), 0)
+            cand[full_rows, :k2] = piece_seg.take(idx2)
+            ok[full_rows, :k2] = ok2
+        else:
+            scan_rows = full_rows
+            ok[scan_rows] = False
     u, length = _segment_frame(lane_map)
-    for rows, cand, cok in parts:
-        if rows.size == 0:
-            continue
+    # one ranking for all rows (the rare full scans apart): its cost is mostly per call
+    fields = _rank(
+        lane_map, p, psi, cand, ok, u, length, lat_limit, max_heading, c,
+        lateral_scale, heading_scale,
+    )
+    if scan_rows.size:
+        allseg = np.broadcast_to(np.arange(s_count), (scan_rows.size, s_count))
         res = _rank(
-            lane_map,
-            p[rows],
-            psi[rows],
-            cand,
-            cok,
-            u,
-            length,
-            lat_limit,
-            max_heading,
-            c,
-            lateral_scale,
-            heading_scale,
+            lane_map, p[scan_rows], psi[scan_rows], allseg, np.ones(allseg.shape, bool), u,
+            length, lat_limit, max_heading, c, lateral_scale, heading_scale,
         )
         for f, v in res.items():
-            fields[f][rows] = v
+            fields[f][scan_rows] = v
     return Association(**fields)
+
+
+_PIECE_M = 8.0  # m, longest piece of a segment in the association tree
+_PIECES: weakref.WeakKeyDictionary[LaneMap, tuple[cKDTree, np.ndarray, float]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def _piece_tree(lane_map: LaneMap) -> tuple[cKDTree, np.ndarray, float]:
+    """KD tree over the midpoints of segment pieces, cached per map.
+
+    Segments longer than `_PIECE_M` are cut into equal pieces no longer than that, so one
+    very long segment (a straight lane given by its two ends) does not widen every
+    query's bound. Returns `(tree, piece_seg [P], half)`,
+    `piece_seg` the segment of each piece, `half` half the longest piece (m).
+    """
+    hit = _PIECES.get(lane_map)
+    if hit is None:
+        length = lane_map.seg_length
+        cap = _PIECE_M
+        pieces = np.maximum(np.ceil(length / cap), 1).astype(np.int64)
+        seg = np.repeat(np.arange(length.shape[0]), pieces)
+        first = np.cumsum(pieces) - pieces
+        frac = (np.arange(seg.shape[0]) - first[seg] + 0.5) / pieces[seg]
+        a, b = lane_map.seg_start[seg], lane_map.seg_end[seg]
+        mid = a + frac[:, None] * (b - a)
+        hit = (cKDTree(mid), seg, 0.5 * float((length / pieces).max()))
+        _PIECES[lane_map] = hit
+    return hit
+
+
+_PACKS: weakref.WeakKeyDictionary[LaneMap, np.ndarray] = weakref.WeakKeyDictionary()
+
+
+def _segment_pack(lane_map: LaneMap, u: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """`[S, 5]` start x, y, unit tangent x, y, length of every segment (cached per map)."""
+    hit = _PACKS.get(lane_map)
+    if hit is None:
+        hit = np.stack([lane_map.seg_start[:, 0], lane_map.seg_start[:, 1], u[:, 0], u[:, 1],
+                        length], axis=1)
+        _PACKS[lane_map] = hit
+    return hit
 
 
 def _rank(
@@ -192,16 +245,29 @@ def _rank(
     heading_scale: float,
 ) -> dict[str, np.ndarray]:
     n = cand.shape[0]
-    dist = clamped_segment_distance(p[:, None, :], lane_map.seg_start[cand], u[cand], length[cand])
-    lane = lane_map.seg_lane[cand]
-    keep = cok & (dist <= lat_limit[lane])
+    # clamped distance (as `clamped_segment_distance`) from one gather of packed segment
+    # rows; squared distances screen the pairs, the survivors get the exact hypot test
+    sx, sy, ux, uy, ln = _segment_pack(lane_map, u, length).take(cand, 0).transpose(2, 0, 1)
+    rx = p[:, 0:1] - sx
+    ry = p[:, 1:2] - sy
+    t = np.clip(rx * ux + ry * uy, 0.0, ln)
+    dx = rx - t * ux
+    dy = ry - t * uy
+    lane = lane_map.seg_lane.take(cand)
+    lim = lat_limit.take(lane)
+    near = dx * dx
+    near += dy * dy
+    near = near <= lim * lim * (1.0 + 1e-9)  # a superset of hypot(dx, dy) <= lim
+    near &= cok
     # Work on the (few) surviving (agent, segment) pairs as flat 1-D arrays.
-    row, col = np.nonzero(keep)
+    row, col = np.nonzero(near)
+    dist = np.hypot(dx[row, col], dy[row, col])
+    exact = dist <= lim[row, col]
+    row, col, dist = row[exact], col[exact], dist[exact]
     seg = cand[row, col]
     lane = lane[row, col]
-    dist = dist[row, col]
     # Each lane's nearest segment: sort by (row, lane, dist) and keep the first of each run.
-    order = np.lexsort((dist, lane, row))
+    order = np.lexsort((dist, row * lane_map.num_lanes + lane))  # = by (row, lane, dist)
     row, seg, lane, dist = row[order], seg[order], lane[order], dist[order]
     first = np.ones(row.shape[0], bool)
     first[1:] = (row[1:] != row[:-1]) | (lane[1:] != lane[:-1])

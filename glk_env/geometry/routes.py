@@ -235,6 +235,47 @@ class _Flat:
         self.s0 = np.ascontiguousarray(routes.s[:, :kseg]).reshape(-1)
         self.s1 = self.s0 + self.ln
         self.last = np.maximum(routes.num_segments - 1, 0)
+        self._packs: tuple[np.ndarray, np.ndarray] | None = None
+        self._planes: tuple[np.ndarray, np.ndarray] | None = None
+
+    def packs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Row-packed copies for the rollout kernel (one gather fetches a segment's data).
+
+        `cand [F, 5]`: ax, ay, ux, uy, length (the clamped-distance test of a candidate).
+        `sel [F, 9]`: ax, ay, ux, uy, s0, lo, hi, s1x, s0x for the chosen segment, where
+        the foot parameter is clipped to `[lo, hi]` (`-inf` on a route's first segment,
+        `+inf` on its last: the ends extrapolate) and `s0x <= s < s1x` is the arc-length
+        range owned by the segment (open-ended at the route's first / last segment).
+        """
+        if self._packs is None:
+            kseg = self.kseg
+            seg = np.tile(np.arange(kseg), self.last.shape[0])
+            last = np.repeat(self.last, kseg)
+            first_seg, last_seg = seg == 0, seg >= last
+            cand = np.stack([self.ax, self.ay, self.ux, self.uy, self.ln], axis=1)
+            sel = np.stack(
+                [
+                    self.ax,
+                    self.ay,
+                    self.ux,
+                    self.uy,
+                    self.s0,
+                    np.where(first_seg, -np.inf, 0.0),
+                    np.where(last_seg, np.inf, self.ln),
+                    np.where(last_seg, np.inf, self.s1),
+                    np.where(first_seg, -np.inf, self.s0),
+                ],
+                axis=1,
+            )
+            self._packs = (cand, sel)
+        return self._packs
+
+    def planes(self) -> tuple[np.ndarray, np.ndarray]:
+        """`packs` transposed to contiguous `[5, F]` and `[9, F]` planes (for large batches)."""
+        if self._planes is None:
+            cand, sel = self.packs()
+            self._planes = (np.ascontiguousarray(cand.T), np.ascontiguousarray(sel.T))
+        return self._planes
 
 
 _FLAT: weakref.WeakKeyDictionary[RouteBatch, _Flat] = weakref.WeakKeyDictionary()
@@ -485,6 +526,55 @@ def point_on_routes(
 # ---------------------------------------------------------------------------- enumeration
 
 
+class _MapRoutes:
+    """Per-`LaneMap` memo of the route queries (the map is immutable: a frozen dataclass).
+
+    - `order[l]`: successors of lane l, straightest first (computed once per lane).
+    - `found[(lane, max_routes)]`: enumerations with the interval `(lo, hi]` of lengths for
+      which the depth-first search takes exactly the same branches (every comparison
+      `covered >= length` it made has the same outcome there), so a hit is exact.
+    - `batches[seqs]`: the `RouteBatch` of a tuple of lane sequences (LRU).
+    - `store`: one `RouteBatch` of every route asked for with `shared=True` (append-only,
+      rebuilt when a new route appears), so consecutive scenes share one batch and its
+      per-batch caches (`_flat`); `store_row[seq]` is a route's row in it.
+    """
+
+    _FOUND_PER_KEY = 32
+    _BATCHES = 16
+    _STORE = 2048  # routes kept in the shared store (it starts over beyond)
+
+    def __init__(self, lane_map: LaneMap) -> None:
+        self.off = lane_segment_offsets(lane_map)
+        self.off.flags.writeable = False
+        self.lengths = [float(x) for x in np.asarray(lane_map.lengths, dtype=np.float64)]
+        self.order: dict[int, tuple[int, ...]] = {}
+        self.found: dict[tuple[int, int], list[tuple[float, float, list[tuple[int, ...]]]]] = {}
+        self.batches: dict[tuple[tuple[int, ...], ...], RouteBatch] = {}
+        self.polylines: dict[tuple[int, ...], np.ndarray] = {}
+        self.store_row: dict[tuple[int, ...], int] = {}
+        self.store: RouteBatch | None = None
+
+    def polyline(self, lane_map: LaneMap, seq: tuple[int, ...]) -> np.ndarray:
+        hit = self.polylines.get(seq)
+        if hit is None:
+            if len(self.polylines) >= self._STORE:
+                self.polylines.clear()
+            hit = _route_polyline(lane_map, seq)
+            self.polylines[seq] = hit
+        return hit
+
+
+_MAP_ROUTES: weakref.WeakKeyDictionary[LaneMap, _MapRoutes] = weakref.WeakKeyDictionary()
+
+
+def _map_routes(lane_map: LaneMap) -> _MapRoutes:
+    hit = _MAP_ROUTES.get(lane_map)
+    if hit is None:
+        hit = _MapRoutes(lane_map)
+        _MAP_ROUTES[lane_map] = hit
+    return hit
+
+
 def _straightness_order(lane_map: LaneMap, lane: int, nexts: tuple[int, ...]) -> list[int]:
     """Successors sorted by the heading change from `lane`'s end (straightest first)."""
     off = lane_segment_offsets(lane_map)
@@ -501,6 +591,48 @@ def _straightness_order(lane_map: LaneMap, lane: int, nexts: tuple[int, ...]) ->
     return sorted(nexts, key=key)
 
 
+def _enumerate_bounded(
+    lane_map: LaneMap, memo: _MapRoutes, lane: int, length: float, max_routes: int
+) -> tuple[list[tuple[int, ...]], float, float]:
+    """`enumerate_routes` plus the interval `(lo, hi]` of lengths giving the same result."""
+    lo, hi = -np.inf, np.inf
+    lengths = memo.lengths
+    out: list[tuple[int, ...]] = []
+    stack: list[tuple[tuple[int, ...], float]] = [((lane,), lengths[lane])]
+    while stack and len(out) < max_routes:
+        seq, covered = stack.pop()
+        nexts = lane_map.successors[seq[-1]]
+        if covered >= length:
+            hi = min(hi, covered)
+            out.append(seq)
+            continue
+        lo = max(lo, covered)
+        if not nexts or len(seq) >= _MAX_ROUTE_LANES:
+            out.append(seq)
+            continue
+        order = memo.order.get(seq[-1])
+        if order is None:
+            order = tuple(_straightness_order(lane_map, seq[-1], nexts))
+            memo.order[seq[-1]] = order
+        for j in reversed(order):  # stack: the straightest is popped first
+            stack.append(((*seq, j), covered + lengths[j]))
+    return out, lo, hi
+
+
+def _enumerate_cached(
+    lane_map: LaneMap, memo: _MapRoutes, lane: int, length: float, max_routes: int
+) -> list[tuple[int, ...]]:
+    entries = memo.found.setdefault((lane, max_routes), [])
+    for lo, hi, seqs in entries:
+        if lo < length <= hi:
+            return seqs
+    seqs, lo, hi = _enumerate_bounded(lane_map, memo, lane, length, max_routes)
+    if len(entries) >= _MapRoutes._FOUND_PER_KEY:
+        del entries[0]
+    entries.append((lo, hi, seqs))
+    return seqs
+
+
 def enumerate_routes(
     lane_map: LaneMap, lane: int, length: float, max_routes: int = 4
 ) -> list[tuple[int, ...]]:
@@ -509,21 +641,11 @@ def enumerate_routes(
     Depth-first, straightest successor first, branching at forks; a branch stops when its
     lanes cover `length` or it has no successor (dead end) or it chains `_MAX_ROUTE_LANES`
     lanes, so cycles (roundabouts) terminate. At most `max_routes` sequences.
+    Results are memoised per map (exactly: see `_MapRoutes`).
     """
     if max_routes < 1:
         raise ValueError(f"max_routes must be >= 1, got {max_routes}")
-    out: list[tuple[int, ...]] = []
-    stack: list[tuple[tuple[int, ...], float]] = [((lane,), float(lane_map.lengths[lane]))]
-    while stack and len(out) < max_routes:
-        seq, covered = stack.pop()
-        nexts = lane_map.successors[seq[-1]]
-        if covered >= length or not nexts or len(seq) >= _MAX_ROUTE_LANES:
-            out.append(seq)
-            continue
-        order = _straightness_order(lane_map, seq[-1], nexts)
-        for j in reversed(order):  # stack: the straightest is popped first
-            stack.append(((*seq, j), covered + float(lane_map.lengths[j])))
-    return out
+    return list(_enumerate_cached(lane_map, _map_routes(lane_map), lane, length, max_routes))
 
 
 def _route_polyline(lane_map: LaneMap, seq: tuple[int, ...]) -> np.ndarray:
@@ -542,6 +664,8 @@ def build_route_templates(
     lane: np.ndarray,
     length: np.ndarray,
     max_routes: int = 4,
+    *,
+    shared: bool = False,
 ) -> tuple[RouteBatch, np.ndarray, np.ndarray, np.ndarray]:
     """Routes for many start lanes at once, without copying a route per query.
 
@@ -553,6 +677,9 @@ def build_route_templates(
         length: `[N]` m, route length needed from the start of `lane` (e.g.
             `s + speed * horizon + margin`).
         max_routes: cap of routes per start lane (forks branch).
+        shared: return the map's route store (every route asked for with `shared=True` so
+            far, read-only) instead of a batch of just these routes; `row_route` indexes it.
+            Each route's rows hold the same numbers either way.
 
     Returns:
         `(templates, row_query, row_rank, row_route)`: the distinct routes (U rows) and, for
@@ -575,25 +702,63 @@ def build_route_templates(
     bad = (lane < 0) | (lane >= lane_map.num_lanes)
     if np.any(bad):
         raise ValueError(f"build_routes: lane index {int(lane[bad][0])} out of range")
+    if max_routes < 1:
+        raise ValueError(f"max_routes must be >= 1, got {max_routes}")
     uniq, inv = np.unique(lane, return_inverse=True)
     need = np.zeros(uniq.shape[0])
     np.maximum.at(need, inv, length)
-    off = lane_segment_offsets(lane_map)
+    memo = _map_routes(lane_map)
+    off = memo.off
     seqs: list[tuple[int, ...]] = []
     first_route = np.zeros(uniq.shape[0] + 1, np.int64)
     for u, (l0, want) in enumerate(zip(uniq.tolist(), need.tolist(), strict=True)):
         if off[l0 + 1] == off[l0]:
             raise ValueError(f"build_routes: lane {lane_map.ids[l0]!r} has no segment")
-        found = enumerate_routes(lane_map, l0, want, max_routes)
+        found = _enumerate_cached(lane_map, memo, l0, want, max_routes)
         seqs.extend(found)
         first_route[u + 1] = first_route[u] + len(found)
-    template = RouteBatch.from_polylines([_route_polyline(lane_map, q) for q in seqs], seqs)
     counts = (first_route[1:] - first_route[:-1])[inv]  # routes per query
     row_query = np.repeat(np.arange(n), counts)
     starts = np.cumsum(counts) - counts
     row_rank = np.arange(row_query.shape[0]) - np.repeat(starts, counts)
     row_route = first_route[:-1][inv][row_query] + row_rank
+    if shared:
+        template, rows = _stored(lane_map, memo, seqs)
+        return template, row_query, row_rank, rows[row_route]
+    key = tuple(seqs)
+    template = memo.batches.pop(key, None)  # re-inserted below: most recent last
+    if template is None:
+        lines = [memo.polyline(lane_map, q) for q in seqs]
+        template = _frozen(RouteBatch.from_polylines(lines, seqs))
+        if len(memo.batches) >= _MapRoutes._BATCHES:
+            del memo.batches[next(iter(memo.batches))]
+    memo.batches[key] = template
     return template, row_query, row_rank, row_route
+
+
+def _frozen(routes: RouteBatch) -> RouteBatch:
+    for field in routes.__dataclass_fields__:
+        getattr(routes, field).flags.writeable = False  # shared between calls
+    return routes
+
+
+def _stored(
+    lane_map: LaneMap, memo: _MapRoutes, seqs: list[tuple[int, ...]]
+) -> tuple[RouteBatch, np.ndarray]:
+    """The map's route store holding `seqs` (rebuilt when some are new) and their rows."""
+    new = [q for q in dict.fromkeys(seqs) if q not in memo.store_row]
+    if new:
+        if len(memo.store_row) + len(new) > _MapRoutes._STORE:
+            memo.store_row = {}
+            new = list(dict.fromkeys(seqs))
+        for q in new:
+            memo.store_row[q] = len(memo.store_row)
+        order = list(memo.store_row)
+        memo.store = _frozen(
+            RouteBatch.from_polylines([memo.polyline(lane_map, q) for q in order], order)
+        )
+    assert memo.store is not None
+    return memo.store, np.array([memo.store_row[q] for q in seqs], dtype=np.int64)
 
 
 def build_routes(

@@ -46,12 +46,23 @@ from collections.abc import Callable
 
 import numpy as np
 
-from glk_env.geometry.association import associate
 from glk_env.geometry.projection import lane_segment_offsets
 from glk_env.geometry.routes import DEFAULT_WINDOW, RouteBatch, build_routes, project_on_routes
 from glk_env.predictors.base import Prediction, Predictor, register, time_grid
 from glk_env.predictors.cv import cv_moments, cv_transition, empty_prediction, scene_state
-from glk_env.predictors.glk import LaneFollowingPredictor, glk_gain, glk_jacobian, lane_snap_step
+from glk_env.predictors.glk import (
+    LaneFollowingPredictor,
+    _deferred_covariances,
+    _Lean,
+    _lean_finish,
+    _lean_project,
+    _wide_finish,
+    _wide_project,
+    glk_gain,
+    glk_jacobian,
+    lane_snap_step,
+    scene_association,
+)
 from glk_env.predictors.idm import MAX_DECEL, MIN_GAP, IDMParams, idm_acceleration
 from glk_env.predictors.lane_snap import DEFAULT_SIGMA_LS2_SNAP
 from glk_env.predictors.leaders import (
@@ -142,13 +153,12 @@ def idm_rollout(
     """
     mu = np.asarray(mu0, dtype=np.float64).copy()
     r = mu.shape[0]
-    mean = np.empty((r, steps, 4))
-    cov = np.empty((r, steps, 4, 4))
-    if r == 0:
-        return mean, cov
-    gain = np.broadcast_to(gain, (r, 4))
+    if r == 0 or steps == 0:
+        return np.empty((r, steps, 4)), np.empty((r, steps, 4, 4))
+    gain = np.ascontiguousarray(np.broadcast_to(gain, (r, 4)))
     noise = np.broadcast_to(noise, (r, 4))
     use_idm = np.asarray(use_idm, dtype=bool).reshape(r)
+    any_idm = bool(np.any(use_idm))
     lead_row = np.asarray(lead_row, dtype=np.int64).reshape(r)
     has_row = lead_row >= 0
     lr = np.where(has_row, lead_row, 0)
@@ -156,13 +166,32 @@ def idm_rollout(
     gap0 = np.where(use_idm, np.asarray(gap0, dtype=np.float64).reshape(r), 1e3)
     proj = project_on_routes(routes, mu[:, 0:2], seg_hint, window)
     s0 = proj.s
-    theta = proj.heading
-    hint = proj.seg
-    progress = np.zeros(r)
+    # The blend of `glk_env.predictors.glk.blend_rollout`, split at its projection: the
+    # projection of step t gives both the follower's progress p_r(t) = s_r(t) - s_r(0) and
+    # the lane direction, then the speed is rescaled and the step finishes (same numbers
+    # as projecting once for the progress and once more inside the step).
+    lean = _Lean(routes, r, None, window, dt, gain, noise)
+    wide = lean.wide
+    mean = np.empty((steps, r, 4))
+    cov = np.empty((steps, r, 4, 4))
+    if wide and lean.work.k_scalar is not None:
+        lean.work.soa = np.zeros((10, r))  # Sigma_0 = 0
+    if not wide:
+        lean.lane_dir = np.empty((steps, r, 2))
+        lean.velocity = np.empty((steps, r, 2))
+    fhint = lean.track.base + proj.seg
     sigma = np.zeros((r, 4, 4))
+    progress = np.zeros(r)
+    direction = np.stack([np.cos(proj.heading), np.sin(proj.heading)], axis=1)
     for t in range(steps):
-        v = np.hypot(mu[:, 2], mu[:, 3])
-        if np.any(use_idm):
+        project = _wide_project if wide else _lean_project
+        f, chosen, s_proj = project(lean, mu, fhint, False)
+        if t > 0:
+            progress = s_proj - s0
+            direction = chosen[2:4].T
+        if any_idm:
+            mu = mu.copy() if t > 0 else mu  # never the stored mean of the previous step
+            v = np.hypot(mu[:, 2], mu[:, 3])
             # gap(t) = gap_0 + p_l(t) - p_r(t); v_l(t) from the leader's own rollout
             lead_progress = np.where(has_row, progress[lr], lead_speed * (t * dt))
             v_lead = np.where(has_row, v[lr], lead_speed)
@@ -173,17 +202,18 @@ def idm_rollout(
             v_next = np.maximum(v + a * dt, 0.0)  # v_{t+1} = v_t + a dt, no reversing
             moving = v > _STOPPED
             scale = np.where(moving, v_next / np.where(moving, v, 1.0), 0.0)
-            along = np.stack([np.cos(theta), np.sin(theta)], axis=1) * v_next[:, None]
+            along = direction * v_next[:, None]
             rescaled = np.where(moving[:, None], mu[:, 2:4] * scale[:, None], along)
             mu[:, 2:4] = np.where(use_idm[:, None], rescaled, mu[:, 2:4])
-        mu, sigma, hint = blend_step(mu, sigma, routes, dt, gain, noise, hint, window)
-        mean[:, t] = mu
-        cov[:, t] = sigma
-        if t + 1 < steps:
-            proj = project_on_routes(routes, mu[:, 0:2], hint, window)
-            progress = proj.s - s0
-            theta = proj.heading
-    return mean, cov
+        if wide:
+            fhint = _wide_finish(lean, mu, sigma, f, chosen, s_proj, mean[t], cov[t])
+            sigma = cov[t]
+        else:
+            fhint = _lean_finish(lean, t, mu, f, chosen, s_proj, mean[t])
+        mu = mean[t]
+    if not wide:
+        _deferred_covariances(lean, steps, cov)
+    return mean.transpose(1, 0, 2), cov.transpose(1, 0, 2, 3)
 
 
 def _row_routes(plan: dict[str, np.ndarray]) -> RouteBatch:
@@ -266,9 +296,9 @@ class InteractivePredictor(LaneFollowingPredictor):
         lm = scene.lanes
         if lm is None or lm.num_segments == 0 or n < 2:
             return leader, gap
-        assoc = associate(
-            lm, state[:, 0:2], np.where(scene.valid, np.nan_to_num(scene.heading), 0.0),
-            max_lateral=self.max_lateral, max_heading=self.max_heading,
+        # the same association as `plan` (max_candidates 4 when single-mode): shared
+        assoc = scene_association(
+            scene, self.max_lateral, self.max_heading, 4, self.share_plan
         )
         usable = (
             assoc.valid

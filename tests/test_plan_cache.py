@@ -1,0 +1,248 @@
+"""Caches and fast paths of the lane-following predictors give the uncached / reference results.
+
+- per-`LaneMap` route memo (`glk_env.geometry.routes._MapRoutes`): exact enumeration intervals,
+  one memo per map object;
+- per-scene plan / association memo (`glk_env.predictors.glk._SceneMemo`): shared between
+  predictors, invalidated by a new scene, changed inputs or another map;
+- the fused rollout steps (`_lean_step` for few rows, `_wide_step` for many) against the
+  step-by-step `glk_step`;
+- association's dense-lane path (more KD candidates than the first query asks for).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from glk_env.geometry import LaneMap, RouteBatch, associate, build_route_templates
+from glk_env.geometry.routes import _enumerate_bounded, _map_routes, enumerate_routes
+from glk_env.predictors import make
+from glk_env.predictors.glk import _SOA_MIN_ROWS, blend_rollout, glk_gain, glk_step
+from glk_env.scene import Scene
+
+DT = 0.1
+
+
+def circle(radius: float, n: int, start: float = 0.0, sweep: float = 2 * np.pi) -> np.ndarray:
+    th = start + np.linspace(0.0, sweep, n + 1)
+    return np.c_[radius * np.cos(th), radius * np.sin(th)]
+
+
+def fork_map(turn_successor: bool = True) -> LaneMap:
+    return LaneMap.from_polylines(
+        [[[0, 0], [20, 0]], [[20, 0], [40, 0]], [[20, 0], [35, 10]], [[40, 0], [60, 0]]],
+        successors=[[1, 2] if turn_successor else [1], [3], [], []],
+    )
+
+
+def ring_scene(n: int, seed: int, lanes: LaneMap | None = None) -> Scene:
+    lm = lanes or LaneMap.from_polylines(
+        [circle(30.0 + 4.0 * k, 72) for k in range(4)], successors=[[k] for k in range(4)]
+    )
+    rng = np.random.default_rng(seed)
+    r = 30.0 + 4.0 * rng.integers(0, 4, n) + rng.normal(0.0, 0.5, n)
+    a = rng.uniform(0.0, 2 * np.pi, n)
+    speed = np.where(rng.random(n) < 0.1, 0.0, rng.uniform(3.0, 30.0, n))
+    psi = a + np.pi / 2 + rng.normal(0.0, 0.15, n)
+    return Scene.create(
+        np.c_[r * np.cos(a), r * np.sin(a)],
+        speed[:, None] * np.c_[np.cos(psi), np.sin(psi)],
+        heading=psi,
+        lanes=lm,
+    )
+
+
+def assert_same_prediction(a, b) -> None:
+    for name in ("mean", "cov", "prob", "valid", "lane"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+# ------------------------------------------------------------------------------ route memo
+
+
+@pytest.mark.parametrize("max_routes", [1, 2, 4])
+def test_enumeration_memo_is_exact_across_lengths(max_routes):
+    lm = fork_map()
+    lengths = np.linspace(0.0, 120.0, 241)
+    for length in np.random.default_rng(0).permutation(lengths):
+        fresh, lo, hi = _enumerate_bounded(lm, _map_routes(lm), 0, float(length), max_routes)
+        assert lo < length <= hi
+        assert enumerate_routes(lm, 0, float(length), max_routes) == fresh
+    # the memo holds a few intervals, not one entry per length
+    assert len(_map_routes(lm).found[(0, max_routes)]) <= 6
+
+
+def test_route_memo_is_per_map():
+    with_turn, without = fork_map(True), fork_map(False)
+    assert enumerate_routes(with_turn, 0, 100.0) == [(0, 1, 3), (0, 2)]
+    assert enumerate_routes(without, 0, 100.0) == [(0, 1, 3)]
+    assert enumerate_routes(with_turn, 0, 100.0) == [(0, 1, 3), (0, 2)]
+    a = build_route_templates(with_turn, np.array([0]), np.array([100.0]), 4)[0]
+    b = build_route_templates(without, np.array([0]), np.array([100.0]), 4)[0]
+    assert a.num_routes == 2 and b.num_routes == 1
+
+
+def test_route_templates_memo_returns_read_only_equal_batches():
+    lm = fork_map()
+    first = build_route_templates(lm, np.array([0, 1, 0]), [45.0, 10.0, 45.0], 3)
+    again = build_route_templates(lm, np.array([0, 1, 0]), [44.0, 11.0, 46.0], 3)
+    assert again[0] is first[0]  # same enumerations -> the memoised batch
+    for x, y in zip(first[1:], again[1:], strict=True):
+        np.testing.assert_array_equal(x, y)
+    with pytest.raises(ValueError):
+        first[0].vertices[0, 0, 0] = 1.0
+
+
+# ------------------------------------------------------------------------------ plan memo
+
+
+@pytest.mark.parametrize("name", ["ls-cv", "glk-cv", "ls-cv-mm", "glk-cv-mm", "glk-idm"])
+def test_shared_plan_gives_the_uncached_prediction(name):
+    scene = ring_scene(40, seed=1)
+    cached = make(name).predict(scene, 3.0, DT)
+    again = make(name).predict(scene, 3.0, DT)  # served from the memo
+    plain = make(name, share_plan=False).predict(scene, 3.0, DT)
+    assert_same_prediction(cached, plain)
+    assert_same_prediction(again, plain)
+
+
+def test_plan_memo_follows_scene_inputs_and_map():
+    scene = ring_scene(30, seed=2)
+    model = make("glk-cv")
+    plan = model.plan(scene, 3.0)
+    assert model.plan(scene, 3.0) is plan
+    assert make("ls-cv").plan(scene, 3.0) is plan  # same plan parameters: shared
+    assert make("glk-cv", route_margin=5.0).plan(scene, 3.0) is not plan
+    assert model.plan(scene, 2.0) is not plan
+    with pytest.raises(ValueError):
+        plan.agent[0] = 1  # cached arrays are read-only
+
+    # another scene object, same values: recomputed, equal
+    copy = dataclasses.replace(scene)
+    other = model.plan(copy, 3.0)
+    assert other is not plan
+    np.testing.assert_array_equal(other.route_index, plan.route_index)
+
+    # inputs changed in place: the memo notices
+    moved = dataclasses.replace(scene, position=scene.position.copy())
+    before = model.predict(moved, 3.0, DT)
+    moved.position[:] += np.array([0.0, 3.0])
+    after = model.predict(moved, 3.0, DT)
+    fresh = make("glk-cv", share_plan=False).predict(moved, 3.0, DT)
+    assert_same_prediction(after, fresh)
+    assert not np.array_equal(before.mean, after.mean)
+
+    # the same agents on another map: another plan, another prediction
+    shifted = LaneMap.from_polylines(
+        [circle(31.0 + 4.0 * k, 72) for k in range(4)], successors=[[k] for k in range(4)]
+    )
+    on_other = dataclasses.replace(scene, lanes=shifted)
+    a = model.predict(scene, 3.0, DT)
+    b = model.predict(on_other, 3.0, DT)
+    assert not np.array_equal(a.mean, b.mean)
+    assert_same_prediction(b, make("glk-cv", share_plan=False).predict(on_other, 3.0, DT))
+
+
+def test_idm_observe_shares_the_association_with_predict():
+    scene = ring_scene(20, seed=3)
+    model = make("glk-idm")
+    model.observe(scene)
+    plain = make("glk-idm", share_plan=False)
+    plain.observe(scene)
+    assert_same_prediction(model.predict(scene, 2.0, DT), plain.predict(scene, 2.0, DT))
+
+
+# ------------------------------------------------------------------------------ fast steps
+
+
+def iterated_steps(mu0, routes, steps, cv2, ls2, hint, idx):
+    mu, sig, seg = mu0, np.zeros((mu0.shape[0], 4, 4)), hint
+    means, covs = [], []
+    for _ in range(steps):
+        mu, sig, seg = glk_step(mu, sig, routes, DT, cv2, ls2, seg_hint=seg, route_index=idx)
+        means.append(mu)
+        covs.append(sig)
+    return np.stack(means, 1), np.stack(covs, 1)
+
+
+@pytest.mark.parametrize("rows", [1, 7, _SOA_MIN_ROWS - 1, _SOA_MIN_ROWS + 5])
+@pytest.mark.parametrize("per_row", [False, True])
+@pytest.mark.parametrize("hinted", [False, True])
+def test_fused_rollout_matches_iterated_glk_steps(rows, per_row, hinted):
+    rng = np.random.default_rng(rows)
+    # short segments (fast cars cross several per step) and a second, shorter route
+    rb = RouteBatch.from_polylines([circle(30.0, 240, sweep=np.pi), circle(20.0, 30, sweep=2.0)])
+    idx = rng.integers(0, 2, rows)
+    radius = np.where(idx == 0, 30.0, 20.0) + rng.normal(0, 0.5, rows)
+    ang = rng.uniform(0.2, 1.5, rows)
+    speed = np.where(rng.random(rows) < 0.2, 0.0, rng.uniform(1, 40, rows))
+    psi = ang + np.pi / 2 + rng.normal(0, 0.2, rows)
+    mu0 = np.c_[
+        radius * np.cos(ang), radius * np.sin(ang), speed * np.cos(psi), speed * np.sin(psi)
+    ]
+    ls2 = 1.1 * (1.0 + rng.random((rows, 4))) if per_row else 1.1
+    hint = None
+    if hinted:
+        from glk_env.geometry import project_on_routes
+
+        hint = project_on_routes(rb, mu0[:, :2], route_index=idx).seg
+    gain, noise = glk_gain(0.3, ls2, rows)
+    mean, cov = blend_rollout(mu0, rb, DT, 15, gain, noise, hint, route_index=idx)
+    want_mean, want_cov = iterated_steps(mu0, rb, 15, 0.3, ls2, hint, idx)
+    np.testing.assert_allclose(mean, want_mean, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(cov, want_cov, rtol=1e-12, atol=1e-12)
+    # other output layouts and scattered rows give the same numbers
+    out_m, out_c = np.zeros((rows, 15, 4)), np.zeros((rows, 15, 4, 4))
+    blend_rollout(mu0, rb, DT, 15, gain, noise, hint, out_mean=out_m, out_cov=out_c,
+                  route_index=idx)
+    np.testing.assert_array_equal(out_m, mean)
+    np.testing.assert_array_equal(out_c, cov)
+    where = rng.permutation(2 * rows)[:rows]
+    big_m, big_c = np.zeros((2 * rows, 15, 4)), np.zeros((2 * rows, 15, 4, 4))
+    blend_rollout(mu0, rb, DT, 15, gain, noise, hint, out_mean=big_m, out_cov=big_c,
+                  route_index=idx, out_rows=where)
+    np.testing.assert_array_equal(big_m[where], mean)
+    np.testing.assert_array_equal(big_c[where], cov)
+
+
+# ------------------------------------------------------------------------------ association
+
+
+@pytest.mark.parametrize("spacing", [0.05, 0.5])
+def test_dense_lanes_association_matches_brute_force(spacing):
+    # more than 16 segment midpoints within the search bound: the dense-lane path
+    x = np.arange(0.0, 100.0 + spacing / 2, spacing)
+    lines = [np.c_[x, np.full(x.shape, 3.5 * k)] for k in range(4)]
+    lm = LaneMap.from_polylines(lines)
+    rng = np.random.default_rng(5)
+    pos = np.c_[rng.uniform(1, 99, 60), rng.uniform(-2, 13, 60)]
+    heading = rng.normal(0, 0.2, 60)
+    a = associate(lm, pos, heading, max_candidates=4)
+    for i in range(60):
+        dist = np.abs(pos[i, 1] - 3.5 * np.arange(4))
+        want = set(np.flatnonzero((dist <= 0.75 * 3.5) & (abs(heading[i]) <= np.pi / 4)))
+        assert set(a.lane[i][a.valid[i]].tolist()) == want
+        for j in np.flatnonzero(a.valid[i]):
+            assert a.d[i, j] == pytest.approx(pos[i, 1] - 3.5 * a.lane[i, j], abs=1e-9)
+            assert a.s[i, j] == pytest.approx(pos[i, 0], abs=1e-9)
+
+
+def test_models_sharing_a_plan_roll_out_together_with_the_same_numbers():
+    glk, ls, mm = make("glk-cv"), make("ls-cv"), make("glk-cv-mm")
+    remark = make("glk-cv", remark1=True)
+    solo = {name: make(name, share_plan=False) for name in ("glk-cv", "ls-cv", "glk-cv-mm")}
+    solo_remark = make("glk-cv", remark1=True, share_plan=False)
+    for seed in range(4):  # from the second scene on, the later models are served
+        scene = ring_scene(12, seed=10 + seed)
+        got = [m.predict(scene, 2.0, DT) for m in (glk, ls, mm, remark)]
+        want = [solo[n].predict(scene, 2.0, DT) for n in ("glk-cv", "ls-cv", "glk-cv-mm")]
+        want.append(solo_remark.predict(scene, 2.0, DT))
+        for g, w in zip(got, want, strict=True):
+            assert_same_prediction(g, w)
+    # another horizon or step is another rollout
+    scene = ring_scene(12, seed=20)
+    glk.predict(scene, 2.0, DT)
+    assert_same_prediction(ls.predict(scene, 1.0, DT), solo["ls-cv"].predict(scene, 1.0, DT))
+    assert_same_prediction(ls.predict(scene, 2.0, 0.2), solo["ls-cv"].predict(scene, 2.0, 0.2))
