@@ -16,12 +16,11 @@ protocol. Matching settings:
 - scenes: the same logged rows, lanes and sizes, 1 s of history at 0.1 s
   (`Protocol.history_dt`), the IDM filter fed every 0.1 s from the episode's first scene.
 
-Tolerance. cv, ls-cv and glk-cv agree prediction by prediction to 1e-9 m. ls-idm and
-glk-idm differ by about 1 % (0.02-0.04 m of ADE): the replay env lists the ego first in its
-scenes, `Recording.scene_at` lists agents by id, and the IDM particle filter draws the prior
-particles of new vehicles in scene-row order, so some vehicles start from different random
-particles. `test_idm_difference_is_only_the_row_order` proves it: with the bench's scenes put
-in the replay env's row order the IDM numbers agree to 1e-9 m as well.
+Tolerance: none to speak of. All five models agree prediction by prediction to 1e-9 m. The
+replay env lists the ego first in its scenes while `Recording.scene_at` lists agents by id; the
+IDM particle filter draws the prior particles of new vehicles in id order, so that row order
+does not matter (`test_idm_filter_ignores_row_order`; before that fix the IDM models differed
+by about 1 %).
 """
 
 from __future__ import annotations
@@ -49,7 +48,6 @@ GRID = tuple(INTERVAL_S * np.arange(1, 13))  # 0.5, 1.0, ..., 6.0 s
 STATELESS = ("cv", "ls-cv", "glk-cv")
 IDM = ("ls-idm", "glk-idm")
 EXACT_M = 1e-9
-IDM_REL_TOL = 0.05  # different random prior particles for a few vehicles (module docstring)
 
 
 def _protocol(t_first: float, t_last: float) -> Protocol:
@@ -126,8 +124,8 @@ def test_same_predictions_are_scored(bench: BenchResult, episode):
         assert bench.record["models"][m]["num_modes"] == 1  # minADE mode == most probable
 
 
-@pytest.mark.parametrize("model", STATELESS)
-def test_stateless_models_agree_exactly(bench: BenchResult, episode, model: str):
+@pytest.mark.parametrize("model", STATELESS + IDM)
+def test_models_agree_exactly(bench: BenchResult, episode, model: str):
     summary, errors, _, _ = episode
     b = bench.record["models"][model]
     assert summary[model]["ade"] == pytest.approx(b["ade"], abs=EXACT_M)
@@ -142,14 +140,6 @@ def test_stateless_models_agree_exactly(bench: BenchResult, episode, model: str)
     np.testing.assert_allclose(ade_o, ade_b, atol=EXACT_M)
     np.testing.assert_allclose(fde_o, fde_b, atol=EXACT_M)
     np.testing.assert_allclose(hz_o, hz_b, atol=EXACT_M)
-
-
-@pytest.mark.parametrize("model", IDM)
-def test_idm_models_agree_within_tolerance(bench: BenchResult, episode, model: str):
-    summary, _, _, _ = episode
-    b = bench.record["models"][model]
-    assert summary[model]["ade"] == pytest.approx(b["ade"], rel=IDM_REL_TOL)
-    assert summary[model]["fde"] == pytest.approx(b["fde"], rel=IDM_REL_TOL)
 
 
 def _ego_first(scene: Scene) -> Scene:
@@ -168,7 +158,8 @@ def _ego_first(scene: Scene) -> Scene:
         valid=scene.valid[order], history=h)
 
 
-def test_idm_difference_is_only_the_row_order(recording: Recording, episode):
+def test_idm_filter_ignores_row_order(recording: Recording, episode):
+    """The bench with its scenes in the replay env's row order (ego first) gives the same."""
     summary, errors, t_first, t_last = episode
     scene_at = Recording.scene_at
     with pytest.MonkeyPatch.context() as mp:

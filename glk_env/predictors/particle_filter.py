@@ -363,6 +363,10 @@ class IDMParticleFilter:
         lead_speed: np.ndarray,
         lead: np.ndarray,
     ) -> None:
+        # New vehicles draw their prior particles in id order, so the filter does not depend on
+        # the order in which a scene lists its agents (the replay env lists the ego first).
+        order = np.argsort(ids, kind="stable")
+        ids, speed, gap, lead_speed, lead = (a[order] for a in (ids, speed, gap, lead_speed, lead))
         k = ids.shape[0]
         self._grow(k)
         sl = slice(self._n, self._n + k)
