@@ -130,6 +130,8 @@ def test_models_agree_exactly(bench: BenchResult, episode, model: str):
     b = bench.record["models"][model]
     assert summary[model]["ade"] == pytest.approx(b["ade"], abs=EXACT_M)
     assert summary[model]["fde"] == pytest.approx(b["fde"], abs=EXACT_M)
+    # same covariance floor (glk_env.metrics.COV_FLOOR_M2) on both paths
+    assert summary[model]["nll"] == pytest.approx(b["nll"], rel=1e-9)
     np.testing.assert_allclose(summary[model]["horizon_errors"], b["ade_per_horizon"],
                                atol=EXACT_M)
     e = errors[model]

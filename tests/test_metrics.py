@@ -202,7 +202,9 @@ def test_mixture_nll_far_away_stays_finite():
     pred = np.zeros((1, 2, 2, 2))
     cov = np.zeros((1, 2, 2, 2, 2))
     out = mixture_nll(pred, cov, truth, np.array([[0.5, 0.5]]))
-    assert np.isfinite(out).all() and out[0] > 1e10
+    squared = 2 * 1e4**2  # m^2 from the origin
+    closed = squared / (2 * COV_FLOOR_M2) + np.log(2 * np.pi * COV_FLOOR_M2)
+    assert np.isfinite(out).all() and out[0] == pytest.approx(closed, rel=1e-9)
 
 
 # ------------------------------------------------------------------ properties

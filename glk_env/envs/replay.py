@@ -37,8 +37,8 @@ Reward (highway-env style; per-term values in `info["rewards"]`):
 - `offroad_reward`: 1 when the ego is farther than its nearest lane's width from that lane's
   centre line (never without a LaneMap).
 The reward is `sum(config[name] * value)`: 0 for a stopped car, up to 0.5 per step at speed
-(5-12 m/s by default: urban traffic), -5 for a collision or leaving the road. With `normalize_reward` (off by default, see
-`default_config`) it is mapped linearly from
+(5-12 m/s by default: urban traffic), -5 for a collision or leaving the road. With
+`normalize_reward` (off by default, see `default_config`) it is mapped linearly from
 `[sum of negative weights, sum of positive weights]` to [0, 1] as highway-env does.
 
 End. `terminated` on collision (when `collision_terminal`; its default None means "except in

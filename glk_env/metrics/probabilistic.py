@@ -13,10 +13,12 @@ and a prediction's NLL is the mean of NLL_t over its valid instants (marginal pe
 the predictors give no cross-time covariance).
 
 Singular covariances: every covariance is regularised as S' = S + floor I with
-`COV_FLOOR_M2 = 1e-6 m^2` (after clipping negative eigenvalues of a slightly indefinite input to
-0), so a deterministic prediction (Sigma = 0, e.g. CV with the prior Sigma_0 = 0 at the first
-step) gives a large but finite NLL. NaN appears only where the quantity is undefined: a
-prediction with no valid instant or no usable mode, or a non-finite mean/covariance.
+`COV_FLOOR_M2 = 1e-2 m^2` (a 0.1 m std, about the positional accuracy of drone tracks; after
+clipping negative eigenvalues of a slightly indefinite input to 0), so a deterministic
+prediction (Sigma = 0) gives a large but finite NLL. The online scorer
+(`glk_env.wrappers.scoring`) uses the same floor, so bench and online NLL agree. NaN appears
+only where the quantity is undefined: a prediction with no valid instant or no usable mode,
+or a non-finite mean/covariance.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import numpy as np
 
 __all__ = ["COV_FLOOR_M2", "gaussian_nll", "mixture_nll", "mixture_nll_per_step"]
 
-COV_FLOOR_M2 = 1e-6  # m^2, added to every covariance's diagonal
+COV_FLOOR_M2 = 1e-2  # m^2, added to every covariance's diagonal (bench and online scorer)
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
 

@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from glk_env.metrics.probabilistic import COV_FLOOR_M2
 from glk_env.predictors.base import Prediction, Predictor
 from glk_env.scene import Scene
 
@@ -164,7 +165,7 @@ class OnlineScorer:
         horizons_s: Sequence[float] | None = None,
         every: int = 1,
         miss_threshold_m: float = 2.0,
-        nll_min_var: float = 1e-2,
+        nll_min_var: float = COV_FLOOR_M2,
         observe: bool = True,
         points: str = "steps",
     ) -> None:
