@@ -328,3 +328,28 @@ def test_associate_uses_each_lanes_width():
     a = associate(lm, np.array([[10.0, 1.6], [10.0, 5.6]]), np.zeros(2))
     assert not a.valid[0].any()
     assert a.lane[1, 0] == 1 and a.d[1, 0] == pytest.approx(-4.4)
+
+
+def test_association_does_not_extrapolate_lanes_into_their_predecessor() -> None:
+    """A car just before a fork belongs to its approach lane, not to a turn lane's extension.
+
+    Regression: 0.5 m before an intersection, a heading jitter of -0.03 rad made the
+    right-turn lane (extrapolated backwards, s < 0) the best candidate.
+    """
+    turn = np.c_[10 + 7 * np.sin(np.linspace(0, np.pi / 2, 20)),
+                 -7 + 7 * np.cos(np.linspace(0, np.pi / 2, 20))]
+    lanes = LaneMap.from_polylines(
+        [[(0.0, 0.0), (10.0, 0.0)], [(10.0, 0.0), (20.0, 0.0)], turn],
+        ids=["approach", "straight", "turn"],
+        successors={"approach": ["straight", "turn"]},
+    )
+    a = associate(lanes, np.array([[9.5, -0.1]]), np.array([-0.03]))
+    got = [lanes.ids[j] for j, ok in zip(a.lane[0], a.valid[0], strict=True) if ok]
+    assert got == ["approach"]
+    # past the approach lane's end the successors take over
+    b = associate(lanes, np.array([[10.5, -0.1]]), np.array([-0.03]))
+    assert "approach" not in [lanes.ids[j] for j, ok in zip(b.lane[0], b.valid[0], strict=True)
+                              if ok]
+    # at the map's boundary (no predecessor) a lane still extrapolates
+    c = associate(lanes, np.array([[-1.0, 0.2]]), np.array([0.0]))
+    assert lanes.ids[c.lane[0, 0]] == "approach" and c.s[0, 0] == pytest.approx(-1.0)

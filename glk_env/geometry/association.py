@@ -7,7 +7,9 @@ conventions of `glk_env.geometry.projection`) is kept when
                                              lane end is not associated with its extension)
     |wrap(psi - theta_l)| <= max_heading    (rad)
 
-and ranked by the score (a Gaussian negative log-likelihood, smaller is better)
+and, where the lane has a predecessor (successor), the point does not project before its
+start (past its end): lanes extrapolate only at the map's boundaries. Candidates are ranked
+by the score (a Gaussian negative log-likelihood, smaller is better)
 
     score = (d / lateral_scale)^2 + (wrap(psi - theta_l) / heading_scale)^2
 
@@ -218,6 +220,23 @@ def _piece_tree(lane_map: LaneMap) -> tuple[cKDTree, np.ndarray, float]:
 
 
 _PACKS: weakref.WeakKeyDictionary[LaneMap, np.ndarray] = weakref.WeakKeyDictionary()
+_LINKS: weakref.WeakKeyDictionary[LaneMap, tuple[np.ndarray, np.ndarray]] = (
+    weakref.WeakKeyDictionary()
+)
+_LINK_TOL_M = 1e-6  # m, projections this far beyond a linked lane end still count as on it
+
+
+def _lane_links(lane_map: LaneMap) -> tuple[np.ndarray, np.ndarray]:
+    """`([L] has a predecessor, [L] has a successor)`, cached per map."""
+    hit = _LINKS.get(lane_map)
+    if hit is None:
+        has_succ = np.array([len(nx) > 0 for nx in lane_map.successors], dtype=bool)
+        has_pred = np.zeros(lane_map.num_lanes, dtype=bool)
+        targets = [j for nx in lane_map.successors for j in nx]
+        has_pred[np.asarray(targets, dtype=np.int64)] = True
+        hit = (has_pred, has_succ)
+        _LINKS[lane_map] = hit
+    return hit
 
 
 def _segment_pack(lane_map: LaneMap, u: np.ndarray, length: np.ndarray) -> np.ndarray:
@@ -284,6 +303,13 @@ def _rank(
     th = lane_map.seg_heading[seg]
     dh = (psi[row] - th + np.pi) % (2.0 * np.pi) - np.pi
     ok = np.abs(dh) <= max_heading
+    # A lane extrapolates only at a true map boundary: a point before the start of a lane that
+    # has a predecessor (or past the end of one with a successor) belongs to that neighbour.
+    # Without this, a car 0.5 m before a junction was matched to whichever turn lane its
+    # heading jitter pointed at, extrapolated backwards.
+    has_pred, has_succ = _lane_links(lane_map)
+    ok &= ~((s < -_LINK_TOL_M) & has_pred[lane])
+    ok &= ~((s > lane_map.lengths[lane] + _LINK_TOL_M) & has_succ[lane])
     row, seg, lane, dist, s, d, th, dh = (a[ok] for a in (row, seg, lane, dist, s, d, th, dh))
     # score = (d / lateral_scale)^2 + (dtheta / heading_scale)^2
     score = (d / lateral_scale) ** 2 + (dh / heading_scale) ** 2
@@ -296,7 +322,7 @@ def _rank(
     sel = order[top]
 
     def col_(values: np.ndarray, fill: float | int, dtype: type = np.float64) -> np.ndarray:
-        out = np.full((n, c), fill, dtype=dtype)
+        out: np.ndarray = np.full((n, c), fill, dtype=dtype)
         out[row, rank] = values[sel]
         return out
 
