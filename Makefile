@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 # The CPU build on this machine's wheel cache; elsewhere an ordinary PyPI torch of that version.
 TORCH_SPEC ?= torch==2.13.0
 
-.PHONY: setup bench test lint benchmark clean
+.PHONY: setup bench test lint typecheck benchmark clean
 
 $(BIN)/glk-bench: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,9 @@ test: setup
 
 lint: setup
 	$(BIN)/ruff check glk_env agents experiments benchmarks tests
+
+typecheck: setup
+	$(BIN)/mypy glk_env agents
 
 benchmark: setup
 	$(BIN)/python benchmarks/run.py --json results/benchmark.json

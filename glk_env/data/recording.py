@@ -89,7 +89,7 @@ class Recording:
         def col(values: np.ndarray | None, fill: float | int | str, dtype: type) -> np.ndarray:
             if values is None:
                 return np.full(r, fill).astype(dtype)  # dtype=np.str_ would truncate to "v"
-            arr = np.asarray(values, dtype=dtype).ravel()
+            arr: np.ndarray = np.asarray(values, dtype=dtype).ravel()
             if arr.shape[0] != r:
                 raise ValueError(f"{name}: a column has {arr.shape[0]} rows, frame has {r}")
             return arr
@@ -111,9 +111,12 @@ class Recording:
                     f"{name}: column {cname} is not finite at agent {agent[i]}, frame {frame[i]}"
                 )
         order = np.lexsort((frame, agent))
-        cols = [a[order] for a in (frame, agent, x, y, vx, vy, heading, length, width,
-                                   agent_type, lane_id)]
-        rec = Recording(name, float(fps), *cols, lanes=lanes)  # type: ignore[arg-type]
+        frame, agent, x, y, vx, vy, heading, length, width, agent_type, lane_id = (
+            a[order] for a in (frame, agent, x, y, vx, vy, heading, length, width,
+                               agent_type, lane_id)
+        )
+        rec = Recording(name, float(fps), frame, agent, x, y, vx, vy, heading, length, width,
+                        agent_type, lane_id, lanes=lanes)
         rec._index()
         return rec
 

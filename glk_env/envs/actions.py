@@ -228,8 +228,10 @@ def make_action_type(config: Any) -> LogReplayAction | ContinuousAction | Discre
             f"config['action'] must be None, a type name or a dict with 'type', got {config!r}"
         )
     kind = config["type"]
-    classes = {"LogReplay": LogReplayAction, "ContinuousAction": ContinuousAction,
-               "DiscreteMetaAction": DiscreteMetaAction}
+    classes: dict[str, type[LogReplayAction | ContinuousAction | DiscreteMetaAction]] = {
+        "LogReplay": LogReplayAction, "ContinuousAction": ContinuousAction,
+        "DiscreteMetaAction": DiscreteMetaAction,
+    }
     if kind not in classes:
         raise ValueError(
             f"config['action']['type'] = {kind!r} is unknown; valid types: {sorted(classes)}"

@@ -60,7 +60,7 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -116,8 +116,8 @@ def _load_path(path: Path, fps: float | None, lanes: Any) -> Recording:
     try:
         from glk_env.data.io import load_recording
     except ImportError:
-        load_recording = None
-    if load_recording is not None:
+        pass
+    else:
         return load_recording(path, fps=fps, lanes=lanes)
     from glk_env.data.citysim import read_citysim
 
@@ -224,7 +224,9 @@ class CitySimReplayEnv(gym.Env):
             "human" (a pygame window; needs a display).
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+    # not a ClassVar: gym.Env declares an instance attribute, and `_build` sets it per env
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 10}  # noqa: RUF012
+    _reactive_rows: np.ndarray  # recording rows of the reactive vehicles (`_make_scene`)
 
     def __init__(self, config: Mapping[str, Any] | None = None, render_mode: str | None = None):
         super().__init__()
@@ -467,7 +469,7 @@ class CitySimReplayEnv(gym.Env):
                                           self._ego_speed, self.action_type.target_speeds,
                                           float(self._ego_size[0]))
         self.action_type.last_action = (
-            np.zeros(self.action_space.shape, np.float32)
+            np.zeros(self.action_type.size, np.float32)  # action_space.shape == (size,)
             if isinstance(self.action_type, ContinuousAction) else 0
         )
         self._hist_valid[:] = False

@@ -726,12 +726,14 @@ def build_route_templates(
         template, rows = _stored(lane_map, memo, seqs)
         return template, row_query, row_rank, rows[row_route]
     key = tuple(seqs)
-    template = memo.batches.pop(key, None)  # re-inserted below: most recent last
-    if template is None:
+    cached = memo.batches.pop(key, None)  # re-inserted below: most recent last
+    if cached is None:
         lines = [memo.polyline(lane_map, q) for q in seqs]
         template = _frozen(RouteBatch.from_polylines(lines, seqs))
         if len(memo.batches) >= _MapRoutes._BATCHES:
             del memo.batches[next(iter(memo.batches))]
+    else:
+        template = cached
     memo.batches[key] = template
     return template, row_query, row_rank, row_route
 

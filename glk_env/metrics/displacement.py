@@ -109,7 +109,7 @@ def fde(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) ->
         return np.full(err.shape[:2], np.nan)
     # index of the last True per row: T-1 - argmax of the reversed row
     last = t - 1 - np.argmax(valid[:, ::-1], axis=1)
-    any_valid = valid.any(axis=1)
+    any_valid = np.any(valid, axis=1)  # `valid.any(axis=1)` is typed as maybe a scalar
     out = np.take_along_axis(err, last[:, None, None], axis=2)[..., 0]
     return np.where(any_valid[:, None], out, np.nan)
 

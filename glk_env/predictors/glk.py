@@ -464,6 +464,11 @@ class _Lean:
     the numpy calls (small batches are bound by the calls, not by the data).
     """
 
+    # `[T, R, 2]` theta_l and v per step, allocated by the caller only when the covariance
+    # is deferred (`_deferred_blend_matrices`); absent otherwise.
+    lane_dir: np.ndarray
+    velocity: np.ndarray
+
     def __init__(
         self,
         routes: RouteBatch,
@@ -971,6 +976,12 @@ class LanePlan:
         f = np.zeros(0)
         return LanePlan(z, z.copy(), f, z.copy(), z.copy(), f.copy(), f.copy(), z.copy(), None, 1)
 
+    def route_batch(self) -> RouteBatch:
+        """`routes`, which only the empty plan (no rows) lacks."""
+        if self.routes is None:
+            raise ValueError(f"LanePlan with {self.agent.shape[0]} rows has no routes")
+        return self.routes
+
 
 class _SceneMemo:
     """Association and plans of the most recent scene, shared by every lane-following
@@ -1033,13 +1044,15 @@ def scene_association(
     """`associate` of the scene's agents (`[N, C]` fields; invalid agents at the origin with
     heading 0, as `scene_state`), memoised for the last scene when `share` (`_SceneMemo`).
 
-    Needs `scene.lanes`; thresholds as `associate` (m, rad).
+    Needs `scene.lanes` (ValueError without); thresholds as `associate` (m, rad).
     """
-    assert scene.lanes is not None
+    lanes = scene.lanes
+    if lanes is None:
+        raise ValueError("scene_association: the scene has no lane map (scene.lanes is None)")
 
     def compute() -> Association:
         return associate(
-            scene.lanes,
+            lanes,
             scene_state(scene)[:, 0:2],
             np.where(scene.valid, np.nan_to_num(scene.heading), 0.0),
             max_lateral=max_lateral,
@@ -1214,15 +1227,6 @@ class LaneFollowingPredictor(Predictor):
             num_modes=int(mode.max()) + 1 if mode.size else 1,
         )
 
-    def _plan(self, scene: Scene, state: np.ndarray, horizon_s: float) -> dict[str, object]:
-        """`plan` as a dict (keys = LanePlan fields), for callers written against this form.
-
-        `state` is ignored (recomputed from the scene); prefer `plan`.
-        """
-        del state
-        lp = self.plan(scene, horizon_s)
-        return {f: getattr(lp, f) for f in lp.__dataclass_fields__}
-
     def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
         times = time_grid(horizon_s, dt)
         steps = times.shape[0]
@@ -1262,7 +1266,7 @@ class LaneFollowingPredictor(Predictor):
                 gain, noise = self._row_gains(plan)
                 blend_rollout(
                     state[agent],
-                    plan.routes,
+                    plan.route_batch(),
                     dt,
                     steps,
                     gain,
@@ -1343,7 +1347,7 @@ class LaneFollowingPredictor(Predictor):
             copies = 1 + len(others)
             mean, cov = blend_rollout(
                 np.tile(state[plan.agent], (copies, 1)),
-                plan.routes,
+                plan.route_batch(),
                 dt,
                 steps,
                 gain,

@@ -52,6 +52,7 @@ from glk_env.predictors.base import Prediction, Predictor, register, time_grid
 from glk_env.predictors.cv import cv_moments, cv_transition, empty_prediction, scene_state
 from glk_env.predictors.glk import (
     LaneFollowingPredictor,
+    LanePlan,
     _deferred_covariances,
     _Lean,
     _lean_finish,
@@ -216,13 +217,10 @@ def idm_rollout(
     return mean.transpose(1, 0, 2), cov.transpose(1, 0, 2, 3)
 
 
-def _row_routes(plan: dict[str, np.ndarray]) -> RouteBatch:
+def _row_routes(plan: LanePlan) -> RouteBatch:
     """One route per plan row (the plan may hold shared route templates plus a row index)."""
-    routes: RouteBatch = plan["routes"]  # type: ignore[assignment]
-    index = plan.get("route_index", plan.get("routes_index"))
-    if index is None:
-        return routes
-    index = np.asarray(index, dtype=np.int64)
+    routes = plan.route_batch()
+    index = np.asarray(plan.route_index, dtype=np.int64)
     if index.shape[0] == routes.num_routes and np.array_equal(index, np.arange(index.shape[0])):
         return routes
     return routes.take(index)
@@ -350,9 +348,9 @@ class InteractivePredictor(LaneFollowingPredictor):
         steps = times.shape[0]
         n = scene.num_agents
         state = scene_state(scene)
-        plan = self._plan(scene, state, horizon_s)
-        agent = plan["agent"]
-        m = int(plan["mode"].max()) + 1 if agent.size else 1
+        plan = self.plan(scene, horizon_s)
+        agent = plan.agent
+        m = int(plan.mode.max()) + 1 if agent.size else 1
         pred = empty_prediction(scene, times, m, self.name or f"{self.blend}-idm")
 
         lane_agent = np.zeros(n, bool)
@@ -367,7 +365,7 @@ class InteractivePredictor(LaneFollowingPredictor):
         if agent.size == 0:
             return pred
 
-        mode = plan["mode"]
+        mode = plan.mode
         routes = _row_routes(plan)
         r = agent.shape[0]
         if self.blend == "glk":
@@ -376,8 +374,8 @@ class InteractivePredictor(LaneFollowingPredictor):
                 # Remark 1: sigma_ls2 (1 + (d0/l)^2 + (dtheta0/h)^2)
                 grow = (
                     1.0
-                    + (plan["d0"] / self.remark1_lateral_scale) ** 2
-                    + (plan["dh0"] / self.remark1_heading_scale) ** 2
+                    + (plan.d0 / self.remark1_lateral_scale) ** 2
+                    + (plan.dh0 / self.remark1_heading_scale) ** 2
                 )
                 ls2 = ls2 * grow[:, None]
             gain, noise = glk_gain(self.sigma_cv2, ls2, r)
@@ -386,7 +384,7 @@ class InteractivePredictor(LaneFollowingPredictor):
             noise = np.broadcast_to(self.sigma_ls2, (r, 4))
 
         mu0 = state[agent]
-        hint = plan["hint"]
+        hint = plan.hint
         s0 = project_on_routes(routes, mu0[:, 0:2], hint, self.window).s
         speed = np.hypot(state[:, 2], state[:, 3])
         found = find_leaders(
@@ -407,9 +405,9 @@ class InteractivePredictor(LaneFollowingPredictor):
         )
         pred.mean[agent, mode] = mean_r
         pred.cov[agent, mode] = cov_r
-        pred.prob[agent, mode] = plan["prob"]
+        pred.prob[agent, mode] = plan.prob
         pred.valid[agent, mode] = True
-        pred.lane[agent, mode] = plan["lane"]
+        pred.lane[agent, mode] = plan.lane
         return pred
 
 

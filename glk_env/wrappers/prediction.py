@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, Protocol, cast
 
 import gymnasium as gym
 import numpy as np
@@ -47,6 +47,53 @@ __all__ = ["PredictionWrapper"]
 
 _STRAIGHT_SPACING_M = 1.0e6  # m, one segment per straight highway-env lane
 _DEFAULT_PERCEPTION_M = 200.0  # highway-env's PERCEPTION_DISTANCE = 5 * MAX_SPEED
+
+
+# Duck-typed parts of the wrapped env, for the type checker (nothing is checked at runtime).
+class _SceneSource(Protocol):
+    """The scene-source hooks of an env that builds its own scenes (the replay env)."""
+
+    def glk_scene(self) -> Scene: ...
+
+    def glk_observed_ids(self) -> np.ndarray: ...
+
+
+class _SceneAdapter(Protocol):
+    """What the wrapper uses of a `HighwaySceneAdapter` (or an `adapter` passed in)."""
+
+    def scene(self, include_ego: bool = True) -> Scene: ...
+
+    def id_of(self, vehicle: Any) -> int: ...
+
+
+class _Kinematics(Protocol):
+    """The parts of highway-env's `KinematicObservation` the wrapper reads."""
+
+    vehicles_count: int
+    features: list[str]
+    features_range: dict[str, list[float]] | None
+    absolute: bool
+    normalize: bool
+    see_behind: bool
+    order: str
+
+
+class _Road(Protocol):
+    """The parts of highway-env's `Road` the wrapper reads."""
+
+    vehicles: list[Any]
+
+    def close_objects_to(self, vehicle: Any, distance: float, count: int | None = None,
+                         see_behind: bool = True, sort: bool = True,
+                         vehicles_only: bool = False) -> list[Any]: ...  # annotated `object`
+
+
+class _HighwayEnv(Protocol):
+    """The parts of highway-env's `AbstractEnv` (`env.unwrapped`) the wrapper reads."""
+
+    observation_type: _Kinematics
+    road: _Road
+    PERCEPTION_DISTANCE: float
 
 
 class _Slots:
@@ -173,8 +220,9 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._kinematic = all(
             hasattr(obs_type, a) for a in ("vehicles_count", "features", "absolute", "normalize")
         )
+        kin = cast(_Kinematics, obs_type) if self._kinematic else None
         if vehicles is None:
-            vehicles = int(obs_type.vehicles_count) if self._kinematic else 5
+            vehicles = int(kin.vehicles_count) if kin is not None else 5
         if int(vehicles) != vehicles or vehicles < 1:
             raise ValueError(f"vehicles must be an integer >= 1, got {vehicles!r}")
         self.vehicles = int(vehicles)
@@ -219,13 +267,13 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             )
 
         # x/y normalisation known at construction (bounds of the space); ranges after reset
-        if self._kinematic:
-            fr = obs_type.features_range
-            norm = bool(obs_type.normalize)
+        if kin is not None:
+            fr = kin.features_range
+            norm = bool(kin.normalize)
             self._norm_xy = np.array([norm and (fr is None or "x" in fr),
                                       norm and (fr is None or "y" in fr)])
-            self._clip = bool(getattr(obs_type, "clip", True))
-            self._absolute = bool(obs_type.absolute)
+            self._clip = bool(getattr(kin, "clip", True))
+            self._absolute = bool(kin.absolute)
         else:
             self._norm_xy = np.array([True, True])
             self._clip = True
@@ -266,7 +314,7 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 dtype=np.float32,
             )
 
-        self._adapter = adapter
+        self._adapter: _SceneAdapter | None = adapter
         self._scene: Scene | None = None
         self._prediction: Prediction | None = None
         self._slots: _Slots | None = None
@@ -276,7 +324,7 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def _scene_now(self) -> Scene:
         base = self.env.unwrapped
         if self._replay:
-            return base.glk_scene()
+            return cast(_SceneSource, base).glk_scene()
         if self._adapter is None:
             from glk_env.wrappers.highway import HighwaySceneAdapter
 
@@ -287,8 +335,7 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def _read_ranges(self) -> None:
         base = self.env.unwrapped
-        obs_type = getattr(base, "observation_type", None)
-        fr = obs_type.features_range if self._kinematic else None
+        fr = cast(_HighwayEnv, base).observation_type.features_range if self._kinematic else None
         if not self._kinematic or fr is None:
             d = float(getattr(base, "PERCEPTION_DISTANCE", _DEFAULT_PERCEPTION_M))
             fr = {"x": [-d, d], "y": [-d, d]}
@@ -315,7 +362,8 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         static_xy = np.zeros((k_slots, 2))
         base = self.env.unwrapped
         if self._replay:
-            ids = np.asarray(base.glk_observed_ids(), dtype=np.int64).reshape(-1)[:k_slots]
+            ids = np.asarray(cast(_SceneSource, base).glk_observed_ids(), dtype=np.int64)
+            ids = ids.reshape(-1)[:k_slots]
             rows[: ids.size] = self._rows_of_ids(scene, ids)
             origin = scene.position[rows[0]] if ids.size and rows[0] >= 0 else np.zeros(2)
             return _Slots(rows, static, static_xy, origin)
@@ -323,9 +371,12 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if ego is None or scene.num_agents == 0:
             return _Slots(rows, static, static_xy, np.zeros(2))
         origin = np.asarray(ego.position, dtype=np.float64)
+        adapter = self._adapter
+        if adapter is None:  # made by `_scene_now`, which built `scene`
+            raise RuntimeError("PredictionWrapper: no scene adapter; call _scene_now() first")
         if not self._kinematic:
             # ego first, then the K-1 nearest within the perception distance
-            ego_row = self._rows_of_ids(scene, np.array([self._adapter.id_of(ego)]))[0]
+            ego_row = self._rows_of_ids(scene, np.array([adapter.id_of(ego)]))[0]
             dist = np.hypot(*(scene.position - origin).T)
             dist[ego_row] = np.inf
             dist[~scene.valid] = np.inf
@@ -335,14 +386,15 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             rows[0] = ego_row
             rows[1 : 1 + near.size] = near
             return _Slots(rows, static, static_xy, origin)
-        obs_type = base.observation_type
+        hw = cast(_HighwayEnv, base)
+        obs_type = hw.observation_type
         vc = int(obs_type.vehicles_count)
         n_list = max(k_slots, vc) - 1
         objs: list[Any] = [ego]
         if n_list > 0:
-            close = base.road.close_objects_to(
+            close = hw.road.close_objects_to(
                 ego,
-                base.PERCEPTION_DISTANCE,
+                hw.PERCEPTION_DISTANCE,
                 count=n_list,
                 see_behind=obs_type.see_behind,
                 sort=obs_type.order == "sorted",
@@ -352,10 +404,10 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if obs_type.order == "shuffled" and vc > 2 and base_obs is not None:
             objs = self._unshuffle(objs, vc, obs_type, base_obs)
         objs = objs[:k_slots]  # None marks an empty row shuffled into the middle
-        road_vehicles = {id(v) for v in base.road.vehicles}
+        road_vehicles = {id(v) for v in hw.road.vehicles}
         is_vehicle = np.array([o is not None and id(o) in road_vehicles for o in objs])
-        ids = np.array([self._adapter.id_of(o) if v else -1 for o, v in zip(objs, is_vehicle,
-                                                                           strict=True)])
+        ids = np.array([adapter.id_of(o) if v else -1 for o, v in zip(objs, is_vehicle,
+                                                                      strict=True)])
         n = len(objs)
         rows[:n] = np.where(is_vehicle, self._rows_of_ids(scene, ids), -1)
         static[:n] = ~is_vehicle & np.array([o is not None for o in objs])
