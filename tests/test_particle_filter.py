@@ -207,3 +207,30 @@ def test_bad_parameters_are_named() -> None:
         pf.update([1], np.nan, [1.0], [1.0], [1.0], [True])
     with pytest.raises(ValueError, match="method"):
         pf.estimate([1], "median")
+
+
+def test_row_order_of_the_observations_does_not_matter() -> None:
+    """Permuting the vehicles of every observation gives the same particles, resampling and all.
+
+    The replay env lists the ego first and a recording lists agents by id; both must feed the
+    filter the same numbers (the bench/replay consistency rests on it). Ten free-road cars
+    beside the platoon make the informative rows a minority, the filter's gathered path.
+    """
+    x, v = platoon(duration=8.0)
+    free = 10
+    n = x.shape[1] + free
+    ids = np.r_[np.arange(x.shape[1]) + 100, np.arange(free)]
+    has = np.r_[np.arange(x.shape[1]) > 0, np.zeros(free, bool)]
+    a, b = IDMParticleFilter(200, seed=3), IDMParticleFilter(200, seed=3)
+    rng = np.random.default_rng(0)
+    for k in range(x.shape[0]):
+        gap = np.r_[np.inf, x[k, :-1] - x[k, 1:] - LENGTH, np.full(free, np.inf)]
+        lead_v = np.r_[np.nan, v[k, :-1], np.full(free, np.nan)]
+        speed = np.r_[v[k], np.full(free, 10.0)]
+        a.update(ids, k * 0.1, speed, gap, lead_v, has)
+        o = rng.permutation(n)
+        b.update(ids[o], k * 0.1, speed[o], gap[o], lead_v[o], has[o])
+    ta, wa = a.particles(ids)
+    tb, wb = b.particles(ids)
+    np.testing.assert_array_equal(ta, tb)
+    np.testing.assert_array_equal(wa, wb)

@@ -321,6 +321,13 @@ class IDMParticleFilter:
             raise ValueError(f"IDMParticleFilter.update: time must be finite, got {time!r}")
         if not np.all(np.isfinite(speed)):
             raise ValueError("IDMParticleFilter.update: speed has non-finite values")
+        # Work in id order: prior draws, resampling and jitter take their random numbers row by
+        # row, so the filter must not depend on the order in which a scene lists its agents
+        # (the replay env lists the ego first, a recording by id).
+        order = np.argsort(ids, kind="stable")
+        ids, speed, gap, lead_speed, has_leader = (
+            a[order] for a in (ids, speed, gap, lead_speed, has_leader)
+        )
         # A missing leader makes gap/lead_speed meaningless; keep them finite for the arithmetic.
         lead_ok = has_leader & np.isfinite(gap) & np.isfinite(lead_speed)
         gap = np.where(lead_ok, gap, 1e3)
@@ -363,10 +370,6 @@ class IDMParticleFilter:
         lead_speed: np.ndarray,
         lead: np.ndarray,
     ) -> None:
-        # New vehicles draw their prior particles in id order, so the filter does not depend on
-        # the order in which a scene lists its agents (the replay env lists the ego first).
-        order = np.argsort(ids, kind="stable")
-        ids, speed, gap, lead_speed, lead = (a[order] for a in (ids, speed, gap, lead_speed, lead))
         k = ids.shape[0]
         self._grow(k)
         sl = slice(self._n, self._n + k)
