@@ -19,7 +19,8 @@ from glk_env.data import (
     read_lanes,
     write_lanes,
 )
-from glk_env.data.lanes_from_tracks import resample_by_arc_length
+from glk_env.data.lanes_from_tracks import resample_by_arc_length, track_paths
+from glk_env.data.recording import Recording
 from glk_env.geometry.lane_map import DEFAULT_LANE_WIDTH, LaneMap
 
 # ------------------------------------------------------------------------- glk-lanes/1
@@ -298,6 +299,31 @@ def test_successors_link_split_paths(tmp_path):
     assert lanes.successors[1 - a] == ()
 
 
+def test_partial_tracks_support_but_do_not_make_lanes(tmp_path):
+    # one complete east-bound car and two seen only in part (already on the road at the
+    # start, still on it at the end): not a lane of their own, but support for the path
+    rng = np.random.default_rng(3)
+    south = line((80, -6), (0, -6))
+    tracks = [along(STRAIGHT, 10.0, 0.0)]
+    tracks += [along(STRAIGHT, 10.0, rng.normal(0, 0.1), s0=30.0),
+               along(STRAIGHT, 10.0, rng.normal(0, 0.1), s1=35.0)]
+    tracks += [along(path, rng.uniform(8, 12), rng.normal(0, 0.1))
+               for path, n in ((LEFT, 3), (WEST, 2), (south, 2)) for _ in range(n)]
+    rec = read_citysim(write_csv(make_citysim_rows(tracks, noise_m=0.05, seed=4),
+                                 tmp_path / "partial.csv"))
+    lanes = lanes_from_tracks(rec, use_lane_id=False)
+    assert lanes.num_lanes == 4
+    for truth in (STRAIGHT, LEFT, WEST, south):
+        best = min(range(4), key=lambda k: distance_to(lanes.centerline(k), truth).mean())
+        assert_recovers(lanes.centerline(best), truth)
+    # the straight path has 3 tracks (1 complete + 2 partial)
+    assert lanes_from_tracks(rec, use_lane_id=False, min_tracks=3).num_lanes == 2
+    # partial tracks kept apart: the straight path has 1 track, each partial one its own
+    assert lanes_from_tracks(rec, use_lane_id=False, drop_subpaths=False).num_lanes == 3
+    assert lanes_from_tracks(rec, use_lane_id=False, drop_subpaths=False,
+                             min_tracks=1).num_lanes == 6
+
+
 # ------------------------------------------------------------------------- load_recording
 
 
@@ -395,3 +421,90 @@ def test_load_recording_uses_synthetic_sidecar(synthetic):
     rec = load_recording(csv)
     assert rec.lanes is not None and rec.lanes.ids == truth.ids
     np.testing.assert_array_equal(rec.lanes.vertices, truth.vertices)
+
+
+def without_lane_id(rec: Recording) -> Recording:
+    return Recording.from_columns(rec.name, rec.fps, rec.frame, rec.agent, rec.x, rec.y,
+                                  rec.vx, rec.vy, rec.heading, rec.length, rec.width,
+                                  rec.agent_type, lane_id=None)
+
+
+def true_movements(rec: Recording, truth: LaneMap, min_tracks: int = 2):
+    """The movements through the intersection (zone sequences entry, connector, exit) that any
+    car follows, as {sequence: true route (the zones' centre lines concatenated)}; the
+    sequences that at least `min_tracks` complete cars (not on the road at the recording's
+    first or last frame) follow; the complete cars' rows."""
+    agents, seqs = track_paths(rec, np.arange(rec.num_rows))
+    first, last = rec.first_time(agents), rec.last_time(agents)
+    complete = (first > rec.start_time) & (last < rec.end_time)
+    count: dict[tuple[int, ...], int] = {}
+    for seq, ok in zip(seqs, complete, strict=True):
+        if len(seq) == 3:
+            count[seq] = count.get(seq, 0) + int(ok)
+    routes = {seq: np.concatenate([truth.centerline(truth.index_of(str(z)))[1 if i else 0:]
+                                   for i, z in enumerate(seq)])  # joins: no repeated point
+              for seq in count}
+    required = {seq for seq, n in count.items() if n >= min_tracks}
+    return routes, required, np.isin(rec.agent, agents[complete])
+
+
+def assert_covers_movements(lanes: LaneMap, routes: dict, required: set,
+                            on_route_m: float = 0.15, along_route_m: float = 0.5) -> None:
+    """Every derived lane lies on a true route (mean distance below `on_route_m`, max 2 m),
+    no two on the same one, and every required route has a derived lane whose mean distance
+    over the route where cars drive (the true lanes run 5 m beyond the spawn and removal
+    points) is below `along_route_m`."""
+    seqs = list(routes)
+    on = np.array([[distance_to(lanes.centerline(k), routes[q]).mean() for q in seqs]
+                   for k in range(lanes.num_lanes)])  # [lanes, routes]
+    route_of = np.argmin(on, axis=1)
+    for k, j in enumerate(route_of):
+        assert on[k, j] < on_route_m, (lanes.ids[k], seqs[j], on[k, j])
+        assert distance_to(lanes.centerline(k), routes[seqs[j]]).max() < 2.0
+    assert len(set(route_of.tolist())) == lanes.num_lanes  # one lane per movement
+    for seq in required:
+        hits = np.flatnonzero(route_of == seqs.index(seq))
+        assert hits.size == 1, (seq, "not found")
+        inner = routes[seq][np.abs(routes[seq]).max(axis=1) <= 105.0]
+        back = distance_to(inner, lanes.centerline(int(hits[0]))).mean()
+        assert back < along_route_m, (seq, back)
+
+
+def test_synthetic_lanes_without_lane_id(synthetic):
+    """Without laneId, the derived lanes are the true movements: a lane for every (entry,
+    exit) movement that at least min_tracks complete cars follow, on its true route, none
+    elsewhere, and every complete car drives within 1.5 m of a derived lane (cars cut turns
+    by up to ~1 m)."""
+    _, _, rec, truth = synthetic
+    routes, required, complete_rows = true_movements(rec, truth)
+    assert len(required) >= 4
+    lanes = lanes_from_tracks(without_lane_id(rec))
+    assert len(required) <= lanes.num_lanes <= len(routes)
+    assert_covers_movements(lanes, routes, required)
+    cars = np.stack([rec.x, rec.y], axis=1)[complete_rows][::5]
+    d = np.min([distance_to(cars, c) for c in lanes.centerlines()], axis=0)
+    assert d.max() < 1.5, d.max()
+    # the zones give the same lanes
+    zoned = lanes_from_tracks(rec)
+    for k in range(zoned.num_lanes):
+        nearest = min(distance_to(zoned.centerline(k), c).mean() for c in lanes.centerlines())
+        assert nearest < 0.15, (zoned.ids[k], nearest)
+
+
+def test_synthetic_lanes_without_lane_id_short(synthetic):
+    """The first 60 s (cars already on the road at the start and still on it at the end,
+    some movements with one complete car): every lane the zones give is found too (the
+    entry/exit clustering of tracks found 2 of their 4), and every derived lane lies on a
+    true movement."""
+    _, _, rec, truth = synthetic
+    short = rec.select_time(rec.start_time, rec.start_time + 60.0)
+    zoned = lanes_from_tracks(short)
+    assert zoned.num_lanes >= 3
+    lanes = lanes_from_tracks(without_lane_id(short))
+    assert lanes.num_lanes >= zoned.num_lanes
+    for k, lane_id in enumerate(zoned.ids):
+        cl = zoned.centerline(k)
+        nearest = min(distance_to(cl, c).mean() for c in lanes.centerlines())
+        assert nearest < 0.15, (lane_id, nearest)
+    routes, required, _ = true_movements(short, truth)
+    assert_covers_movements(lanes, routes, required)

@@ -9,10 +9,30 @@ The method follows the paper's authors on CitySim (one lane per "path" of vehicl
      run-length compressed sequence of the zones it passes, e.g. `(3, 7, 12)`; runs shorter
      than `min_zone_frames` frames are dropped first (flicker on a zone border), as are rows
      without a zone (-1); a track left without any zone is not used.
-   - Without `lane_id`: tracks are clustered by where they enter and leave, agglomerative
-     clustering (`scipy.cluster.hierarchy`, average linkage) of `[start_xy, end_xy]` (4-D,
-     metres) cut at `cluster_distance_m`; each cluster is a path. Start and end points are the
-     smoothed track ends, so tracks entering/leaving the scene at the same place share a path.
+   - Without `lane_id`: paths are found from the complete tracks, those that enter and leave
+     the scene: driving backwards from the track's start, and forwards from its end (along the
+     chord over its first / last 3 m), leaves the convex hull of all kept tracks within
+     `boundary_margin_m`. The other tracks are partial: they start or end mid-road (cars
+     already on the road when the recording starts or still on it when it ends, broken
+     tracks), including a track ending mid-road on a straight edge of the hull (it drives
+     along the edge, not out of the hull).
+     a. Complete tracks (resampled to 64 points) are clustered by their modified Hausdorff
+        distance (Dubuisson & Jain 1994: the larger of the two mean distances of one track's
+        vertices to the other track's polyline; symmetric, and indifferent to where along the
+        path the vertices fall), agglomerative average linkage (`scipy.cluster.hierarchy`)
+        cut at `cluster_distance_m` (m); each cluster is a path, whatever its size so far.
+     b. Each partial track joins the path it lies on (`drop_subpaths=True`): among the paths
+        whose preliminary centre line (the average of step 4 over the complete tracks) is
+        within `max_lateral_m` of every vertex of the track and that the track follows
+        forwards, the one of least mean distance. A partial track counts for the path's
+        `min_tracks` support and for the refinement of step 5, not for the average of
+        step 4. A car seen only on an exit lane shared by several paths supports one of them.
+     c. The partial tracks that fit no path (all of them with `drop_subpaths=False`) are
+        clustered among themselves as in (a) into paths of their own.
+     On the synthetic intersection (`glk_env.data.synthetic`, 120 s, 52 cars) this recovers
+     the 12 movements (4 entries x left / straight / right) the zones give, each within a
+     mean 0.13 m of the true lanes; on its first 60 s, 6 movements (the zones keep 4: a path
+     of one complete car and a partial one is only supported without zones).
 3. Paths with fewer than `min_tracks` tracks are dropped. With zones, so is a path whose
    sequence is a contiguous part of another kept path's (`drop_subpaths`): e.g. `(10,)`, cars
    still on the approach when the recording ends, beside `(10, 11, 14)`; such a stub would
@@ -23,9 +43,10 @@ The method follows the paper's authors on CitySim (one lane per "path" of vehicl
    `savgol_order`, window clipped to the track), resampled by arc length to `resample_points`
    points, and the resampled tracks of a path are averaged point by point (the paper). Only
    the path's complete tracks enter the average: those at least `complete_fraction` as long
-   as its longest track. A track that starts or ends elsewhere (a car already on the road when
-   the recording starts, or still on it at the end) would pair points that are far apart
-   along the path and cut the corners of a turn by metres. With `complete_fraction=0` all
+   as its longest track (without zones: of its complete tracks). A track that starts or ends
+   elsewhere (a car already on the road when the recording starts, or still on it at the end)
+   would pair points that are far apart along the path and cut the corners of a turn by
+   metres. With `complete_fraction=0` all
    tracks are averaged, as in the paper; when every track crosses the whole scene (CitySim's
    field of view) both are the same.
 5. Refinement (`refine_iterations`; 0 keeps the plain average): every track point of the path
@@ -42,7 +63,10 @@ Lanes are whole paths (a left turn and a straight ride through the same entry zo
 lanes that overlap on the entry): this is what a multi-modal lane association wants. Lane ids
 are the zone sequences joined by "-" (e.g. `"3-7-12"`) or `"c0"`, `"c1"`, ... for clusters.
 Successors: lane B follows lane A when B starts within `successor_gap_m` of A's end with a
-heading difference below 45 degrees (paths that were split, e.g. by a track break at a zone).
+heading difference below 45 degrees (paths that were split, e.g. by a track break at a zone,
+or, without zones, a road whose tracks all break at one place).
+Cost without zones: O(N^2) track distances (64 x 64 points each) for N complete tracks, about
+5-10 s for 300 (the laneId path is linear).
 Widths are `width` (default `DEFAULT_LANE_WIDTH`).
 """
 
@@ -53,12 +77,15 @@ import itertools
 import numpy as np
 from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.signal import savgol_filter
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, QhullError, cKDTree
+from scipy.spatial.distance import squareform
 
 from glk_env.data.recording import Recording
 from glk_env.geometry.lane_map import LaneMap
 
 __all__ = ["lanes_from_tracks", "resample_by_arc_length", "track_paths"]
+
+_CLUSTER_POINTS = 64  # vertices per track for the track distances (clustering, assignment)
 
 
 def _odd_window(window: int, n: int, order: int) -> int:
@@ -150,6 +177,144 @@ def _polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:
     return np.linalg.norm(points[:, None] - foot, axis=2).min(axis=1)
 
 
+def _arc_length(xy: np.ndarray) -> float:
+    """m, length of the polyline `xy [K, 2]`."""
+    return float(np.sum(np.hypot(*np.diff(xy, axis=0).T))) if xy.shape[0] > 1 else 0.0
+
+
+def _distances_to_lines(points: np.ndarray, lines: np.ndarray) -> np.ndarray:
+    """`[N, P]` m, distance of `points [P, 2]` to each polyline of `lines [N, K, 2]` (K >= 2):
+    to the two segments at the nearest vertex (exact for the evenly resampled, gently curved
+    tracks used here, never below the true distance)."""
+    chunk = max(1, 4_000_000 // max(1, points.shape[0] * lines.shape[1]))
+    if lines.shape[0] > chunk:  # bound the [N, P, K] temporaries
+        return np.concatenate([_distances_to_lines(points, lines[i : i + chunk])
+                               for i in range(0, lines.shape[0], chunk)])
+    n, k = lines.shape[:2]
+    d2 = (np.sum(points * points, axis=1)[None, :, None]
+          + np.sum(lines * lines, axis=2)[:, None, :]
+          - 2.0 * (lines.reshape(n * k, 2) @ points.T).reshape(n, k, -1).transpose(0, 2, 1))
+    j = np.argmin(d2, axis=2)  # [N, P] nearest vertex
+    rows = np.arange(n)[:, None]
+    best = np.sqrt(np.maximum(np.take_along_axis(d2, j[..., None], axis=2)[..., 0], 0.0))
+    for lo in (np.maximum(j - 1, 0), np.minimum(j, k - 2)):  # the segments before / after
+        a, b = lines[rows, lo], lines[rows, lo + 1]  # [N, P, 2]
+        ab = b - a
+        t = np.clip(np.sum((points[None] - a) * ab, axis=2)
+                    / np.maximum(np.sum(ab * ab, axis=2), 1e-12), 0.0, 1.0)
+        foot = a + t[..., None] * ab
+        best = np.minimum(best, np.hypot(*(points[None] - foot).transpose(2, 0, 1)))
+    out: np.ndarray = best
+    return out
+
+
+def _modified_hausdorff(lines: np.ndarray) -> np.ndarray:
+    """`[N, N]` m, symmetric modified Hausdorff distance (Dubuisson & Jain 1994) of the
+    polylines `lines [N, K, 2]`: the larger of the two mean distances of one polyline's
+    vertices to the other polyline. Insensitive to where along the path the vertices lie."""
+    directed = np.stack([_distances_to_lines(line, lines).mean(axis=1) for line in lines])
+    out: np.ndarray = np.maximum(directed, directed.T)
+    np.fill_diagonal(out, 0.0)
+    return out
+
+
+def _at_boundary(tracks: list[np.ndarray], margin_m: float, back_m: float = 3.0) -> np.ndarray:
+    """`[K]` bool, tracks that enter and leave the scene: driving backwards from the track's
+    start, and forwards from its end, leaves the convex hull of all tracks within `margin_m`
+    (the direction is the chord over the first / last `back_m` of the track). A track that
+    starts or ends mid-road (on the road when the recording starts or ends, a broken track)
+    is not; neither is one that ends mid-road on a straight stretch of the hull's edge."""
+    points = np.concatenate(tracks, axis=0)
+    try:
+        facets = ConvexHull(points).equations  # [F, 3]: n . x + c <= 0 inside, |n| = 1
+    except QhullError:  # all points on a line: every end is on the hull's boundary
+        return np.ones(len(tracks), dtype=bool)
+
+    def exit_distance(p: np.ndarray, q: np.ndarray) -> float:
+        """m, distance from `p` along the direction `p - q` to the hull's boundary."""
+        u = p - q
+        norm = float(np.hypot(*u))
+        if norm < 1e-9:
+            return np.inf
+        u = u / norm
+        inside = facets[:, :2] @ p + facets[:, 2]  # <= 0
+        if np.any(inside > 0):
+            return 0.0
+        speed = facets[:, :2] @ u
+        ahead = speed > 1e-12
+        return float(np.min(-inside[ahead] / speed[ahead])) if ahead.any() else np.inf
+
+    out = np.zeros(len(tracks), dtype=bool)
+    for k, xy in enumerate(tracks):
+        step = np.hypot(*np.diff(xy, axis=0).T)
+        cum = np.concatenate([[0.0], np.cumsum(step)])
+        if cum[-1] <= 0.0:
+            continue
+        d = min(back_m, 0.5 * cum[-1])
+        near_start = np.array([np.interp(d, cum, xy[:, i]) for i in (0, 1)])
+        near_end = np.array([np.interp(cum[-1] - d, cum, xy[:, i]) for i in (0, 1)])
+        out[k] = (exit_distance(xy[0], near_start) <= margin_m
+                  and exit_distance(xy[-1], near_end) <= margin_m)
+    return out
+
+
+def _linkage_labels(dist: np.ndarray, cut_m: float) -> np.ndarray:
+    """`[N]` cluster labels 0, 1, ... of average-linkage clustering of a distance matrix."""
+    n = dist.shape[0]
+    if n < 2:
+        return np.zeros(n, dtype=np.int64)
+    labels = fcluster(linkage(squareform(dist, checks=False), method="average"),
+                      t=cut_m, criterion="distance")
+    return np.asarray(labels, dtype=np.int64) - 1
+
+
+def _cluster_tracks(
+    tracks: list[np.ndarray],
+    resample_points: int,
+    cut_m: float,
+    boundary_margin_m: float,
+    max_lateral_m: float,
+    complete_fraction: float,
+    absorb_partial: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Paths without zones (step 2 of the module docstring).
+
+    Returns:
+        (`[K]` int64 path label per track, -1 for none; `[K]` bool, the complete tracks).
+    """
+    res = np.stack([resample_by_arc_length(t, min(resample_points, _CLUSTER_POINTS))
+                    for t in tracks])
+    whole = _at_boundary(tracks, boundary_margin_m)
+    labels = np.full(len(tracks), -1, dtype=np.int64)
+    full = np.flatnonzero(whole)
+    labels[full] = _linkage_labels(_modified_hausdorff(res[full]), cut_m)
+    num = int(labels.max()) + 1
+    rest = np.flatnonzero(~whole)
+    if absorb_partial and num and rest.size:
+        # a preliminary centre line per cluster: the average of its (long) complete tracks
+        curves = []
+        for c in range(num):
+            members = np.flatnonzero(labels == c)
+            arc = np.array([_arc_length(tracks[k]) for k in members])
+            curves.append(res[members[arc >= complete_fraction * arc.max()]].mean(axis=0))
+        lines = np.stack(curves)
+        left = []
+        for k in rest:
+            d = _distances_to_lines(res[k], lines)  # [C, P]
+            # along the curve in the same direction: the nearest vertex moves forwards
+            first = np.argmin(np.sum((lines - res[k][0]) ** 2, axis=2), axis=1)
+            last = np.argmin(np.sum((lines - res[k][-1]) ** 2, axis=2), axis=1)
+            fits = (d.max(axis=1) <= max_lateral_m) & (last > first)
+            if fits.any():
+                labels[k] = int(np.argmin(np.where(fits, d.mean(axis=1), np.inf)))
+            else:
+                left.append(k)
+        rest = np.asarray(left, dtype=np.int64)
+    if rest.size:
+        labels[rest] = num + _linkage_labels(_modified_hausdorff(res[rest]), cut_m)
+    return labels, whole
+
+
 def _refine(
     curve: np.ndarray, points: np.ndarray, max_lateral_m: float
 ) -> np.ndarray:
@@ -185,7 +350,8 @@ def lanes_from_tracks(
     agent_types: tuple[str, ...] | None = ("vehicle",),
     use_lane_id: bool | None = None,
     min_zone_frames: int = 3,
-    cluster_distance_m: float = 3.0,
+    cluster_distance_m: float = 2.0,
+    boundary_margin_m: float = 5.0,
     refine_iterations: int = 1,
     max_lateral_m: float = 3.0,
     complete_fraction: float = 0.9,
@@ -204,16 +370,21 @@ def lanes_from_tracks(
         min_tracks: a path needs at least this many tracks to become a lane.
         min_travel_m: m, tracks whose bounding-box diagonal is shorter are dropped.
         agent_types: types used (None: all).
-        use_lane_id: group by zone sequences (True), cluster by entry/exit (False), or
+        use_lane_id: group by zone sequences (True), cluster the tracks (False), or
             decide from the data (None: zones when any kept row has `lane_id >= 0`).
         min_zone_frames: zone runs shorter than this many rows are ignored.
-        cluster_distance_m: m, cut distance of the entry/exit clustering.
+        cluster_distance_m: m, without zones: cut distance of the track clustering (modified
+            Hausdorff distance; tracks of one lane are ~0.1-1 m apart, adjacent lanes ~3.5 m).
+        boundary_margin_m: m, without zones: a track is complete when backing up from its
+            start and driving on from its end leave the hull of all tracks within this.
         refine_iterations: lateral refinement passes (0 = the paper's plain average).
-        max_lateral_m: m, track points farther from the curve are ignored by the refinement.
+        max_lateral_m: m, track points farther from the curve are ignored by the refinement;
+            without zones, a partial track joins a path only when it lies within this of it.
         complete_fraction: tracks shorter than this fraction of the path's longest track are
             left out of the average (0: average all, the paper's method).
         drop_subpaths: drop paths contained in a longer kept path (by zone sequence, or
-            without zones by distance).
+            without zones by distance; without zones, partial tracks also join the path they
+            lie on instead of forming paths of their own).
         subpath_distance_m: m, the distance of "contained" without zones.
         successor_gap_m: m, end-to-start distance under which lanes are linked.
         width: lane width, m (None: `DEFAULT_LANE_WIDTH`).
@@ -238,6 +409,7 @@ def lanes_from_tracks(
     if not 0.0 <= complete_fraction <= 1.0:
         raise ValueError(f"{name}: complete_fraction must be in [0, 1], got {complete_fraction!r}")
     for label, value in (("cluster_distance_m", cluster_distance_m),
+                         ("boundary_margin_m", boundary_margin_m),
                          ("max_lateral_m", max_lateral_m), ("min_travel_m", min_travel_m)):
         if not (np.isfinite(value) and value >= 0):
             raise ValueError(f"{name}: {label} must be >= 0, got {value!r}")
@@ -266,20 +438,18 @@ def lanes_from_tracks(
 
     if use_lane_id is None:
         use_lane_id = bool(np.any(recording.lane_id[rows] >= 0))
+    whole = np.ones(len(tracks), dtype=bool)  # tracks that may enter a path's average
     if use_lane_id:
         _, seqs = track_paths(recording, rows, min_zone_frames)
         keys: list[object] = list(seqs)
         valid = np.array([len(s) > 0 for s in seqs], dtype=bool)
     else:
-        ends = np.array([np.concatenate([t[0], t[-1]]) for t in tracks])
-        if len(tracks) == 1:
-            labels = np.zeros(1, dtype=np.int64)
-        else:
-            labels = fcluster(
-                linkage(ends, method="average"), t=cluster_distance_m, criterion="distance"
-            )
+        labels, whole = _cluster_tracks(
+            tracks, resample_points, cluster_distance_m, boundary_margin_m, max_lateral_m,
+            complete_fraction, drop_subpaths,
+        )
         keys = [int(c) for c in labels]
-        valid = np.ones(len(tracks), dtype=bool)
+        valid = labels >= 0
 
     groups: dict[object, list[int]] = {}
     for k, key in enumerate(keys):
@@ -299,8 +469,11 @@ def lanes_from_tracks(
 
     lines: list[np.ndarray] = []
     for _, members in paths:
-        arc = np.array([np.sum(np.hypot(*np.diff(tracks[k], axis=0).T)) for k in members])
-        complete = [k for k, a in zip(members, arc, strict=True)
+        # without zones, a cluster of complete tracks averages those only (partial tracks
+        # joined it as support); a cluster of partial tracks averages all of its tracks
+        average = [k for k in members if whole[k]] or members
+        arc = np.array([_arc_length(tracks[k]) for k in average])
+        complete = [k for k, a in zip(average, arc, strict=True)
                     if a >= complete_fraction * arc.max()]
         resampled = np.stack([resample_by_arc_length(tracks[k], resample_points)
                               for k in complete])
