@@ -29,6 +29,7 @@ __all__ = [
     "RouteProjection",
     "build_route_templates",
     "build_routes",
+    "clamped_sq_distance",
     "enumerate_routes",
     "frenet_to_cartesian",
     "locate_on_routes",
@@ -289,6 +290,35 @@ def _flat(routes: RouteBatch) -> _Flat:
     return hit
 
 
+def clamped_sq_distance(
+    p: np.ndarray,
+    ax: np.ndarray,
+    ay: np.ndarray,
+    ux: np.ndarray,
+    uy: np.ndarray,
+    ln: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Points `p [R, 2]` against W candidate segments each (start `a`, unit tangent `u`,
+    length `ln`, all `[R, W]`).
+
+    Returns `(rx, ry, along, d2)`, all `[R, W]`: the offset from each segment start (m), the
+    unclamped along-track coordinate (m) and the squared distance to the clamped foot point
+    (m^2). In-place ufuncs: this is the hot loop of every rollout step.
+    """
+    rx = p[:, 0:1] - ax
+    ry = p[:, 1:2] - ay
+    along = rx * ux
+    along += ry * uy
+    tc = np.maximum(along, 0.0)
+    np.minimum(tc, ln, out=tc)
+    ex = rx - tc * ux
+    ey = ry - tc * uy
+    ex *= ex
+    ey *= ey
+    ex += ey
+    return rx, ry, along, ex
+
+
 def _project_window(
     fl: _Flat,
     base: np.ndarray,
@@ -310,17 +340,7 @@ def _project_window(
     ax, ay = fl.ax.take(cand), fl.ay.take(cand)
     ux, uy = fl.ux.take(cand), fl.uy.take(cand)
     ln = fl.ln.take(cand)
-    rx = p[:, 0:1] - ax
-    ry = p[:, 1:2] - ay
-    along = rx * ux
-    along += ry * uy
-    tc = np.maximum(along, 0.0)
-    np.minimum(tc, ln, out=tc)
-    ex = rx - tc * ux
-    ey = ry - tc * uy
-    ex *= ex
-    ey *= ey
-    ex += ey  # squared clamped distance
+    rx, ry, along, ex = clamped_sq_distance(p, ax, ay, ux, uy, ln)
     # A tie with the next candidate (the outer wedge of a vertex, where both neighbours clamp
     # to it) goes to the later segment, so the lane heading does not depend on rounding.
     # Only the adjacent candidate is considered: a route may pass the same place twice.

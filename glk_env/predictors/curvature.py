@@ -17,7 +17,13 @@ from __future__ import annotations
 import numpy as np
 
 from glk_env.predictors.base import Prediction, Predictor, register, time_grid
-from glk_env.predictors.cv import DEFAULT_SIGMA_CV2, as_variances, empty_prediction, scene_state
+from glk_env.predictors.cv import (
+    DEFAULT_SIGMA_CV2,
+    as_variances,
+    empty_prediction,
+    finish_unimodal,
+    scene_state,
+)
 from glk_env.scene import Scene, wrap_angle
 
 __all__ = ["DEFAULT_DECAY", "DEFAULT_YAW_EPS", "ConstantVelocityTurn", "turn_moments", "yaw_step"]
@@ -101,13 +107,7 @@ class ConstantVelocityTurn(Predictor):
             out_mean=pred.mean[:, 0],
             out_cov=pred.cov[:, 0],
         )
-        pred.valid[:, 0] = scene.valid
-        pred.prob[:, 0] = scene.valid
-        mask = ~scene.valid
-        if mask.any():
-            pred.mean[mask] = 0.0
-            pred.cov[mask] = 0.0
-        return pred
+        return finish_unimodal(pred, scene)
 
 
 @register("cv-turn")

@@ -26,6 +26,7 @@ __all__ = [
     "cv_moments",
     "cv_transition",
     "empty_prediction",
+    "finish_unimodal",
     "scene_state",
 ]
 
@@ -142,13 +143,18 @@ class ConstantVelocity(Predictor):
             out_mean=pred.mean[:, 0],
             out_cov=pred.cov[:, 0],
         )
-        pred.valid[:, 0] = scene.valid
-        pred.prob[:, 0] = scene.valid
-        mask = ~scene.valid
-        if mask.any():
-            pred.mean[mask] = 0.0
-            pred.cov[mask] = 0.0
-        return pred
+        return finish_unimodal(pred, scene)
+
+
+def finish_unimodal(pred: Prediction, scene: Scene) -> Prediction:
+    """Mark a single-mode prediction valid (prob 1) where the agent is, zeros elsewhere."""
+    pred.valid[:, 0] = scene.valid
+    pred.prob[:, 0] = scene.valid
+    mask = ~scene.valid
+    if mask.any():
+        pred.mean[mask] = 0.0
+        pred.cov[mask] = 0.0
+    return pred
 
 
 @register("cv")

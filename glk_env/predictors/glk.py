@@ -62,6 +62,7 @@ from glk_env.geometry.routes import (
     _project_window,
     _rows,
     build_route_templates,
+    clamped_sq_distance,
 )
 from glk_env.predictors.base import Prediction, Predictor, register, time_grid
 from glk_env.predictors.cv import (
@@ -540,17 +541,7 @@ def _lean_project(
     np.minimum(cand, lean.lastf_col, out=cand)
     # ax, ay, ux, uy, length `[R, W]` each: one gather of pack rows
     ax, ay, ux, uy, ln = lean.cand_pack.take(cand, 0).transpose(2, 0, 1)
-    rx = mu[:, 0:1] - ax
-    ry = mu[:, 1:2] - ay
-    along = rx * ux
-    along += ry * uy
-    tc = np.maximum(along, 0.0)
-    np.minimum(tc, ln, out=tc)
-    ex = rx - tc * ux
-    ey = ry - tc * uy
-    ex *= ex
-    ey *= ey
-    ex += ey  # squared clamped distance
+    _, _, along, ex = clamped_sq_distance(mu, ax, ay, ux, uy, ln)
     # a tie with the next candidate goes to the later segment (see `_project_window`)
     sel = ex.argmin(1)
     sel += row_w
