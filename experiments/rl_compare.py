@@ -17,12 +17,11 @@ checkpoints, TensorBoard logs) live in `--runs-dir` (default `runs/rl_compare`, 
 as `<env>/<variant>/seed<k>`; a finished run with the same budget and evaluation settings is
 reused unless `--force`.
 
-Default budget: 4 variants x 3 seeds x 2 envs = 24 runs of 10000 env steps (2 subprocess envs)
-plus 3 x 3 evaluation episodes each. Measured cost (CPU time, which does not depend on how
-busy the machine is): about 0.02 CPU-s per highway-fast-v0 step with the prediction wrapper
-(20 s episodes at 1 Hz, scoring cv and glk-cv) and about 0.012 for the replay env, plus ~10 s
-of start-up per run: about 40 minutes of wall time on a free 2-core machine. With so few steps
-the agents are far from converged: the comparison is about early learning, and says so.
+Default budget: 4 variants x 3 seeds x 2 envs = 24 runs of 6000 env steps (2 subprocess envs)
+plus 3 x 3 evaluation episodes each. Measured on this project's 2-core machine (with other
+work running beside it): about 2.5 min per highway-fast-v0 run and RL_REPLAY_MIN min per replay
+run, RL_TOTAL min in all. With so few steps the agents are far from converged: the comparison
+is about early learning, and says so.
 """
 
 from __future__ import annotations
@@ -379,7 +378,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--envs", nargs="+", default=list(DEFAULT_ENVS), choices=sorted(ENVS))
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--budget", type=int, default=10000, help="env steps per run")
+    parser.add_argument("--budget", type=int, default=6000, help="env steps per run")
     parser.add_argument("--episodes", type=int, default=3, help="eval episodes per eval seed")
     parser.add_argument("--eval-seeds", nargs="+", type=int, default=[10000, 10001, 10002])
     parser.add_argument("--out", default=str(_ROOT / "experiments" / "results"))

@@ -34,7 +34,7 @@ parameters (`_SceneMemo`); few-row models that predicted the previous scene on t
 are rolled out together, one step loop for all (`_shared_rollout`); route enumerations,
 polylines and a route store are kept per `LaneMap` (`glk_env.geometry.routes._MapRoutes`).
 
-Defaults (per prediction step, the paper's constants): sigma_cv2 = 0.2, sigma_ls2 = 1.8, so
+Defaults (per prediction step; the paper gives no values): sigma_cv2 = 0.2, sigma_ls2 = 1.8, so
 K = 0.1 per step (at dt = 0.1 s the lateral offset to the lane decays like 0.9^t: ~35 % left
 after 1 s, ~4 % after 3 s) and Sigma = 0.18 per step.
 """

@@ -1,0 +1,115 @@
+"""Render the JSON of `benchmarks/run.py` as the Markdown tables of docs/benchmarks.md.
+
+    python benchmarks/report.py results/benchmark.json > docs/benchmarks.md
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def _f(x: Any, digits: int = 1) -> str:
+    if x is None or (isinstance(x, float) and x != x):
+        return "–"
+    if isinstance(x, (int, float)) and abs(x) >= 1e5:
+        return f"{x:.2e}"
+    return f"{x:.{digits}f}" if isinstance(x, float) else str(x)
+
+
+def render(doc: dict[str, Any], source: str) -> str:
+    m = doc.get("machine", {})
+    out = [
+        "# Speed figures",
+        "",
+        f"`python benchmarks/run.py --json {source}`{' --quick' if doc.get('quick') else ''}"
+        f" on {m.get('cpus', '?')} CPUs, Python {m.get('python', '?')}, numpy "
+        f"{m.get('numpy', '?')}. Every ratio compares two things measured in the same run.",
+        "",
+    ]
+    preds = doc.get("predictors", {})
+    ref = doc.get("reference_loop", {})
+    hw = doc.get("highway_env", {})
+    sizes = sorted({int(n) for v in preds.values() for n in v}, key=int)
+    if ref:
+        out += [
+            "## Predictors (horizon 60 steps on curved lanes)",
+            "",
+            "`agent_steps_per_s` = agents x steps / wall time of one `predict`;"
+            " `vs_reference_loop` and `vs_highway_env`: how many times faster than a per-agent"
+            " Python loop of Algorithm 1 and than highway-env's"
+            " `predict_trajectory_constant_speed` per agent-step; `vs_write_bound`: our time over"
+            " the time to fill an array the size of the output (1 is the memory bound).",
+            "",
+            "| predictor | N | agent-steps/s | vs reference loop | vs highway-env |"
+            " vs write bound |",
+            "|---|---:|---:|---:|---:|---:|",
+        ]
+        for name, per_n in preds.items():
+            for n in sizes:
+                r = per_n.get(str(n))
+                if not r or "vs_reference_loop" not in r:
+                    continue
+                out.append(
+                    f"| {name} | {n} | {_f(r['agent_steps_per_s'])} | "
+                    f"{_f(r['vs_reference_loop'])} | {_f(r['vs_highway_env'])} | "
+                    f"{_f(r['vs_write_bound'])} |"
+                )
+        out += ["", "| N | reference loop agent-steps/s | highway-env agent-steps/s |",
+                "|---:|---:|---:|"]
+        for n in sorted(ref, key=int):
+            out.append(f"| {n} | {_f(ref[n]['agent_steps_per_s'])} | "
+                       f"{_f(hw.get(n, {}).get('agent_steps_per_s'))} |")
+        out.append("")
+    pf = doc.get("particle_filter")
+    if pf:
+        out += ["## Interactive models", "",
+                f"Particle filter update, {pf.get('vehicles')} vehicles x "
+                f"{pf.get('particles')} particles: {_f(pf.get('update_ms'), 3)} ms mean "
+                f"(target < {pf.get('target_update_ms', 1.0)} ms).", "",
+                "| predictor | N | agent-steps/s | predict ms | observe ms |",
+                "|---|---:|---:|---:|---:|"]
+        for name in ("ls-idm", "glk-idm"):
+            for n, r in sorted(preds.get(name, {}).items(), key=lambda kv: int(kv[0])):
+                out.append(f"| {name} | {n} | {_f(r.get('agent_steps_per_s'))} | "
+                           f"{_f(r.get('predict_ms'))} | {_f(r.get('observe_ms'))} |")
+        out.append("")
+    wrapper = doc.get("wrapper")
+    if wrapper:
+        out += ["## PredictionWrapper overhead", "",
+                "Wrapped step time / bare step time - 1, glk-cv features and three scored models,"
+                " same seed and actions (target < 0.05).", "",
+                "| env | overhead ratio | bare step ms |", "|---|---:|---:|"]
+        for env_id, r in wrapper.items():
+            bare = r.get("bare_step_ms", r.get("bare_ms"))
+            out.append(f"| {env_id} | {_f(r.get('overhead_ratio'), 3)} | {_f(bare)} |")
+        out.append("")
+    rep = doc.get("replay")
+    if rep:
+        out += ["## Replay env", "",
+                f"{rep.get('vehicles')} replayed vehicles in view, no rendering.", "",
+                "| mode | steps/s |", "|---|---:|",
+                f"| LogReplay | {_f(rep.get('steps_per_s'))} |",
+                f"| ContinuousAction | {_f(rep.get('continuous_steps_per_s'))} |",
+                f"| reactive IDM | {_f(rep.get('idm_steps_per_s'))} |",
+                f"| highway-fast-v0 (same run) | {_f(rep.get('highway_fast_steps_per_s'))} |",
+                "",
+                f"`vs_highway_fast` = {_f(rep.get('vs_highway_fast'))}x (targets: >= 1000 steps/s"
+                " and >= 10x).", ""]
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 1:
+        print(__doc__, file=sys.stderr)
+        return 2
+    path = Path(args[0])
+    print(render(json.loads(path.read_text()), str(path)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
