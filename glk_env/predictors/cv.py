@@ -5,7 +5,8 @@
 
 Variances are per prediction step, like the paper's constant sigma^2 (the paper gives no
 values), applied as m^2 to positions and (m/s)^2 to velocities. With Sigma_0 = 0 and a
-diagonal Sigma_cv = diag(q_p, q_p, q_v, q_v) per axis the recursion has the closed form used below (t = 1..T steps):
+diagonal Sigma_cv = diag(q_p, q_p, q_v, q_v) per axis the recursion has the closed form used
+below (t = 1..T steps):
 
     V_t = t q_v,   C_t = dt q_v t (t - 1) / 2,   P_t = t q_p + dt^2 q_v (t - 1) t (2t - 1) / 6
 
