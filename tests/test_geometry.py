@@ -23,6 +23,7 @@ from glk_env.geometry import (
     project_onto_lanes,
     project_onto_map,
 )
+from glk_env.geometry.association import DEFAULT_MAX_LATERAL_FRACTION
 from glk_env.geometry.projection import clamped_segment_distance, nearest_segments
 from glk_env.scene import wrap_angle
 
@@ -168,7 +169,8 @@ PARALLEL = LaneMap.from_polylines(
 
 
 def test_associate_ranks_by_score():
-    a = associate(PARALLEL, np.array([[10.0, 1.0]]), np.array([0.0]))
+    # a gate wider than the default (half a lane) so that the neighbour lane is a candidate
+    a = associate(PARALLEL, np.array([[10.0, 1.0]]), np.array([0.0]), max_lateral=2.625)
     assert a.lane[0, :2].tolist() == [0, 1]  # |d| = 1 before |d| = 2.5
     assert a.valid[0].tolist() == [True, True, False, False]
     np.testing.assert_allclose(a.d[0, :2], [1.0, -2.5])
@@ -179,7 +181,7 @@ def test_associate_ranks_by_score():
 def test_associate_thresholds():
     pos = np.array([[10.0, 0.2], [10.0, 0.2], [80.0, 0.0], [10.0, -2.0]])
     heading = np.array([0.0, 1.0, 0.0, 0.0])
-    a = associate(PARALLEL, pos, heading, max_candidates=2)
+    a = associate(PARALLEL, pos, heading, max_candidates=2, max_lateral=2.625)
     assert a.lane[0, 0] == 0
     assert not a.valid[1].any()  # 1 rad > pi/4
     assert not a.valid[2].any()  # 30 m beyond the lane end
@@ -201,7 +203,7 @@ def test_associate_brute_force_path_matches_kd_path():
     a = associate(lm, pos, np.zeros(50), max_candidates=6)
     for i in range(50):
         dists = np.abs(pos[i, 1] - 3.5 * np.arange(6))
-        want = set(np.flatnonzero(dists <= 0.75 * 3.5).tolist())
+        want = set(np.flatnonzero(dists <= DEFAULT_MAX_LATERAL_FRACTION * 3.5).tolist())
         assert set(a.lane[i][a.valid[i]].tolist()) == want
 
 
@@ -324,10 +326,10 @@ def test_build_routes_rows_and_geometry():
 
 def test_associate_uses_each_lanes_width():
     lm = LaneMap.from_polylines([[[0, 0], [50, 0]], [[0, 10], [50, 10]]], widths=[2.0, 6.0])
-    # 1.6 m from lane 0 (limit 0.75 * 2 = 1.5 m), 4.4 m from lane 1 (limit 4.5 m)
-    a = associate(lm, np.array([[10.0, 1.6], [10.0, 5.6]]), np.zeros(2))
+    # 1.1 m from lane 0 (limit 0.5 * 2 = 1 m), 2.9 m from lane 1 (limit 3 m)
+    a = associate(lm, np.array([[10.0, 1.1], [10.0, 7.1]]), np.zeros(2))
     assert not a.valid[0].any()
-    assert a.lane[1, 0] == 1 and a.d[1, 0] == pytest.approx(-4.4)
+    assert a.lane[1, 0] == 1 and a.d[1, 0] == pytest.approx(-2.9)
 
 
 def test_association_does_not_extrapolate_lanes_into_their_predecessor() -> None:

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from glk_env.geometry import LaneMap, RouteBatch, associate, build_route_templates
+from glk_env.geometry.association import DEFAULT_MAX_LATERAL_FRACTION
 from glk_env.geometry.routes import _enumerate_bounded, _map_routes, enumerate_routes
 from glk_env.predictors import make
 from glk_env.predictors.glk import _SOA_MIN_ROWS, blend_rollout, glk_gain, glk_step
@@ -222,7 +223,8 @@ def test_dense_lanes_association_matches_brute_force(spacing):
     a = associate(lm, pos, heading, max_candidates=4)
     for i in range(60):
         dist = np.abs(pos[i, 1] - 3.5 * np.arange(4))
-        want = set(np.flatnonzero((dist <= 0.75 * 3.5) & (abs(heading[i]) <= np.pi / 4)))
+        want = set(np.flatnonzero((dist <= DEFAULT_MAX_LATERAL_FRACTION * 3.5)
+                                    & (abs(heading[i]) <= np.pi / 4)))
         assert set(a.lane[i][a.valid[i]].tolist()) == want
         for j in np.flatnonzero(a.valid[i]):
             assert a.d[i, j] == pytest.approx(pos[i, 1] - 3.5 * a.lane[i, j], abs=1e-9)

@@ -300,12 +300,12 @@ def test_heading_threshold_falls_back_to_cv():
 
 
 def test_remark1_trusts_the_lane_less_when_far():
-    scene = Scene.create([[0.0, 2.0]], [[10.0, 0.0]], heading=[0.0], lanes=STRAIGHT)
+    scene = Scene.create([[0.0, 1.5]], [[10.0, 0.0]], heading=[0.0], lanes=STRAIGHT)
     base = make("glk-cv", sigma_cv2=0.2, sigma_ls2=0.6).predict(scene, 2.0, DT)
     grown = make("glk-cv", sigma_cv2=0.2, sigma_ls2=0.6, remark1=True).predict(scene, 2.0, DT)
-    k = 0.2 / (0.2 + 0.6 * (1 + 2.0**2))  # Remark 1: sigma_ls2 (1 + (d0 / 1 m)^2)
-    np.testing.assert_allclose(grown.mean[0, 0, :, 1], 2.0 * (1 - k) ** np.arange(1, 21))
-    np.testing.assert_allclose(base.mean[0, 0, :, 1], 2.0 * 0.75 ** np.arange(1, 21))
+    k = 0.2 / (0.2 + 0.6 * (1 + 1.5**2))  # Remark 1: sigma_ls2 (1 + (d0 / 1 m)^2)
+    np.testing.assert_allclose(grown.mean[0, 0, :, 1], 1.5 * (1 - k) ** np.arange(1, 21))
+    np.testing.assert_allclose(base.mean[0, 0, :, 1], 1.5 * 0.75 ** np.arange(1, 21))
 
 
 # ----------------------------------------------------------------------------- multi-modal
@@ -322,7 +322,8 @@ def test_multimodal_fork_and_parallel_lanes():
     assert end[0, 1] == pytest.approx(0.0, abs=1e-9)  # straight on
     assert end[1, 1] > 20.0  # took the left branch
     assert pred.valid[1].tolist() == [True, False] and pred.lane[1, 0] == 1
-    two = make("glk-cv-mm").predict(
+    # a gate wider than the default (half a lane) so that the neighbour lane is a mode too
+    two = make("glk-cv-mm", max_lateral=2.625).predict(
         Scene.create([[50.0, 1.0]], [[10.0, 0.0]], lanes=PARALLEL), 2.0, DT
     )
     assert two.lane[0].tolist() == [0, 1]

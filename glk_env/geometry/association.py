@@ -14,7 +14,8 @@ by the score (a Gaussian negative log-likelihood, smaller is better)
     score = (d / lateral_scale)^2 + (wrap(psi - theta_l) / heading_scale)^2
 
 which the multi-modal predictors turn into probabilities `p ~ exp(-score / 2)`.
-Defaults: `max_lateral = 0.75 * lane width` (2.625 m for 3.5 m lanes), `max_heading = pi/4`,
+Defaults: `max_lateral = 0.5 * lane width` (the agent's centre inside the lane; 1.75 m for
+3.5 m lanes), `max_heading = pi/4`,
 `lateral_scale = 1.0 m`, `heading_scale = 0.25 rad`. The GLK fallback threshold (pi/6) is a
 predictor parameter, applied on top of this.
 """
@@ -44,7 +45,10 @@ __all__ = [
 ]
 
 DEFAULT_MAX_HEADING = np.pi / 4  # rad
-DEFAULT_MAX_LATERAL_FRACTION = 0.75  # of the lane width
+# of the lane width: an agent belongs to a lane when its centre lies inside it. A wider gate
+# (0.75) snapped cars parked at the kerb of the real AV2 scenario onto the lane centre and
+# cost LS-CV 0.8 m of ADE there (experiments/results/paper_tables.md, docs/models.md).
+DEFAULT_MAX_LATERAL_FRACTION = 0.5
 DEFAULT_LATERAL_SCALE = 1.0  # m
 DEFAULT_HEADING_SCALE = 0.25  # rad
 _KD_CANDIDATES = 16
