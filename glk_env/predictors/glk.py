@@ -395,15 +395,10 @@ def _blend(
     if work.k_scalar is not None:
         m, mt = _blend_matrix_scalar(c, s, mu[:, 2], mu[:, 3], speed, dt, work.k_scalar, work)
     else:
-        m = _jacobian_cs(c, s, mu[:, 2:4], dt, work.jac, speed)
-        m *= work.k_rows
-        m += work.one_minus_k_a
+        m = _blend_matrix(c, s, mu, dt, speed, work)
         mt = work.mt
         mt[:] = m.transpose(0, 2, 1)  # a contiguous M^T: matmul on strided views is slower
-    # Sigma_t = M Sigma_{t-1} M^T + Sigma
-    np.matmul(m, sigma, out=work.tmp)
-    np.matmul(work.tmp, mt, out=out_sigma)
-    out_sigma += work.noise  # + Sigma (diagonal)
+    _cov_update(m, mt, sigma, work, out_sigma)
     return seg
 
 
@@ -736,17 +731,30 @@ def _wide_finish(
         work.soa = _cov_step_scalar_soa(work.soa, c, sn, e_x, e_y, k, dt, work.noise_rows)
         _soa_to_matrix(work.soa, out_sigma)
         return f
-    # M = (I - K) A + K grad_g(mu)
-    m = _jacobian_cs(c, sn, mu[:, 2:4], dt, work.jac, speed)
-    m *= work.k_rows
-    m += work.one_minus_k_a
+    m = _blend_matrix(c, sn, mu, dt, speed, work)
     mt = work.mt
     mt[:] = m.transpose(0, 2, 1)  # a contiguous M^T: matmul on strided views is slower
-    # Sigma_t = M Sigma_{t-1} M^T + Sigma
+    _cov_update(m, mt, sigma, work, out_sigma)
+    return f
+
+
+def _blend_matrix(
+    c: np.ndarray, s: np.ndarray, mu: np.ndarray, dt: float, speed: np.ndarray, work: _Work
+) -> np.ndarray:
+    """`[R, 4, 4]` M = (I - K) A + K grad_g(mu), written into `work.jac`."""
+    m = _jacobian_cs(c, s, mu[:, 2:4], dt, work.jac, speed)
+    m *= work.k_rows
+    m += work.one_minus_k_a
+    return m
+
+
+def _cov_update(
+    m: np.ndarray, mt: np.ndarray, sigma: np.ndarray, work: _Work, out_sigma: np.ndarray
+) -> None:
+    """Sigma_t = M Sigma_{t-1} M^T + Sigma, in place into `out_sigma` (`mt` = contiguous M^T)."""
     np.matmul(m, sigma, out=work.tmp)
     np.matmul(work.tmp, mt, out=out_sigma)
     out_sigma += work.noise  # + Sigma (diagonal)
-    return f
 
 
 def _deferred_blend_matrices(lean: _Lean, steps: int) -> tuple[np.ndarray, np.ndarray]:

@@ -59,7 +59,6 @@ from glk_env.predictors.glk import (
     _lean_project,
     _wide_finish,
     _wide_project,
-    glk_gain,
     glk_jacobian,
     lane_snap_step,
     scene_association,
@@ -367,21 +366,7 @@ class InteractivePredictor(LaneFollowingPredictor):
 
         mode = plan.mode
         routes = _row_routes(plan)
-        r = agent.shape[0]
-        if self.blend == "glk":
-            ls2 = np.broadcast_to(self.sigma_ls2, (r, 4))
-            if self.remark1:
-                # Remark 1: sigma_ls2 (1 + (d0/l)^2 + (dtheta0/h)^2)
-                grow = (
-                    1.0
-                    + (plan.d0 / self.remark1_lateral_scale) ** 2
-                    + (plan.dh0 / self.remark1_heading_scale) ** 2
-                )
-                ls2 = ls2 * grow[:, None]
-            gain, noise = glk_gain(self.sigma_cv2, ls2, r)
-        else:
-            gain = np.ones((r, 4))
-            noise = np.broadcast_to(self.sigma_ls2, (r, 4))
+        gain, noise = self._row_gains(plan)  # K and Sigma per row, Remark 1 included
 
         mu0 = state[agent]
         hint = plan.hint

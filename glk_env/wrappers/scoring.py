@@ -40,8 +40,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.special import logsumexp
 
-from glk_env.metrics.probabilistic import COV_FLOOR_M2
+from glk_env.metrics.probabilistic import COV_FLOOR_M2, gaussian_nll
 from glk_env.predictors.base import Prediction, Predictor
 from glk_env.scene import Scene
 
@@ -73,17 +74,6 @@ def interpolate_track(
     t0, v0 = (0.0, start) if k == 0 else (times[k - 1], values[..., k - 1, :])
     w = (t - t0) / (t1 - t0)
     return (1.0 - w) * v0 + w * v1
-
-
-def _gauss_logpdf_2d(d: np.ndarray, cov: np.ndarray, min_var: float) -> np.ndarray:
-    """`log N(d; 0, cov + min_var I)` for `d [..., 2]`, `cov [..., 2, 2]` (closed-form 2x2)."""
-    a = cov[..., 0, 0] + min_var
-    b = 0.5 * (cov[..., 0, 1] + cov[..., 1, 0])
-    c = cov[..., 1, 1] + min_var
-    det = np.maximum(a * c - b * b, 1e-300)
-    # d^T S^-1 d with S^-1 = [[c, -b], [-b, a]] / det
-    maha = (c * d[..., 0] ** 2 - 2.0 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det
-    return -0.5 * maha - 0.5 * np.log(det) - np.log(2.0 * np.pi)
 
 
 @dataclass
@@ -344,8 +334,14 @@ class OnlineScorer:
             err = np.where(rec.alive[:, None], err, 0.0)
             rec.err_sum += err
             rec.err_last = err
-            logpdf = _gauss_logpdf_2d(d, cov, self.nll_min_var) + rec.logp  # [N, M]
-            mixture = logpdf[:, 0] if logpdf.shape[1] == 1 else _logsumexp(logpdf)
+            # the bench's metric (glk_env.metrics), so online and offline NLL are one thing
+            nll = gaussian_nll(mean, cov, truth[:, None, :], self.nll_min_var)  # [N, M]
+            logpdf = rec.logp - nll
+            if logpdf.shape[1] == 1:
+                mixture = logpdf[:, 0]
+            else:
+                with np.errstate(divide="ignore"):  # rows of invalid modes only: -inf
+                    mixture = logsumexp(logpdf, axis=1)
             rec.nll_sum += np.where(rec.alive, -mixture, 0.0)
             rec.points += 1
             # "at or just before h": overwrite the slot of every reporting horizon >= tau
@@ -499,11 +495,3 @@ def _interpolate_record(rec: _Pending, t: float) -> tuple[np.ndarray, np.ndarray
     m0, c0 = at(k - 1)
     w = (t - times[k - 1]) / (t1 - times[k - 1])
     return (1.0 - w) * m0 + w * m1, (1.0 - w) * c0 + w * c1
-
-
-def _logsumexp(x: np.ndarray) -> np.ndarray:
-    """log sum exp over the last axis; -inf rows stay -inf."""
-    top = np.max(x, axis=-1)
-    safe = np.where(np.isfinite(top), top, 0.0)
-    with np.errstate(divide="ignore"):
-        return safe + np.log(np.sum(np.exp(x - safe[..., None]), axis=-1))
