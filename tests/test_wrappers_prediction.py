@@ -10,25 +10,13 @@ import gymnasium as gym
 import highway_env  # noqa: F401  (registers the envs)
 import numpy as np
 import pytest
+from conftest import ExactCV
 
 from glk_env.predictors import available
-from glk_env.predictors.base import Prediction, Predictor, register, time_grid
+from glk_env.predictors.base import register
 from glk_env.wrappers.prediction import PredictionWrapper
 
-
-class _TestCV(Predictor):
-    """Constant velocity, position variance t (m^2) per axis: x_t = x + v t exactly."""
-
-    def predict(self, scene, horizon_s, dt):
-        t = time_grid(horizon_s, dt)
-        n = scene.num_agents
-        mean = np.zeros((n, 1, t.size, 4))
-        mean[:, 0, :, :2] = scene.position[:, None, :] + t[None, :, None] * scene.velocity[:, None]
-        mean[:, 0, :, 2:] = scene.velocity[:, None, :]
-        cov = np.zeros((n, 1, t.size, 4, 4))
-        cov[..., 0, 0] = cov[..., 1, 1] = t
-        return Prediction(scene.ids, t, mean, cov, np.ones((n, 1)), np.ones((n, 1), bool),
-                          np.full((n, 1), -1), "test-cv")
+_TestCV = ExactCV
 
 
 class _Counting(_TestCV):

@@ -4,25 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import ExactCV
 
-from glk_env.predictors.base import Prediction, Predictor, time_grid
+from glk_env.predictors.base import Prediction
 from glk_env.scene import Scene
 from glk_env.wrappers.scoring import OnlineScorer, interpolate_track
 
 
-class _CV(Predictor):
-    """Constant velocity with a growing isotropic covariance (sigma^2 = t m^2)."""
-
-    def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
-        t = time_grid(horizon_s, dt)
-        n = scene.num_agents
-        mean = np.zeros((n, 1, t.size, 4))
-        mean[:, 0, :, :2] = scene.position[:, None, :] + t[None, :, None] * scene.velocity[:, None]
-        mean[:, 0, :, 2:] = scene.velocity[:, None, :]
-        cov = np.zeros((n, 1, t.size, 4, 4))
-        cov[..., 0, 0] = cov[..., 1, 1] = t
-        return Prediction(scene.ids, t, mean, cov, np.ones((n, 1)), np.ones((n, 1), bool),
-                          np.full((n, 1), -1), "cv")
+class _CV(ExactCV):
+    label = "cv"
 
 
 class _Count(_CV):
