@@ -3,9 +3,11 @@
 from glk_env.geometry.association import Association, associate
 from glk_env.geometry.lane_map import DEFAULT_LANE_WIDTH, LaneMap
 from glk_env.geometry.projection import (
+    LanePoint,
     Projection,
     cartesian_velocity_to_frenet,
     frenet_velocity_to_cartesian,
+    lane_frenet_to_cartesian,
     lane_segment_offsets,
     project_onto_lanes,
     project_onto_map,
@@ -27,6 +29,7 @@ __all__ = [
     "DEFAULT_LANE_WIDTH",
     "Association",
     "LaneMap",
+    "LanePoint",
     "Projection",
     "RouteBatch",
     "RouteProjection",
@@ -37,6 +40,7 @@ __all__ = [
     "enumerate_routes",
     "frenet_to_cartesian",
     "frenet_velocity_to_cartesian",
+    "lane_frenet_to_cartesian",
     "lane_segment_offsets",
     "locate_on_routes",
     "point_on_routes",

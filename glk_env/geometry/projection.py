@@ -12,6 +12,10 @@ Conventions (used by every query in `glk_env.geometry`):
   (extended forwards: `s > length` past the lane end). So lane ends extrapolate linearly.
 - Lanes without a segment (one vertex) are never chosen; a point that has no segment to
   project onto gets `valid = False` and finite zeros elsewhere.
+- The inverse, `lane_frenet_to_cartesian`, places `xy = a + (s - s0) u + d n` on the segment
+  holding `s` (the earlier one at an interior vertex, as the projection breaks distance ties
+  towards the lower segment index; the first segment for `s <= 0`, the last for `s > length`,
+  both extrapolated), `n = (-u_y, u_x)` the left normal.
 """
 
 from __future__ import annotations
@@ -25,9 +29,11 @@ from scipy.spatial import cKDTree
 from glk_env.geometry.lane_map import LaneMap
 
 __all__ = [
+    "LanePoint",
     "Projection",
     "cartesian_velocity_to_frenet",
     "frenet_velocity_to_cartesian",
+    "lane_frenet_to_cartesian",
     "lane_segment_offsets",
     "project_onto_lanes",
     "project_onto_map",
@@ -317,3 +323,148 @@ def frenet_velocity_to_cartesian(
     vt = np.asarray(s_dot) * scale
     c, s = np.cos(heading), np.sin(heading)
     return np.stack([vt * c - d_dot * s, vt * s + d_dot * c], axis=-1)
+
+
+@dataclass(frozen=True)
+class LanePoint:
+    """Cartesian states of N Frenet points, one lane each (see `lane_frenet_to_cartesian`).
+
+    Attributes:
+        xy: `[N, 2]` m position.
+        heading: `[N]` rad, lane heading theta_l at s (the heading of the segment holding s).
+        curvature: `[N]` 1/m signed curvature at s (that segment's, as in `Projection`).
+        velocity: `[N, 2]` m/s Cartesian velocity, or None when no Frenet rates were given.
+        seg: `[N]` int segment index into the map's `seg_*` arrays (-1 where invalid).
+        valid: `[N]` bool, False where the lane is -1 or has no segment (one vertex).
+    """
+
+    xy: np.ndarray
+    heading: np.ndarray
+    curvature: np.ndarray
+    velocity: np.ndarray | None
+    seg: np.ndarray
+    valid: np.ndarray
+
+
+def _frenet_arg(values: np.ndarray, name: str, n: int) -> np.ndarray:
+    """`values` as a finite float `[n]` array; ValueError naming `name` and the bad entry."""
+    a = np.asarray(values, dtype=np.float64)
+    if a.shape != (n,):
+        raise ValueError(f"{name} must have shape [N] = ({n},) like lanes, got {a.shape}")
+    bad = np.flatnonzero(~np.isfinite(a))
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(f"{name}[{i}] = {float(a[i])} is not finite")
+    return a
+
+
+def _lane_arg(lane_map: LaneMap, lanes: np.ndarray) -> np.ndarray:
+    """`lanes` as an int64 `[N]` array of indices in `[-1, L)`; ValueError naming the entry."""
+    raw = np.asarray(lanes)
+    if raw.ndim != 1:
+        raise ValueError(f"lanes must have shape [N], got {raw.shape}")
+    if raw.size and not np.issubdtype(raw.dtype, np.integer):
+        f = raw.astype(np.float64)
+        bad = np.flatnonzero(~np.isfinite(f) | (f != np.round(f)))
+        if bad.size:
+            i = int(bad[0])
+            raise ValueError(f"lanes[{i}] = {raw[i].item()!r} is not an integer lane index")
+    out = raw.astype(np.int64)
+    bad = np.flatnonzero((out < -1) | (out >= lane_map.num_lanes))
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(
+            f"lanes[{i}] = {int(out[i])}: lane index out of range for a map of "
+            f"{lane_map.num_lanes} lanes (-1 = none)"
+        )
+    return out
+
+
+def lane_frenet_to_cartesian(
+    lane_map: LaneMap,
+    lanes: np.ndarray,
+    s: np.ndarray,
+    d: np.ndarray,
+    s_dot: np.ndarray | None = None,
+    d_dot: np.ndarray | None = None,
+) -> LanePoint:
+    """Frenet `(lane, s, d)` of N points -> Cartesian position, lane heading and curvature.
+
+    The inverse of `project_onto_lanes`, with the conventions of the module docstring: on the
+    segment j holding s (`s0_j < s <= s0_j + length_j`; the lane's first segment for `s <= 0`
+    and its last for `s > length`, both extrapolated linearly),
+    `xy = a_j + (s - s0_j) u_j + d n_j` with `n = (-u_y, u_x)` the left normal, heading and
+    curvature those of segment j. So `project_onto_lanes(lane_map, xy, lanes)` returns
+    `(s, d)` wherever segment j is the lane's nearest segment to `xy` (always for points near
+    the centre line: it fails only inside a bend within `|d| tan(turn / 2)` of a vertex, where
+    two `(s, d)` name the same point), and `lane_frenet_to_cartesian` of a projection gives
+    the point back wherever its foot was not clamped to an interior vertex.
+
+    Args:
+        lane_map: the map.
+        lanes: `[N]` int lane indices (-1 = none).
+        s: `[N]` m arc length along the lane from its first vertex.
+        d: `[N]` m signed lateral offset, left positive.
+        s_dot, d_dot: optional `[N]` m/s Frenet rates (both or neither); the velocity is
+            `frenet_velocity_to_cartesian(s_dot, d_dot, heading, d, curvature)`, i.e.
+            `s_dot (1 - kappa d) u + d_dot n`, the inverse of `cartesian_velocity_to_frenet`.
+
+    Returns:
+        `LanePoint` with `xy [N, 2]` m, `heading [N]` rad, `curvature [N]` 1/m, `velocity`
+        `[N, 2]` m/s (None without rates), `seg [N]`, `valid [N]`. Rows whose lane is -1 or has
+        no segment (a one-vertex lane) are invalid but finite: `xy` is the lane's single vertex
+        (the origin for -1), heading, curvature and velocity 0.
+
+    Raises:
+        ValueError: naming the argument and the offending index / value, for lane indices out
+            of `[-1, num_lanes)` or not integers, arrays not of shape `[N]`, non-finite
+            `s`, `d`, `s_dot` or `d_dot`, or only one of `s_dot` / `d_dot` given.
+    """
+    lanes = _lane_arg(lane_map, lanes)
+    n = lanes.shape[0]
+    s = _frenet_arg(s, "s", n)
+    d = _frenet_arg(d, "d", n)
+    if (s_dot is None) != (d_dot is None):
+        missing = "d_dot" if d_dot is None else "s_dot"
+        raise ValueError(f"s_dot and d_dot go together: {missing} is missing")
+    rates = None
+    if s_dot is not None and d_dot is not None:
+        rates = (_frenet_arg(s_dot, "s_dot", n), _frenet_arg(d_dot, "d_dot", n))
+
+    if lane_map.num_lanes:
+        off = lane_segment_offsets(lane_map)
+        lo, hi = off[np.maximum(lanes, 0)], off[np.maximum(lanes, 0) + 1]
+    else:  # every lane is -1
+        lo = hi = np.zeros(n, np.int64)
+    valid = (lanes >= 0) & (hi > lo)
+    # Segment holding s: the last one of the lane starting strictly before s (clipped to the
+    # lane's first / last). The segments are sorted by (lane, s0), so one search over all of
+    # them counts the segments before (lane, s); complex numbers order lexicographically (real
+    # part first) and both parts are exact (lane index, arc length), so unlike a per-lane
+    # floating offset added to s nothing rounds across a lane's boundaries.
+    keys = lane_map.seg_lane.astype(np.float64) + 1j * lane_map.seg_s0
+    before = np.searchsorted(keys, lanes.astype(np.float64) + 1j * s, side="left")
+    seg = np.where(valid, np.clip(before - 1, lo, hi - 1), -1)
+    k = np.maximum(seg, 0)
+
+    xy = np.zeros((n, 2))
+    single = (lanes >= 0) & ~valid  # one-vertex lanes sit at their vertex
+    if single.any():
+        xy[single] = lane_map.vertices[lane_map.offsets[lanes[single]]]
+    heading = np.zeros(n)
+    curvature = np.zeros(n)
+    velocity = np.zeros((n, 2)) if rates is not None else None
+    if not valid.any():
+        return LanePoint(xy, heading, curvature, velocity, seg, valid)
+    start = lane_map.seg_start[k]
+    u = (lane_map.seg_end[k] - start) / np.maximum(lane_map.seg_length[k], 1e-300)[:, None]
+    t = s - lane_map.seg_s0[k]
+    x = start[:, 0] + t * u[:, 0] - d * u[:, 1]  # + d n, n = (-u_y, u_x)
+    y = start[:, 1] + t * u[:, 1] + d * u[:, 0]
+    xy = np.where(valid[:, None], np.stack([x, y], axis=1), xy)
+    heading = np.where(valid, lane_map.seg_heading[k], 0.0)
+    curvature = np.where(valid, lane_map.seg_curvature[k], 0.0)
+    if rates is not None:
+        v = frenet_velocity_to_cartesian(rates[0], rates[1], heading, d, curvature)
+        velocity = np.where(valid[:, None], v, 0.0)
+    return LanePoint(xy, heading, curvature, velocity, seg, valid)
