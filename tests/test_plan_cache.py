@@ -2,7 +2,7 @@
 
 - per-`LaneMap` route memo (`glk_env.geometry.routes._MapRoutes`): exact enumeration intervals,
   one memo per map object;
-- per-scene plan / association memo (`glk_env.predictors.glk._SceneMemo`): shared between
+- per-scene plan / association memo (`glk_env.predictors.lane_plan._SceneMemo`): shared between
   predictors, invalidated by a new scene, changed inputs or another map;
 - the fused rollout steps (`_lean_step` for few rows, `_wide_step` for many) against the
   step-by-step `glk_step`;
@@ -20,7 +20,7 @@ from glk_env.geometry import LaneMap, RouteBatch, associate, build_route_templat
 from glk_env.geometry.association import DEFAULT_MAX_LATERAL_FRACTION
 from glk_env.geometry.routes import _enumerate_bounded, _map_routes, enumerate_routes
 from glk_env.predictors import make
-from glk_env.predictors.glk import _SOA_MIN_ROWS, blend_rollout, glk_gain, glk_step
+from glk_env.predictors.blend import _SOA_MIN_ROWS, blend_rollout, glk_gain, glk_step
 from glk_env.scene import Scene
 
 DT = 0.1

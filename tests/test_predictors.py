@@ -452,7 +452,7 @@ def test_lane_plan_rows():
 
 def test_structured_covariance_path_matches_matmul_steps():
     """Rollouts of >= _SOA_MIN_ROWS rows with a scalar gain use M = A blockdiag(P, Q)."""
-    from glk_env.predictors.glk import _SOA_MIN_ROWS
+    from glk_env.predictors.blend import _SOA_MIN_ROWS
 
     rng = np.random.default_rng(7)
     r = _SOA_MIN_ROWS + 16

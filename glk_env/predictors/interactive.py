@@ -49,10 +49,7 @@ import numpy as np
 from glk_env.geometry.projection import lane_segment_offsets
 from glk_env.geometry.routes import DEFAULT_WINDOW, RouteBatch, build_routes, project_on_routes
 from glk_env.predictors.base import Prediction, Predictor, register, time_grid
-from glk_env.predictors.cv import cv_moments, cv_transition, empty_prediction, scene_state
-from glk_env.predictors.glk import (
-    LaneFollowingPredictor,
-    LanePlan,
+from glk_env.predictors.blend import (
     _deferred_covariances,
     _Lean,
     _lean_finish,
@@ -61,9 +58,11 @@ from glk_env.predictors.glk import (
     _wide_project,
     glk_jacobian,
     lane_snap_step,
-    scene_association,
 )
+from glk_env.predictors.cv import cv_moments, cv_transition, empty_prediction, scene_state
+from glk_env.predictors.glk import LaneFollowingPredictor
 from glk_env.predictors.idm import MAX_DECEL, MIN_GAP, IDMParams, idm_acceleration
+from glk_env.predictors.lane_plan import LanePlan, scene_association
 from glk_env.predictors.lane_snap import DEFAULT_SIGMA_LS2_SNAP
 from glk_env.predictors.leaders import (
     DEFAULT_HEADING_TOL,
@@ -166,7 +165,7 @@ def idm_rollout(
     gap0 = np.where(use_idm, np.asarray(gap0, dtype=np.float64).reshape(r), 1e3)
     proj = project_on_routes(routes, mu[:, 0:2], seg_hint, window)
     s0 = proj.s
-    # The blend of `glk_env.predictors.glk.blend_rollout`, split at its projection: the
+    # The blend of `glk_env.predictors.blend.blend_rollout`, split at its projection: the
     # projection of step t gives both the follower's progress p_r(t) = s_r(t) - s_r(0) and
     # the lane direction, then the speed is rescaled and the step finishes (same numbers
     # as projecting once for the progress and once more inside the step).

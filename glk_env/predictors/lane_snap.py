@@ -3,7 +3,7 @@
     mu_t = g(mu_{t-1})                          (eq. ls-cv without the noise)
     Sigma_t = grad_g Sigma_{t-1} grad_g^T + Sigma_ls,   Sigma_0 = 0
 
-i.e. GLK with K = I (`glk_env.predictors.glk.blend_rollout`). Agents without a usable lane
+i.e. GLK with K = I (`glk_env.predictors.blend.blend_rollout`). Agents without a usable lane
 fall back to CV (lane = -1). Default sigma_ls2 = 0.2 per step (as CV's sigma_cv2).
 """
 
@@ -13,8 +13,9 @@ import numpy as np
 
 from glk_env.geometry.routes import DEFAULT_WINDOW, RouteBatch
 from glk_env.predictors.base import Predictor, register
+from glk_env.predictors.blend import blend_rollout
 from glk_env.predictors.cv import DEFAULT_SIGMA_CV2, as_variances
-from glk_env.predictors.glk import LaneFollowingPredictor, blend_rollout
+from glk_env.predictors.glk import LaneFollowingPredictor
 
 __all__ = ["DEFAULT_SIGMA_LS2_SNAP", "LaneSnapping", "lane_snap_rollout"]
 
