@@ -31,10 +31,17 @@ Conventions (documented choices):
 - `prediction_errors(name)`: the per-prediction numbers of the complete agent-predictions
   of the episode so far (issue time, agent id, ADE, FDE, NLL, per-horizon errors), e.g. for
   sorted-error plots; kept until `reset`.
+
+Implementation: the predictions issued at one step by the models that share a time grid are
+stored together, their modes side by side, and a step evaluates every pending prediction of
+every model with one set of numpy calls (one id lookup, one NLL call), since at ~10 agents
+the cost is the number of numpy calls. A model's numbers are bit for bit those it gets when
+scored alone (`tests/test_scoring_speed_equivalence.py`).
 """
 
 from __future__ import annotations
 
+from bisect import bisect_left
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -76,26 +83,67 @@ def interpolate_track(
     return (1.0 - w) * v0 + w * v1
 
 
-@dataclass
-class _Pending:
-    """One issued prediction of one model, waiting for its truth. N agents, M modes."""
+@dataclass(frozen=True)
+class _Columns:
+    """Where the G models of a batch sit on its stacked mode axis of S columns (cached per
+    tuple of mode counts)."""
 
-    t_issue: float
+    start: np.ndarray  # [G] int, first column of each model
+    model: np.ndarray  # [S] int, the model (0 .. G-1) of each column
+    uni: tuple[np.ndarray, np.ndarray]  # ([U] model, [U] its column) of the models with M = 1
+    multi: tuple[tuple[int, int, int], ...]  # (model, first column, end column) when M != 1
+
+    @staticmethod
+    def of(modes: tuple[int, ...]) -> _Columns:
+        """The columns of models with `modes` [G] modes each."""
+        start = np.cumsum((0, *modes[:-1]))
+        one = [g for g, m in enumerate(modes) if m == 1]
+        return _Columns(
+            start=start,
+            model=np.repeat(np.arange(len(modes)), modes),
+            uni=(np.array(one, dtype=np.intp), start[one]),
+            multi=tuple((g, int(start[g]), int(start[g]) + m)
+                        for g, m in enumerate(modes) if m != 1),
+        )
+
+
+@dataclass(eq=False)
+class _Batch:
+    """The predictions issued at one step by the models that share one time grid, waiting for
+    their truth: N agents (the scene's valid ones at issue), G models.
+
+    The modes of the G models are stacked along one mode axis of S = M_1 + ... + M_G columns
+    (model g owns columns `cols.start[g]` to `cols.start[g] + M_g`), so that one set of numpy
+    calls evaluates every model at once: per step the cost is in the number of numpy calls,
+    not in the array sizes (N ~ 10). Every number is still computed per model exactly as it
+    would be alone (elementwise, or reduced over that model's own columns / agents).
+    """
+
+    t_issue: float  # s
+    names: tuple[str, ...]  # [G] scored models, in the scorer's order
     ids: np.ndarray  # [N] int64
-    times: np.ndarray  # [T] s after t_issue
-    start: np.ndarray  # [N, M, 2] m, position at issue
-    # the prediction's own arrays, not copied (predictions are never mutated); rows `sel`
-    mean: np.ndarray  # [N0, M, T0 >= T, 4] m, m/s
-    cov: np.ndarray  # [N0, M, T0, 4, 4]
-    sel: np.ndarray | None  # [N] rows of mean/cov of the stored agents; None = all
-    logp: np.ndarray  # [N, M] log mode probabilities (-inf for invalid modes)
+    times: list[float]  # [T] s after t_issue, as Python floats (bisect, scalar weights)
+    start: np.ndarray  # [N, 2] m, position at issue (the value at offset 0)
+    # the predictions' own arrays, not copied (predictions are never mutated); a step reads
+    # one or two grid points of them (`_at`), so stacking the models' whole tracks at issue
+    # would copy far more than it saves
+    means: tuple[np.ndarray, ...]  # [G] of [N0, M_g, T0 >= T, 4] m, m/s
+    covs: tuple[np.ndarray, ...]  # [G] of [N0, M_g, T0, 4, 4]
+    sel: np.ndarray | None  # [N] rows of means/covs of the stored agents; None = all
+    logp: np.ndarray  # [N, S] log mode probabilities (-inf for invalid modes)
+    cols: _Columns
     alive: np.ndarray  # [N] bool, observed at every step so far
-    err_sum: np.ndarray  # [N, M] m
-    err_last: np.ndarray  # [N, M] m
-    nll_sum: np.ndarray  # [N]
+    err_sum: np.ndarray  # [N, S] m
+    err_last: np.ndarray  # [N, S] m
+    nll_sum: np.ndarray  # [N, G]
+    hz_err: np.ndarray  # [N, S, Hr] m, NaN until an evaluation point reaches the horizon
+    hz_nll: np.ndarray  # [N, G, Hr] (points="horizons")
     points: int = 0
-    hz_err: np.ndarray = field(default_factory=lambda: np.zeros(0))  # [N, M, Hr]
-    hz_nll: np.ndarray = field(default_factory=lambda: np.zeros(0))  # [N, Hr] (points="horizons")
+
+    @property
+    def horizon(self) -> float:
+        """s, the last instant of the time grid."""
+        return self.times[-1]
 
 
 _PER_PREDICTION = ("t_issue", "ids", "ade", "fde", "nll", "horizon_errors")
@@ -115,13 +163,13 @@ class _Totals:
     misses: int = 0
     hz_sum: np.ndarray = field(default_factory=lambda: np.zeros(0))
     hz_count: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    # per complete agent-prediction, one array per finalised record (see `prediction_errors`)
-    parts: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    # per finalised batch, the arrays of `_PER_PREDICTION` of its complete agent-predictions
+    # (`[n]` each, `[n, Hr]` for the horizon errors; see `prediction_errors`)
+    parts: list[tuple[np.ndarray, ...]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.hz_sum = np.zeros(self.n_hz)
         self.hz_count = np.zeros(self.n_hz, dtype=np.int64)
-        self.parts = {k: [] for k in _PER_PREDICTION}
 
 
 class OnlineScorer:
@@ -198,7 +246,9 @@ class OnlineScorer:
         self.nll_min_var = float(nll_min_var)
         self.observe = bool(observe)
         self.points = points
-        self._pending: dict[str, list[_Pending]] = {}
+        self._hz_list: list[float] = hz.tolist()  # for bisect
+        self._pending: list[_Batch] = []  # in issue order
+        self._columns: dict[tuple[int, ...], _Columns] = {}  # by the models' mode counts
         self._totals: dict[str, _Totals] = {}
         self._steps = 0
         self.reset()
@@ -214,7 +264,7 @@ class OnlineScorer:
 
     def reset(self) -> None:
         """Forget stored predictions and totals (a new episode). Predictors are not reset."""
-        self._pending = {name: [] for name in self.predictors}
+        self._pending = []
         self._totals = {name: _Totals(self.horizons_s.size) for name in self.predictors}
         self._steps = 0
 
@@ -232,173 +282,264 @@ class OnlineScorer:
         Returns:
             `running()`.
         """
-        # records issued together share their ids array: look each array up once per step
-        lookup: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        order = np.argsort(scene.ids, kind="stable")
-        for name in self.predictors:
-            self._evaluate(name, scene, order, lookup)
+        self._evaluate(scene)
         if self.observe:
             for pred in {id(p): p for p in self.predictors.values()}.values():
                 pred.observe(scene)
         if self._steps % self.every == 0:
-            rows = scene.valid
-            ids = scene.ids[rows]
-            start = scene.position[rows]
-            for name, predictor in self.predictors.items():
-                p = None if predictions is None else predictions.get(name)
-                if p is None:
-                    p = predictor.predict(scene, self.horizon_s, self.dt)
-                self._issue(name, scene, p, rows, ids, start)
+            self._issue(scene, predictions)
         self._steps += 1
         return self.running()
 
-    def _issue(
-        self,
-        name: str,
-        scene: Scene,
-        p: Prediction,
-        rows: np.ndarray,
-        ids: np.ndarray,
-        start: np.ndarray,
-    ) -> None:
-        t_keep = int(np.count_nonzero(p.times <= self.horizon_s + _EPS_T))  # a prefix
-        if t_keep == 0 or p.times[t_keep - 1] < self.horizon_s - _EPS_T:
-            raise ValueError(
-                f"prediction of {name!r} reaches {p.times[-1] if p.times.size else 0} s, "
-                f"the scorer needs horizon_s={self.horizon_s}"
-            )
-        # rows of the prediction are the scene's agents, in the scene's order
-        if p.ids.shape[0] != scene.num_agents or not np.array_equal(p.ids, scene.ids):
-            raise ValueError(f"prediction of {name!r} does not follow the scene's agent order")
+    def _issue(self, scene: Scene, predictions: Mapping[str, Prediction] | None) -> None:
+        """Store the predictions of every model made on `scene`, one `_Batch` per time grid."""
+        rows = scene.valid  # [N0] bool
+        ids = scene.ids[rows]
+        # (model name, prediction) grouped by the kept time grid (normally one group: every
+        # model predicts on the scorer's dt)
+        grids: dict[tuple[float, ...], list[tuple[str, Prediction]]] = {}
+        for name, predictor in self.predictors.items():
+            p = None if predictions is None else predictions.get(name)
+            if p is None:
+                p = predictor.predict(scene, self.horizon_s, self.dt)
+            t_keep = int(np.count_nonzero(p.times <= self.horizon_s + _EPS_T))  # a prefix
+            if t_keep == 0 or p.times[t_keep - 1] < self.horizon_s - _EPS_T:
+                raise ValueError(
+                    f"prediction of {name!r} reaches {p.times[-1] if p.times.size else 0} s, "
+                    f"the scorer needs horizon_s={self.horizon_s}"
+                )
+            # rows of the prediction are the scene's agents, in the scene's order
+            if p.ids is not scene.ids and (
+                p.ids.shape[0] != scene.num_agents or not np.array_equal(p.ids, scene.ids)
+            ):
+                raise ValueError(
+                    f"prediction of {name!r} does not follow the scene's agent order"
+                )
+            grids.setdefault(tuple(p.times[:t_keep].tolist()), []).append((name, p))
         n = ids.shape[0]
         if n == 0:
             return
-        valid = p.valid[rows]
-        prob = np.where(valid, p.prob[rows], 0.0)
+        sel = None if n == scene.num_agents else np.flatnonzero(rows)
+        start = scene.position[rows]
+        for times, members in grids.items():
+            self._pending.append(self._batch(scene.time, times, members, ids, start, sel))
+
+    def _batch(
+        self,
+        t_issue: float,
+        times: tuple[float, ...],
+        members: list[tuple[str, Prediction]],
+        ids: np.ndarray,
+        start: np.ndarray,
+        sel: np.ndarray | None,
+    ) -> _Batch:
+        """The batch of the predictions `members` (name, prediction) on the time grid `times`
+        [T] s (a prefix of theirs), for the rows `sel` (None = all) of the predictions: the
+        agents `ids` [N] at `start` [N, 2] m."""
+        if len(members) == 1:
+            valid, prob = members[0][1].valid, members[0][1].prob
+        else:
+            valid = np.concatenate([p.valid for _, p in members], axis=1)
+            prob = np.concatenate([p.prob for _, p in members], axis=1)
+        if sel is not None:
+            valid, prob = valid[sel], prob[sel]
+        prob = np.where(valid, prob, 0.0)
         with np.errstate(divide="ignore"):
             logp = np.where(valid, np.log(np.maximum(prob, 1e-300)), -np.inf)
-        m = p.num_modes
-        self._pending[name].append(
-            _Pending(
-                t_issue=scene.time,
-                ids=ids,
-                times=p.times[:t_keep],
-                start=np.broadcast_to(start[:, None, :], (n, m, 2)),
-                mean=p.mean,
-                cov=p.cov,
-                sel=None if n == scene.num_agents else np.flatnonzero(rows),
-                logp=logp,
-                alive=np.ones(n, dtype=bool),
-                err_sum=np.zeros((n, m)),
-                err_last=np.zeros((n, m)),
-                nll_sum=np.zeros(n),
-                hz_err=np.full((n, m, self.horizons_s.size), np.nan),
-                hz_nll=np.full((n, self.horizons_s.size), np.nan),
-            )
+        modes = tuple(p.num_modes for _, p in members)
+        cols = self._columns.get(modes)
+        if cols is None:
+            cols = self._columns[modes] = _Columns.of(modes)
+        n, s, g, hr = ids.shape[0], logp.shape[1], len(members), self.horizons_s.size
+        return _Batch(
+            t_issue=t_issue,
+            names=tuple(name for name, _ in members),
+            ids=ids,
+            times=list(times),
+            start=start,
+            means=tuple(p.mean for _, p in members),
+            covs=tuple(p.cov for _, p in members),
+            sel=sel,
+            logp=logp,
+            cols=cols,
+            alive=np.ones(n, dtype=bool),
+            err_sum=np.zeros((n, s)),
+            err_last=np.zeros((n, s)),
+            nll_sum=np.zeros((n, g)),
+            hz_err=np.full((n, s, hr), np.nan),
+            hz_nll=np.full((n, g, hr), np.nan),
         )
 
-    def _evaluate(
-        self,
-        name: str,
-        scene: Scene,
-        order: np.ndarray,
-        lookup: dict[int, tuple[np.ndarray, np.ndarray]],
-    ) -> None:
-        still: list[_Pending] = []
+    def _evaluate(self, scene: Scene) -> None:
+        """Evaluate every stored batch whose horizon has not passed against `scene`, and
+        finalise those whose horizon is reached (or passed), in issue order."""
         now = scene.time
-        sorted_ids = scene.ids[order]
-        for rec in self._pending[name]:
-            tau = now - rec.t_issue
+        still: list[_Batch] = []
+        due: list[tuple[_Batch, float]] = []  # (batch, offset of now after its issue, s)
+        close: list[_Batch] = []
+        for b in self._pending:
+            tau = now - b.t_issue
             if tau <= _EPS_T:
-                still.append(rec)
-                continue
-            horizon = rec.times[-1]
-            if tau > horizon + _EPS_T:  # the horizon passed between two steps
-                self._finalize(name, rec)
-                continue
-            # where is each predicted agent now? (vectorised id lookup)
-            hit = lookup.get(id(rec.ids))
-            if hit is None:
-                if scene.num_agents:
-                    k = np.clip(np.searchsorted(sorted_ids, rec.ids), 0, sorted_ids.size - 1)
-                    row = order[k]
-                    hit = ((sorted_ids[k] == rec.ids) & scene.valid[row], scene.position[row])
-                else:
-                    hit = (np.zeros(rec.ids.shape[0], bool), np.zeros((rec.ids.shape[0], 2)))
-                lookup[id(rec.ids)] = hit
-            found, truth = hit  # [N], [N, 2]
-            rec.alive &= found
-            mean, cov = _interpolate_record(rec, tau)  # [N, M, 2], [N, M, 2, 2]
-            d = truth[:, None, :] - mean
-            err = np.hypot(d[..., 0], d[..., 1])  # [N, M]
-            err = np.where(rec.alive[:, None], err, 0.0)
-            rec.err_sum += err
-            rec.err_last = err
-            # the bench's metric (glk_env.metrics), so online and offline NLL are one thing
-            nll = gaussian_nll(mean, cov, truth[:, None, :], self.nll_min_var)  # [N, M]
-            logpdf = rec.logp - nll
-            if logpdf.shape[1] == 1:
-                mixture = logpdf[:, 0]
+                still.append(b)
+            elif tau > b.horizon + _EPS_T:  # the horizon passed between two steps
+                close.append(b)
             else:
-                with np.errstate(divide="ignore"):  # rows of invalid modes only: -inf
-                    mixture = logsumexp(logpdf, axis=1)
-            rec.nll_sum += np.where(rec.alive, -mixture, 0.0)
-            rec.points += 1
-            # "at or just before h": overwrite the slot of every reporting horizon >= tau
-            upto = self.horizons_s >= tau - _EPS_T
-            rec.hz_err[:, :, upto] = err[:, :, None]
-            if self.points == "horizons":
-                rec.hz_nll[:, upto] = np.where(rec.alive, -mixture, 0.0)[:, None]
-            if tau >= horizon - _EPS_T:
-                self._finalize(name, rec)
-            else:
-                still.append(rec)
-        self._pending[name] = still
+                due.append((b, tau))
+                (close if tau >= b.horizon - _EPS_T else still).append(b)
+        if due:
+            self._score(scene, due)
+        for b in close:
+            self._finalize(b)
+        self._pending = still
 
-    def _finalize(self, name: str, rec: _Pending) -> None:
-        tot = self._totals[name]
-        if rec.points == 0:
-            tot.incomplete += int(rec.ids.shape[0])
+    def _score(self, scene: Scene, due: list[tuple[_Batch, float]]) -> None:
+        """Add one evaluation point (the instant of `scene`) to each `(batch, tau)` of `due`.
+
+        Every batch's interpolated mean and covariance are flattened into one `[R, ...]` array
+        (R = sum of N * S over `due`) so that the displacement and the NLL take one set of
+        numpy calls per step.
+        """
+        # where is each predicted agent now? (one vectorised id lookup for all batches)
+        ids = _cat([b.ids for b, _ in due])  # [sum N]
+        if scene.num_agents:
+            order = np.argsort(scene.ids, kind="stable")
+            sorted_ids = scene.ids[order]
+            # searchsorted gives 0 .. size: clip the top (np.minimum, as np.clip is slower)
+            k = np.minimum(np.searchsorted(sorted_ids, ids), sorted_ids.size - 1)
+            row = order[k]
+            found = (sorted_ids[k] == ids) & scene.valid[row]  # [sum N]
+            truth = scene.position[row]  # [sum N, 2] m
+        else:
+            found = np.zeros(ids.shape[0], dtype=bool)
+            truth = np.zeros((ids.shape[0], 2))
+        means: list[np.ndarray] = []
+        covs: list[np.ndarray] = []
+        truths: list[np.ndarray] = []
+        o = 0
+        for b, tau in due:
+            n, s = b.logp.shape
+            b.alive &= found[o : o + n]
+            mean, cov = _interpolate(b, tau)  # [N, S, 2], [N, S, 2, 2]
+            means.append(mean.reshape(n * s, 2))
+            covs.append(cov.reshape(n * s, 2, 2))
+            truths.append(np.repeat(truth[o : o + n], s, axis=0))  # row n * S + s: agent n
+            o += n
+        mean_r, cov_r, truth_r = _cat(means), _cat(covs), _cat(truths)
+        d = truth_r - mean_r
+        err_r = np.hypot(d[:, 0], d[:, 1])  # [R] m
+        # the bench's metric (glk_env.metrics), so online and offline NLL are one thing
+        nll_r = gaussian_nll(mean_r, cov_r, truth_r, self.nll_min_var)  # [R]
+
+        # mixture log-likelihood per (agent, model): the mode's own for M = 1 (logsumexp
+        # over one mode is the identity); the models with M > 1 of all batches go through
+        # one scipy logsumexp per distinct M (~70 us a call on arrays this small)
+        mixtures: list[np.ndarray] = []
+        blocks: dict[int, list[tuple[np.ndarray, np.ndarray, int]]] = {}
+        o = 0
+        for b, _ in due:
+            n, s = b.logp.shape
+            err = np.where(b.alive[:, None], err_r[o : o + n * s].reshape(n, s), 0.0)
+            b.err_sum += err
+            b.err_last = err
+            logpdf = b.logp - nll_r[o : o + n * s].reshape(n, s)  # [N, S]
+            o += n * s
+            if not b.cols.multi:  # S = G
+                mixtures.append(logpdf)
+                continue
+            mixture = np.empty((n, len(b.names)))
+            models, cols = b.cols.uni
+            if models.size:
+                mixture[:, models] = logpdf[:, cols]
+            for g, c0, c1 in b.cols.multi:
+                blocks.setdefault(c1 - c0, []).append((logpdf[:, c0:c1], mixture, g))
+            mixtures.append(mixture)
+        for parts in blocks.values():
+            # contiguous like the per-model `[N, M]` array, so the reduction order matches
+            stacked = np.concatenate([blk for blk, _, _ in parts])
+            with np.errstate(divide="ignore"):  # rows of invalid modes only: -inf
+                lse = logsumexp(stacked, axis=1)
+            o = 0
+            for blk, mixture, g in parts:
+                mixture[:, g] = lse[o : o + blk.shape[0]]
+                o += blk.shape[0]
+
+        for (b, tau), mixture in zip(due, mixtures, strict=True):
+            nll = np.where(b.alive[:, None], -mixture, 0.0)  # [N, G]
+            b.nll_sum += nll
+            b.points += 1
+            # "at or just before h": overwrite the slot of every reporting horizon >= tau
+            # (a suffix, as horizons_s is sorted)
+            j = bisect_left(self._hz_list, tau - _EPS_T)
+            if j < len(self._hz_list):
+                b.hz_err[:, :, j:] = b.err_last[:, :, None]
+                if self.points == "horizons":
+                    b.hz_nll[:, :, j:] = nll[:, :, None]
+
+    def _finalize(self, b: _Batch) -> None:
+        """Add the batch's complete agent-predictions to the totals of its models."""
+        tots = [self._totals[name] for name in b.names]
+        n_all = b.ids.shape[0]
+        if b.points == 0:
+            for tot in tots:
+                tot.incomplete += n_all
             return
-        done = rec.alive
-        tot.incomplete += int(np.count_nonzero(~done))
-        n = int(np.count_nonzero(done))
+        n = int(np.count_nonzero(b.alive))
+        for tot in tots:
+            tot.incomplete += n_all - n
         if n == 0:
             return
-        mode_ok = np.isfinite(rec.logp[done])
-        ade_modes = rec.err_sum[done] / rec.points  # [n, M]
-        nll = rec.nll_sum[done] / rec.points  # [n]
+        # the complete rows (a view of all rows in the common case, not a masked copy)
+        done: np.ndarray | slice = b.alive if n < n_all else slice(None)
+        mode_ok = np.isfinite(b.logp[done])  # [n, S]
+        ade_modes = b.err_sum[done] / b.points  # [n, S]
+        nll = b.nll_sum[done] / b.points  # [n, G]
+        hz_modes = b.hz_err[done]  # [n, S, Hr]
         if self.points == "horizons":
             # mean over the reporting horizons (each: last evaluation point at or before it);
             # horizons before the first evaluation point are left out
-            he, hn = rec.hz_err[done], rec.hz_nll[done]  # [n, M, Hr], [n, Hr]
-            k = np.isfinite(hn).sum(axis=1)  # [n], same count for every mode
+            hn = b.hz_nll[done]  # [n, G, Hr]
+            k = np.isfinite(hn).sum(axis=2)  # [n, G], same count for every mode of a model
             use = k > 0
             kk = np.maximum(k, 1)
-            ade_modes = np.where(use[:, None], np.where(np.isfinite(he), he, 0.0).sum(axis=2)
-                                 / kk[:, None], ade_modes)
-            nll = np.where(use, np.where(np.isfinite(hn), hn, 0.0).sum(axis=1) / kk, nll)
+            he_sum = np.where(np.isfinite(hz_modes), hz_modes, 0.0).sum(axis=2)  # [n, S]
+            ade_modes = np.where(use[:, b.cols.model], he_sum / kk[:, b.cols.model], ade_modes)
+            nll = np.where(use, np.where(np.isfinite(hn), hn, 0.0).sum(axis=2) / kk, nll)
         ade_modes = np.where(mode_ok, ade_modes, np.inf)
-        fde_modes = np.where(mode_ok, rec.err_last[done], np.inf)
-        best = np.argmin(ade_modes, axis=1)
-        ade = ade_modes[np.arange(n), best]
-        fde = np.min(fde_modes, axis=1)
-        hz = rec.hz_err[done][np.arange(n), best]  # [n, Hr]
-        tot.complete += n
-        tot.ade_sum += float(ade.sum())
-        tot.fde_sum += float(fde.sum())
-        tot.misses += int(np.count_nonzero(fde > self.miss_threshold_m))
-        tot.nll_sum += float(nll.sum())
-        ok = np.isfinite(hz)
-        tot.hz_sum += np.where(ok, hz, 0.0).sum(axis=0)
-        tot.hz_count += ok.sum(axis=0)
-        parts = tot.parts
-        parts["t_issue"].append(np.full(n, rec.t_issue))
-        parts["ids"].append(rec.ids[done])
-        parts["ade"].append(ade)
-        parts["fde"].append(fde)
-        parts["nll"].append(nll)
-        parts["horizon_errors"].append(hz)
+        fde_modes = np.where(mode_ok, b.err_last[done], np.inf)
+        if not b.cols.multi:  # one column per model: its only mode is the minADE one
+            ade, fde, hz = ade_modes, fde_modes, hz_modes  # [n, G], [n, G], [n, G, Hr]
+        else:
+            best = np.repeat(b.cols.start[None, :], n, axis=0)  # [n, G] column of minADE mode
+            for g, c0, c1 in b.cols.multi:
+                best[:, g] += np.argmin(ade_modes[:, c0:c1], axis=1)
+            r = np.arange(n)[:, None]
+            ade, hz = ade_modes[r, best], hz_modes[r, best]
+            fde = np.minimum.reduceat(fde_modes, b.cols.start, axis=1)  # minFDE of each model
+        # per model sums over the agents from contiguous `[G, n]` (`[G, n, Hr]`) arrays: the
+        # same reduction order as a model's own `[n]` (`[n, Hr]`) array, so the totals do not
+        # depend on which models are scored together
+        ade_t = np.ascontiguousarray(ade.T)
+        fde_t = np.ascontiguousarray(fde.T)
+        nll_t = np.ascontiguousarray(nll.T)
+        hz_t = np.ascontiguousarray(hz.transpose(1, 0, 2))
+        ok = np.isfinite(hz_t)
+        hz_sums = np.where(ok, hz_t, 0.0).sum(axis=1)  # [G, Hr]
+        hz_counts = ok.sum(axis=1)
+        sums = zip(ade_t.sum(axis=1).tolist(), fde_t.sum(axis=1).tolist(),
+                   nll_t.sum(axis=1).tolist(),
+                   (fde_t > self.miss_threshold_m).sum(axis=1).tolist(),
+                   strict=True)
+        t_issue = np.full(n, b.t_issue)
+        ids = b.ids[done]
+        for g, (tot, (ade_s, fde_s, nll_s, misses)) in enumerate(zip(tots, sums, strict=True)):
+            tot.complete += n
+            tot.ade_sum += ade_s
+            tot.fde_sum += fde_s
+            tot.misses += misses
+            tot.nll_sum += nll_s
+            tot.hz_sum += hz_sums[g]
+            tot.hz_count += hz_counts[g]
+            tot.parts.append((t_issue, ids, ade_t[g], fde_t[g], nll_t[g], hz_t[g]))
 
     # --------------------------------------------------------------------------------------
     def running(self) -> dict[str, dict[str, Any]]:
@@ -407,6 +548,10 @@ class OnlineScorer:
         (agent-predictions still waiting for their horizon). Undefined values (nothing
         complete yet) are None rather than NaN, so equal reports compare equal (gymnasium's
         determinism checks compare infos)."""
+        pending = dict.fromkeys(self._totals, 0)
+        for b in self._pending:
+            for name in b.names:
+                pending[name] += int(b.ids.shape[0])
         out: dict[str, dict[str, Any]] = {}
         horizons = tuple(float(h) for h in self.horizons_s)
         for name, tot in self._totals.items():
@@ -422,7 +567,7 @@ class OnlineScorer:
                 "horizons_s": horizons,
                 "complete": c,
                 "incomplete": tot.incomplete,
-                "pending": int(sum(r.ids.shape[0] for r in self._pending[name])),
+                "pending": pending[name],
             }
         return out
 
@@ -441,15 +586,12 @@ class OnlineScorer:
         if name not in self._totals:
             raise ValueError(f"unknown model {name!r}; scored models: {self.models}")
         parts = self._totals[name].parts
-        hr = self.horizons_s.size
-        out: dict[str, np.ndarray] = {}
-        for key in _PER_PREDICTION:
-            if parts[key]:
-                out[key] = np.concatenate(parts[key])
-            elif key == "horizon_errors":
-                out[key] = np.zeros((0, hr))
-            else:
-                out[key] = np.zeros(0, dtype=np.int64 if key == "ids" else np.float64)
+        if parts:
+            columns = zip(*parts, strict=True)
+            out = {key: np.concatenate(c) for key, c in zip(_PER_PREDICTION, columns, strict=True)}
+        else:
+            out = {key: np.zeros(0) for key in _PER_PREDICTION}
+            out["horizon_errors"] = np.zeros((0, self.horizons_s.size))
         out["ids"] = out["ids"].astype(np.int64)
         return out
 
@@ -458,10 +600,10 @@ class OnlineScorer:
         (m), `miss_rate` (fraction of complete predictions with FDE > `miss_threshold_m`),
         `nll` (mean Gaussian NLL of the true positions, nats), `horizon_errors`, `complete`,
         `incomplete`. Values are None when nothing was complete."""
-        for name in self.predictors:
-            for rec in self._pending[name]:
-                self._totals[name].incomplete += int(rec.ids.shape[0])
-            self._pending[name] = []
+        for b in self._pending:
+            for name in b.names:
+                self._totals[name].incomplete += int(b.ids.shape[0])
+        self._pending = []
         out = self.running()
         for name, tot in self._totals.items():
             c = tot.complete
@@ -472,26 +614,38 @@ class OnlineScorer:
         return out
 
 
-def _interpolate_record(rec: _Pending, t: float) -> tuple[np.ndarray, np.ndarray]:
-    """Mean `[N, M, 2]` m and position covariance `[N, M, 2, 2]` m^2 of a stored prediction at
-    offset t (s), linear in time; at offset 0 the mean is the position at issue and the
-    covariance is zero (the position is known)."""
-    times = rec.times
-    t = float(np.clip(t, 0.0, times[-1]))
-    k = int(np.searchsorted(times, t - _EPS_T))  # first grid point >= t
-
-    def at(j: int) -> tuple[np.ndarray, np.ndarray]:
-        m = rec.mean[:, :, j, :2]
-        c = rec.cov[:, :, j, :2, :2]
-        return (m, c) if rec.sel is None else (m[rec.sel], c[rec.sel])
-
-    m1, c1 = at(k)
+def _interpolate(b: _Batch, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mean `[N, S, 2]` m and position covariance `[N, S, 2, 2]` m^2 of a batch at offset
+    `tau` (s, > 0; clipped to the horizon), linear in time; at offset 0 the mean is the
+    position at issue and the covariance is zero (the position is known). The grid index and
+    the weight are Python scalars, computed once for all the batch's models."""
+    times = b.times
+    t = min(tau, times[-1])  # tau > 0: only the top of [0, horizon] can clip
+    k = bisect_left(times, t - _EPS_T)  # first grid point >= t
     t1 = times[k]
+    m1, c1 = _at(b, k)
     if abs(t1 - t) <= _EPS_T:
         return m1, c1
     if k == 0:
         w = t / t1
-        return (1.0 - w) * rec.start + w * m1, w * c1
-    m0, c0 = at(k - 1)
-    w = (t - times[k - 1]) / (t1 - times[k - 1])
+        return (1.0 - w) * b.start[:, None, :] + w * m1, w * c1
+    t0 = times[k - 1]
+    w = (t - t0) / (t1 - t0)
+    m0, c0 = _at(b, k - 1)
     return (1.0 - w) * m0 + w * m1, (1.0 - w) * c0 + w * c1
+
+
+def _at(b: _Batch, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean `[N, S, 2]` m and position covariance `[N, S, 2, 2]` m^2 of the batch's stored
+    agents at grid point `k`, its models' modes side by side."""
+    if len(b.means) == 1:
+        m, c = b.means[0][:, :, k, :2], b.covs[0][:, :, k, :2, :2]
+    else:
+        m = np.concatenate([x[:, :, k, :2] for x in b.means], axis=1)
+        c = np.concatenate([x[:, :, k, :2, :2] for x in b.covs], axis=1)
+    return (m, c) if b.sel is None else (m[b.sel], c[b.sel])
+
+
+def _cat(parts: list[np.ndarray]) -> np.ndarray:
+    """`np.concatenate(parts)` along axis 0, without the copy for a single part."""
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)

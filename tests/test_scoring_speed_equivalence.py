@@ -1,0 +1,173 @@
+"""OnlineScorer's batched evaluation against per-model scoring and a brute-force reference.
+
+The scorer stacks the modes of every model issued at one step (and sharing a time grid) and
+evaluates all pending predictions in one set of numpy calls. These tests check that this is
+only an implementation detail: a model's numbers do not depend on which other models are
+scored with it (bit for bit), and they match a direct per-agent computation of the documented
+conventions (irregular steps, vanishing agents, padded rows, invalid modes, other grids).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.special import logsumexp
+
+from glk_env.metrics.probabilistic import COV_FLOOR_M2, gaussian_nll
+from glk_env.predictors.base import Prediction, Predictor, time_grid
+from glk_env.scene import Scene
+from glk_env.wrappers.scoring import OnlineScorer, interpolate_track
+
+_EPS = 1e-6  # s, the scorer's tolerance on instants
+
+
+class _RandomModes(Predictor):
+    """Deterministic pseudo-random multi-modal predictions (a function of the scene only).
+
+    `modes`: modes per prediction, drawn from this tuple at every call (so M may change from
+    one issue to the next); `grid_dt` (s) overrides the requested dt (another time grid).
+    Mode 0 is always valid; the others are invalid with probability 0.3 (zero mean/cov).
+    """
+
+    def __init__(self, seed: int, modes: tuple[int, ...] = (1,), grid_dt: float | None = None):
+        self.seed, self.modes, self.grid_dt = seed, modes, grid_dt
+
+    def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
+        rng = np.random.default_rng([self.seed, round(scene.time * 1000)])
+        t = time_grid(horizon_s, self.grid_dt or dt)
+        n, m = scene.num_agents, int(rng.choice(self.modes))
+        vel = scene.velocity[:, None, None, :] + rng.normal(0.0, 1.0, (n, m, 1, 2))
+        mean = np.zeros((n, m, t.size, 4))
+        mean[..., :2] = scene.position[:, None, None, :] + t[None, None, :, None] * vel
+        mean[..., 2:] = vel
+        a = rng.normal(0.0, 0.5, (n, m, t.size, 4, 4)) * np.sqrt(t)[:, None, None]
+        cov = a @ np.swapaxes(a, -1, -2)
+        valid = np.ones((n, m), bool)
+        valid[:, 1:] = rng.random((n, m - 1)) > 0.3
+        mean[~valid], cov[~valid] = 0.0, 0.0
+        prob = np.where(valid, rng.random((n, m)) + 0.1, 0.0)
+        prob /= prob.sum(axis=1, keepdims=True)
+        return Prediction(scene.ids, t, mean, cov, prob, valid, np.full((n, m), -1))
+
+
+def _scenes(seed: int, steps: int = 30) -> list[Scene]:
+    """Agents 0..7 moving at constant velocity plus noise; each step drops some agents (absent
+    rows) and pads others (invalid rows); irregular steps, some off the 0.1 s grid."""
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(-50.0, 50.0, (8, 2))
+    vel = rng.normal(0.0, 8.0, (8, 2))
+    t, out = 0.0, []
+    for _ in range(steps):
+        present = rng.random(8) > 0.1
+        ids = np.flatnonzero(present)
+        rng.shuffle(ids)
+        valid = rng.random(ids.size) > 0.1
+        noisy = pos[ids] + vel[ids] * t + rng.normal(0.0, 0.5, (ids.size, 2))
+        out.append(Scene.create(noisy, vel[ids], ids=ids, valid=valid, time=t))
+        t += float(rng.choice([0.3, 0.5, 1.0, 1.0, 1.25]))
+    return out
+
+
+def _models() -> dict[str, Predictor]:
+    return {
+        "uni": _RandomModes(1),
+        "tri": _RandomModes(2, modes=(3,)),
+        "varying": _RandomModes(3, modes=(1, 2, 4)),
+        "coarse": _RandomModes(4, modes=(1, 2), grid_dt=0.25),  # a batch of its own
+        "uni2": _RandomModes(5),
+    }
+
+
+def _run(models: dict[str, Predictor], scenes: list[Scene], **kw) -> tuple:
+    scorer = OnlineScorer(models, horizon_s=3.0, dt=0.1, observe=False, **kw)
+    reports = [scorer.step(scene) for scene in scenes]
+    errors = {name: scorer.prediction_errors(name) for name in models}
+    return reports, scorer.summary(), errors
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"horizons_s": (0.5, 1.0, 2.0, 3.0)},
+        {"horizons_s": (1.0, 3.0), "every": 2, "points": "horizons"},
+        {"horizons_s": tuple(np.arange(1, 13) * 0.25), "points": "horizons"},
+    ],
+)
+def test_models_scored_together_match_scored_alone(kw):
+    scenes = _scenes(0)
+    together = _run(_models(), scenes, **kw)
+    assert together[1]["tri"]["complete"] > 20 and together[1]["tri"]["incomplete"] > 10
+    for name, model in _models().items():
+        reports, summary, errors = _run({name: model}, scenes, **kw)
+        assert [r[name] for r in together[0]] == [r[name] for r in reports]  # exact floats
+        assert together[1][name] == summary[name]
+        for key, value in errors[name].items():
+            np.testing.assert_array_equal(together[2][name][key], value, err_msg=key)
+            assert together[2][name][key].dtype == value.dtype
+
+
+def _reference(model: Predictor, scenes: list[Scene], horizons: np.ndarray, points: str):
+    """Per complete agent-prediction `(t_issue, id, ade, fde, nll, [Hr] horizon errors)`,
+    straight from the conventions of `glk_env.wrappers.scoring` (issue at every step)."""
+    out = []
+    for i, scene in enumerate(scenes):
+        p = model.predict(scene, 3.0, 0.1)
+        times = p.times[p.times <= 3.0 + _EPS]
+        t_n = times.size
+        for r in np.flatnonzero(scene.valid):
+            ok = p.valid[r]
+            logp = np.where(ok, np.log(np.maximum(p.prob[r], 1e-300)), -np.inf)
+            start = np.broadcast_to(scene.position[r], (p.num_modes, 2))
+            errs, nlls, taus, complete = [], [], [], False
+            for later in scenes[i + 1 :]:
+                tau = later.time - scene.time
+                if tau > times[-1] + _EPS:  # the horizon passed between two steps
+                    complete = bool(taus)
+                    break
+                hit = np.flatnonzero((later.ids == scene.ids[r]) & later.valid)
+                if hit.size == 0:  # vanished
+                    break
+                x = later.position[hit[0]]
+                mean = interpolate_track(times, start, p.mean[r, :, :t_n, :2], tau)  # [M, 2]
+                cov = interpolate_track(times, np.zeros((p.num_modes, 4)),
+                                        p.cov[r, :, :t_n, :2, :2].reshape(-1, t_n, 4), tau)
+                errs.append(np.linalg.norm(x - mean, axis=1))
+                nll_modes = gaussian_nll(mean, cov.reshape(-1, 2, 2), x, COV_FLOOR_M2)  # [M]
+                nlls.append(-logsumexp(logp - nll_modes))
+                taus.append(tau)
+                if tau >= times[-1] - _EPS:
+                    complete = True
+                    break
+            if not complete:
+                continue
+            e, taus_a = np.array(errs), np.array(taus)  # [P, M], [P]
+            # index of the last evaluation point at or before each horizon (-1: none)
+            last = np.searchsorted(taus_a, horizons + _EPS, side="right") - 1
+            if points == "horizons" and np.any(last >= 0):
+                ade_modes = e[last[last >= 0]].mean(axis=0)
+                nll = float(np.mean(np.array(nlls)[last[last >= 0]]))
+            else:
+                ade_modes, nll = e.mean(axis=0), float(np.mean(nlls))
+            best = int(np.argmin(np.where(ok, ade_modes, np.inf)))
+            hz = np.where(last >= 0, e[np.maximum(last, 0), best], np.nan)
+            out.append((scene.time, scene.ids[r], ade_modes[best], np.min(e[-1][ok]), nll, hz))
+    return out
+
+
+@pytest.mark.parametrize("points", ["steps", "horizons"])
+def test_prediction_errors_match_brute_force_reference(points):
+    scenes = _scenes(1)
+    horizons = np.array([0.5, 1.0, 2.0, 3.0])
+    _, summary, errors = _run(_models(), scenes, horizons_s=tuple(horizons), points=points)
+    for name, model in _models().items():
+        ref = _reference(model, scenes, horizons, points)
+        got = errors[name]
+        assert summary[name]["complete"] == len(ref) == got["ade"].size > 20
+        order = np.lexsort((got["ids"], got["t_issue"]))  # the reference is in issue order
+        ref_order = np.lexsort(([r[1] for r in ref], [r[0] for r in ref]))
+        for j, key in enumerate(("t_issue", "ids", "ade", "fde", "nll", "horizon_errors")):
+            want = np.array([ref[k][j] for k in ref_order])
+            np.testing.assert_allclose(got[key][order], want, rtol=1e-12, atol=1e-12,
+                                       err_msg=f"{name} {key}")
+        assert summary[name]["ade"] == pytest.approx(np.mean(got["ade"]), rel=1e-12)
+        assert summary[name]["nll"] == pytest.approx(np.mean(got["nll"]), rel=1e-12)
