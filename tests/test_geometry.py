@@ -219,6 +219,51 @@ def test_route_batch_from_polylines_and_padding():
         RouteBatch.from_polylines([[[1, 1], [1, 1]]])
 
 
+
+@given(st.integers(0, 10_000), st.integers(0, 4), st.integers(1, 4))
+@settings(max_examples=40, deadline=None)
+def test_extended_route_batch_equals_building_all_at_once(seed, n_old, n_new):
+    # the shared route store grows by `extended`: the rows must be those of one build
+    rng = np.random.default_rng(seed)
+
+    def line() -> np.ndarray:
+        k = int(rng.integers(2, 9))
+        return np.cumsum(rng.normal(size=(k, 2)) + np.array([2.0, 0.0]), axis=0)
+
+    lines = [line() for _ in range(n_old + n_new)]
+    lanes = [tuple(rng.integers(0, 9, size=int(rng.integers(1, 4))).tolist()) for _ in lines]
+    whole = RouteBatch.from_polylines(lines, lanes)
+    if n_old:
+        grown = RouteBatch.from_polylines(lines[:n_old], lanes[:n_old]).extended(
+            lines[n_old:], lanes[n_old:]
+        )
+    else:
+        grown = RouteBatch.from_polylines([], []).extended(lines, lanes)
+    for field in whole.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(grown, field), getattr(whole, field), err_msg=field)
+    with pytest.raises(ValueError, match=f"route {len(lines)}"):
+        whole.extended([[[1, 1], [1, 1]]])
+
+
+def test_shared_route_store_is_append_only():
+    lm = LaneMap.from_polylines(
+        [[[0, 0], [10, 0]], [[10, 0], [20, 0]], [[10, 0], [15, 5]]],
+        successors=[[1, 2], [], []],
+    )
+    first, _, _, rows_a = build_route_templates(lm, np.array([1]), np.array([5.0]), shared=True)
+    second, _, _, rows_b = build_route_templates(
+        lm, np.array([1, 0]), np.array([5.0, 15.0]), shared=True
+    )
+    assert rows_b[0] == rows_a[0]  # an existing route keeps its row
+    assert second.num_routes == first.num_routes + 2  # (0, 1) and (0, 2) are new
+    fresh, _, _, rows_f = build_route_templates(lm, np.array([1, 0]), np.array([5.0, 15.0]))
+    for got, want in zip(rows_b, rows_f, strict=True):  # same routes (padding may differ)
+        nv = int(fresh.num_vertices[want])
+        assert second.num_vertices[got] == nv
+        np.testing.assert_array_equal(second.vertices[got, :nv], fresh.vertices[want, :nv])
+        np.testing.assert_array_equal(second.s[got, :nv], fresh.s[want, :nv])
+        np.testing.assert_array_equal(second.seg_dir[got, : nv - 1], fresh.seg_dir[want, : nv - 1])
+
 def test_frenet_round_trip_on_arc_route():
     rb = RouteBatch.from_polylines([circle(20.0, 90, sweep=np.pi)] * 3)
     s = np.array([5.0, 30.0, 55.0])

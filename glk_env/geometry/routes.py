@@ -71,6 +71,45 @@ def _turn_curvature(vertices: np.ndarray, seg_len: np.ndarray, nseg: np.ndarray)
     return np.where(np.arange(k - 1)[None, :] < nseg[:, None], curv, 0.0)
 
 
+def _pad_polylines(
+    polylines: Sequence[np.ndarray | Sequence[Sequence[float]]],
+    lanes: Sequence[Sequence[int]] | None,
+    first_index: int = 0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validated, de-duplicated polylines padded to `[R, K, 2]` (pads repeat the last
+    vertex), their vertex counts `[R]` and lane lists `[R, Lmax]` (-1 padded).
+
+    Raises ValueError naming the route (numbered from `first_index`) when a polyline is not
+    `[K, 2]` finite or has fewer than two distinct vertices.
+    """
+    polys = []
+    for i, line in enumerate(polylines, start=first_index):
+        arr = np.asarray(line, dtype=np.float64)
+        if arr.ndim != 2 or arr.shape[1] != 2 or not np.all(np.isfinite(arr)):
+            raise ValueError(f"route {i}: polyline must be a finite [K, 2] array, got {arr.shape}")
+        keep = np.ones(arr.shape[0], dtype=bool)
+        keep[1:] = np.any(np.diff(arr, axis=0) != 0.0, axis=1)
+        arr = arr[keep]
+        if arr.shape[0] < 2:
+            raise ValueError(f"route {i}: needs at least two distinct vertices")
+        polys.append(arr)
+    r = len(polys)
+    k = max((p.shape[0] for p in polys), default=2)
+    nv = np.array([p.shape[0] for p in polys], dtype=np.int64)
+    verts = np.zeros((r, k, 2))
+    for i, p in enumerate(polys):
+        verts[i, : p.shape[0]] = p
+        verts[i, p.shape[0] :] = p[-1]
+    lmax = max((len(x) for x in lanes), default=1) if lanes is not None else 1
+    lane_arr = np.full((r, max(lmax, 1)), -1, dtype=np.int64)
+    if lanes is not None:
+        if len(lanes) != r:
+            raise ValueError(f"RouteBatch: {len(lanes)} lane lists for {r} routes")
+        for i, seq in enumerate(lanes):
+            lane_arr[i, : len(seq)] = seq
+    return verts, nv, lane_arr
+
+
 @dataclass(frozen=True, eq=False)
 class RouteBatch:
     """R routes as padded polylines.
@@ -135,34 +174,35 @@ class RouteBatch:
         Raises ValueError naming the route when a polyline is not `[K, 2]` finite or has fewer
         than two distinct vertices.
         """
-        polys = []
-        for i, line in enumerate(polylines):
-            arr = np.asarray(line, dtype=np.float64)
-            if arr.ndim != 2 or arr.shape[1] != 2 or not np.all(np.isfinite(arr)):
-                raise ValueError(
-                    f"route {i}: polyline must be a finite [K, 2] array, got {arr.shape}"
-                )
-            keep = np.ones(arr.shape[0], dtype=bool)
-            keep[1:] = np.any(np.diff(arr, axis=0) != 0.0, axis=1)
-            arr = arr[keep]
-            if arr.shape[0] < 2:
-                raise ValueError(f"route {i}: needs at least two distinct vertices")
-            polys.append(arr)
-        r = len(polys)
-        k = max((p.shape[0] for p in polys), default=2)
-        nv = np.array([p.shape[0] for p in polys], dtype=np.int64)
-        verts = np.zeros((r, k, 2))
-        for i, p in enumerate(polys):
-            verts[i, : p.shape[0]] = p
-            verts[i, p.shape[0] :] = p[-1]
-        lmax = max((len(x) for x in lanes), default=1) if lanes is not None else 1
-        lane_arr = np.full((r, max(lmax, 1)), -1, dtype=np.int64)
-        if lanes is not None:
-            if len(lanes) != r:
-                raise ValueError(f"RouteBatch: {len(lanes)} lane lists for {r} routes")
-            for i, seq in enumerate(lanes):
-                lane_arr[i, : len(seq)] = seq
+        verts, nv, lane_arr = _pad_polylines(polylines, lanes)
         return RouteBatch._from_padded(verts, nv, lane_arr)
+
+    def extended(
+        self,
+        polylines: Sequence[np.ndarray | Sequence[Sequence[float]]],
+        lanes: Sequence[Sequence[int]] | None = None,
+    ) -> RouteBatch:
+        """This batch with `polylines` appended as new rows (validated as `from_polylines`).
+
+        The same numbers as `from_polylines` of all routes at once, without re-reading the
+        existing rows' polylines (only the padding widens when a new route is longer).
+        """
+        verts, nv, lane_arr = _pad_polylines(polylines, lanes, first_index=self.num_routes)
+        old_v, old_l = self.vertices, self.lanes
+        k = max(old_v.shape[1], verts.shape[1])
+        lw = max(old_l.shape[1], lane_arr.shape[1])
+
+        def widen_v(v: np.ndarray) -> np.ndarray:  # pads repeat the last vertex
+            return np.concatenate([v, np.repeat(v[:, -1:], k - v.shape[1], axis=1)], axis=1)
+
+        def widen_l(a: np.ndarray) -> np.ndarray:
+            return np.pad(a, ((0, 0), (0, lw - a.shape[1])), constant_values=-1)
+
+        return RouteBatch._from_padded(
+            np.concatenate([widen_v(old_v), widen_v(verts)]),
+            np.concatenate([self.num_vertices, nv]),
+            np.concatenate([widen_l(old_l), widen_l(lane_arr)]),
+        )
 
     @staticmethod
     def _from_padded(verts: np.ndarray, nv: np.ndarray, lane_arr: np.ndarray) -> RouteBatch:
@@ -770,15 +810,19 @@ def _stored(
     """The map's route store holding `seqs` (rebuilt when some are new) and their rows."""
     new = [q for q in dict.fromkeys(seqs) if q not in memo.store_row]
     if new:
-        if len(memo.store_row) + len(new) > _MapRoutes._STORE:
-            memo.store_row = {}
+        if memo.store is None or len(memo.store_row) + len(new) > _MapRoutes._STORE:
+            memo.store_row, memo.store = {}, None
             new = list(dict.fromkeys(seqs))
         for q in new:
             memo.store_row[q] = len(memo.store_row)
-        order = list(memo.store_row)
-        memo.store = _frozen(
-            RouteBatch.from_polylines([memo.polyline(lane_map, q) for q in order], order)
+        lines = [memo.polyline(lane_map, q) for q in new]
+        # append-only: a new batch object (its `_flat` caches start afresh), old rows kept
+        grown = (
+            RouteBatch.from_polylines(lines, new)
+            if memo.store is None
+            else memo.store.extended(lines, new)
         )
+        memo.store = _frozen(grown)
     assert memo.store is not None
     return memo.store, np.array([memo.store_row[q] for q in seqs], dtype=np.int64)
 
