@@ -260,11 +260,14 @@ class HighwaySceneAdapter:
         self._vehicles: list[Any] = []  # stable id -> vehicle (holds the references)
         h = self.history_steps
         cap = 64
-        self._buf_pos = np.zeros((cap, h, 2))
-        self._buf_vel = np.zeros((cap, h, 2))
-        self._buf_head = np.zeros((cap, h))
-        self._buf_valid = np.zeros((cap, h), dtype=bool)
-        self._slot_time = np.full(h, np.nan)  # s, the instant each ring slot holds
+        # ring slot x stable id x (x, y, vx, vy, heading), slot-major: a step writes one
+        # contiguous slot, a history is one gather in the [H, n] order it is built in
+        self._buf = np.zeros((h, cap, _STATE_DIM))
+        self._buf_valid = np.zeros((h, cap), dtype=bool)
+        self._slot_time = [math.nan] * h  # s, the instant each ring slot holds
+        # [slot, k]: the ring slot k steps before the oldest ... newest, now in `slot`
+        back = np.arange(h - 1, -1, -1)
+        self._orders = (np.arange(h)[:, None] - back[None, :]) % h
 
     @property
     def env(self) -> Any:
@@ -327,52 +330,71 @@ class HighwaySceneAdapter:
                 self._id_of[id(v)] = k
                 self._vehicles.append(v)
             out.append(k)
-        if len(self._vehicles) > self._buf_pos.shape[0]:
+        if len(self._vehicles) > self._buf.shape[1]:
             self._grow(len(self._vehicles))
         return out
 
     def _grow(self, needed: int) -> None:
-        cap = self._buf_pos.shape[0]
+        cap = self._buf.shape[1]
         while cap < needed:
             cap *= 2
-        extra = cap - self._buf_pos.shape[0]
+        extra = cap - self._buf.shape[1]
         h = self.history_steps
-        self._buf_pos = np.concatenate([self._buf_pos, np.zeros((extra, h, 2))])
-        self._buf_vel = np.concatenate([self._buf_vel, np.zeros((extra, h, 2))])
-        self._buf_head = np.concatenate([self._buf_head, np.zeros((extra, h))])
-        self._buf_valid = np.concatenate([self._buf_valid, np.zeros((extra, h), dtype=bool)])
+        self._buf = np.concatenate([self._buf, np.zeros((h, extra, _STATE_DIM))], axis=1)
+        self._buf_valid = np.concatenate(
+            [self._buf_valid, np.zeros((h, extra), dtype=bool)], axis=1
+        )
 
-    def _slot_of(self, time: float) -> int:
+    def _slot_of(self, time: float, dt: float) -> int:
         # Slots are indexed by step number, so a skipped step leaves a hole, never a shift.
-        return round(time / self.dt) % self.history_steps
+        return round(time / dt) % self.history_steps
 
-    def _record(
-        self, time: float, rows: np.ndarray, pos: np.ndarray, vel: np.ndarray, head: np.ndarray
-    ) -> None:
-        slot = self._slot_of(time)
-        if not np.isclose(self._slot_time[slot], time):
+    def _record(self, time: float, dt: float, rows: np.ndarray, state: np.ndarray) -> None:
+        """Store `state [n, 5]` (x, y, vx, vy, heading) of the vehicles `rows [n]` at `time` s."""
+        slot = self._slot_of(time, dt)
+        held = self._slot_time[slot]
+        # = np.isclose(held, time) (rtol 1e-5, atol 1e-8) on two floats, without its overhead
+        if not (abs(held - time) <= 1e-8 + 1e-5 * abs(time) or held == time):
             self._slot_time[slot] = time
-            self._buf_valid[:, slot] = False
-        self._buf_pos[rows, slot] = pos
-        self._buf_vel[rows, slot] = vel
-        self._buf_head[rows, slot] = head
-        self._buf_valid[rows, slot] = True
+            self._buf_valid[slot] = False
+        self._buf[slot][rows] = state
+        self._buf_valid[slot][rows] = True
 
     def _history(
-        self, time: float, rows: np.ndarray, pos: np.ndarray, vel: np.ndarray, head: np.ndarray
+        self,
+        time: float,
+        dt: float,
+        rows: np.ndarray,
+        pos: np.ndarray,
+        vel: np.ndarray,
+        head: np.ndarray,
     ) -> AgentHistory:
-        h, dt = self.history_steps, self.dt
-        order = (self._slot_of(time) - np.arange(h - 1, -1, -1)) % h  # oldest first
+        h = self.history_steps
+        order = self._orders[self._slot_of(time, dt)]  # [H] ring slots, oldest first
+        # Built step-major ([H, n, ...] in memory, returned as [n, H, ...] views): the
+        # memory layout these arrays have always had (from `buf[rows][:, order]` indexing),
+        # so consumers' reductions see the same layout.
+        valid = self._buf_valid[order[:, None], rows]  # [H, n]
         # A slot counts only if it holds the expected instant t - (H-1-k) dt, not a stale
-        # sample from H or more steps ago.
-        expected = time - dt * np.arange(h - 1, -1, -1)
-        on_grid = np.isclose(self._slot_time[order], expected, atol=1e-6 * max(1.0, dt))
-        valid = self._buf_valid[rows][:, order] & on_grid[None, :]
+        # sample from H or more steps ago: np.isclose(held, expected, atol=1e-6 max(1, dt)),
+        # written out on the H floats (the expected instants are finite).
+        atol = 1e-6 * max(1.0, dt)
+        for k, slot in enumerate(order.tolist()):
+            expected = time - dt * (h - 1 - k)
+            if not abs(self._slot_time[slot] - expected) <= atol + 1e-5 * abs(expected):
+                valid[k] = False
         fill = ~valid
-        hp = np.where(fill[..., None], pos[:, None, :], self._buf_pos[rows][:, order])
-        hv = np.where(fill[..., None], vel[:, None, :], self._buf_vel[rows][:, order])
-        hh = np.where(fill, head[:, None], self._buf_head[rows][:, order])
-        return AgentHistory(position=hp, velocity=hv, heading=hh, valid=valid, dt=dt)
+        past = self._buf[order[:, None], rows]  # [H, n, 5]
+        hp = np.where(fill[..., None], pos[None, :, :], past[..., 0:2])
+        hv = np.where(fill[..., None], vel[None, :, :], past[..., 2:4])
+        hh = np.where(fill, head[None, :], past[..., 4])
+        return AgentHistory(
+            position=hp.transpose(1, 0, 2),
+            velocity=hv.transpose(1, 0, 2),
+            heading=hh.T,
+            valid=valid.T,
+            dt=dt,
+        )
 
     # ------------------------------------------------------------------ scene
     def scene(self, include_ego: bool = True) -> Scene:
@@ -397,38 +419,48 @@ class HighwaySceneAdapter:
         controlled_ids = {id(v) for v in controlled}
         on_road = {id(v) for v in road.vehicles}
         others = [v for v in road.vehicles if id(v) not in controlled_ids]
-        vehicles = [v for v in controlled if id(v) in on_road] + others if include_ego else others
-
-        time = float(env.time)
-        n = len(vehicles)
         # Record every vehicle on the road (also the ones left out of this scene), so
         # switching include_ego does not punch holes in the history.
         all_vehicles = [v for v in controlled if id(v) in on_road] + others
-        all_rows = np.asarray(self._ids_for(all_vehicles), dtype=np.int64)
-        if all_vehicles:
-            all_pos = np.array([v.position for v in all_vehicles], dtype=np.float64)
-            all_vel = np.array([v.velocity for v in all_vehicles], dtype=np.float64)
-            all_head = np.array([v.heading for v in all_vehicles], dtype=np.float64)
-            all_size = np.array(
-                [(v.LENGTH, v.WIDTH) for v in all_vehicles], dtype=np.float64
-            )
-        else:
-            all_pos = np.zeros((0, 2))
-            all_vel = np.zeros((0, 2))
-            all_head = np.zeros(0)
-            all_size = np.zeros((0, 2))
-        self._record(time, all_rows, all_pos, all_vel, all_head)
+        n = len(all_vehicles) if include_ego else len(others)
 
-        take = slice(None) if include_ego else slice(len(all_vehicles) - n, None)
+        time = float(env.time)
+        dt = self.dt
+        all_ids = self._ids_for(all_vehicles)
+        all_rows = np.asarray(all_ids, dtype=np.int64)
+        state, all_size = _vehicle_states(all_vehicles)  # [n_all, 5], [n_all, 2]
+        self._record(time, dt, all_rows, state)
+
+        take = slice(len(all_vehicles) - n, None)  # the scene's vehicles come last
         rows = all_rows[take]
-        pos, vel, head = all_pos[take], all_vel[take], all_head[take]
-        history = self._history(time, rows, pos, vel, head)
+        pos = state[take, 0:2].copy()
+        vel = state[take, 2:4].copy()
+        head = state[take, 4].copy()
+        size = all_size[take]
+        history = self._history(time, dt, rows, pos, vel, head)
+        # The arrays have the Scene's shapes and dtypes by construction; only finiteness and
+        # unique ids (distinct vehicle objects) can fail, checked here in two cheap steps.
+        # When one fails (or the scene is empty), `Scene.create` validates (and raises its
+        # usual error).
+        ids = all_ids[len(all_ids) - n :]
+        if n and np.isfinite(state[take]).all() and len(set(ids)) == n:
+            return Scene(
+                ids=rows,
+                position=pos,
+                velocity=vel,
+                heading=head,
+                size=size,
+                valid=np.ones(n, dtype=bool),
+                time=time,
+                lanes=self._lanes,
+                history=history,
+            )
         return Scene.create(
             pos,
             vel,
             ids=rows,
             heading=head,
-            size=all_size[take],
+            size=size,
             time=time,
             lanes=self._lanes,
             history=history,
@@ -445,6 +477,54 @@ class HighwaySceneAdapter:
             if li is not None:
                 out[k] = self._lane_index.get(tuple(li), -1)
         return out
+
+
+_STATE_DIM = 5  # x, y (m), vx, vy (m/s), heading (rad)
+_PLAIN_KINEMATICS: dict[type, bool] = {}
+
+
+def _plain_kinematics(cls: type) -> bool:
+    """Whether vehicles of `cls` have highway-env's own `velocity`, `speed * (cos heading,
+    sin heading)` (`RoadObject.direction`); cached per class."""
+    hit = _PLAIN_KINEMATICS.get(cls)
+    if hit is None:
+        from highway_env.vehicle.kinematics import Vehicle
+        from highway_env.vehicle.objects import RoadObject
+
+        velocity = getattr(cls, "velocity", None)
+        hit = (velocity is Vehicle.velocity or velocity is RoadObject.velocity) and (
+            getattr(cls, "direction", None) is RoadObject.direction
+        )
+        _PLAIN_KINEMATICS[cls] = hit
+    return hit
+
+
+def _vehicle_states(vehicles: list[Any]) -> tuple[np.ndarray, np.ndarray]:
+    """`(state [n, 5], size [n, 2])` of highway-env vehicles: x, y (m), `vehicle.velocity`
+    (m/s), heading (rad); (LENGTH, WIDTH) (m).
+
+    Reads each vehicle's attributes once, into two arrays. `velocity` is a property that
+    builds two small arrays per vehicle; for highway-env's own kinematics it is computed
+    here for all vehicles at once, with the same float operations (numpy's cos and sin give
+    the same bits on an array as on each scalar), so the values are identical.
+    """
+    n = len(vehicles)
+    state = np.empty((n, _STATE_DIM))
+    if n == 0:
+        return state, np.zeros((0, 2))
+    state[:, 0:2] = [v.position for v in vehicles]
+    scalars = np.array(
+        [(v.speed, v.heading, v.LENGTH, v.WIDTH) for v in vehicles], dtype=np.float64
+    )
+    heading = scalars[:, 1]
+    state[:, 4] = heading
+    if all(_plain_kinematics(cls) for cls in {type(v) for v in vehicles}):
+        np.cos(heading, out=state[:, 2])
+        np.sin(heading, out=state[:, 3])
+        state[:, 2:4] *= scalars[:, 0:1]  # speed
+    else:
+        state[:, 2:4] = [v.velocity for v in vehicles]
+    return state, scalars[:, 2:4].copy()
 
 
 def scene_from_env(env: Any, include_ego: bool = True) -> Scene:
