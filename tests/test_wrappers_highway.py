@@ -240,7 +240,7 @@ def test_ids_history_and_lanes_restart_on_reset() -> None:
 
     env.reset(seed=2)
     s2 = adapter.scene()
-    assert adapter.lanes is not lanes0
+    assert adapter.lanes is lanes0  # a new road with the same lanes: the same map object
     np.testing.assert_array_equal(s2.ids, np.arange(s2.num_agents))
     assert s2.history is not None and not s2.history.valid[:, :-1].any()
     env.close()
@@ -280,4 +280,29 @@ def test_empty_road_gives_an_empty_finite_scene() -> None:
     s = adapter.scene()
     assert s.num_agents == 0 and s.lanes is not None and s.lanes.num_lanes == 3
     assert s.history is not None and s.history.position.shape == (0, 2, 2)
+    env.close()
+
+
+def test_equal_roads_share_one_lane_map_and_different_ones_do_not() -> None:
+    # a reset builds a new road with the same lanes: the earlier map (and its caches) is reused
+    net_a, _, _ = _line_and_arc()
+    net_b, _, _ = _line_and_arc()
+    lm_a, _ = lane_map_from_road(net_a)
+    lm_b, _ = lane_map_from_road(net_b)
+    assert lm_b is lm_a
+    lm_coarse, _ = lane_map_from_road(net_b, spacing_m=2.0)  # other vertices: another map
+    assert lm_coarse is not lm_a
+    net_c, _, _ = _line_and_arc()
+    net_c.add_lane("x", "y", StraightLane([0.0, 40.0], [30.0, 40.0]))
+    lm_c, _ = lane_map_from_road(net_c)
+    assert lm_c is not lm_a and lm_c.num_lanes == lm_a.num_lanes + 1
+
+
+def test_lane_map_is_reused_across_env_resets() -> None:
+    env = gym.make("intersection-v0")
+    adapter = HighwaySceneAdapter(env)
+    env.reset(seed=0)
+    first = adapter.lanes
+    env.reset(seed=1)
+    assert adapter.env.road is not None and adapter.lanes is first
     env.close()

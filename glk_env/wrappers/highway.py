@@ -159,6 +159,8 @@ def lane_map_from_road(
 
     Returns:
         `(lane_map, index)` where `index[(a, b, i)]` is that lane's index in `lane_map`.
+        When a map with the same ids, vertices, widths and successors was made before (the
+        same road after a reset), that earlier `LaneMap` object is returned, with its caches.
 
     Raises:
         ValueError: naming the parameter, on a non-positive spacing or negative tolerance.
@@ -211,7 +213,36 @@ def lane_map_from_road(
         widths=widths,
         successors=successors,
     )
-    return lane_map, index
+    return _reuse_equal_map(lane_map), index
+
+
+# highway-env builds a new road at every reset, mostly with the very same lanes. Handing out
+# the earlier, equal LaneMap object keeps what is cached on it (KD tree, routes, packed
+# segments, association tables) across episodes. Maps are immutable, so sharing is safe.
+_KNOWN_MAPS: dict[tuple[object, ...], LaneMap] = {}
+_KNOWN_MAPS_MAX = 8
+
+
+def _map_key(lane_map: LaneMap) -> tuple[object, ...]:
+    return (
+        lane_map.ids,
+        lane_map.successors,
+        lane_map.vertices.tobytes(),
+        lane_map.offsets.tobytes(),
+        lane_map.widths.tobytes(),
+    )
+
+
+def _reuse_equal_map(lane_map: LaneMap) -> LaneMap:
+    """`lane_map`, or an equal map (same ids, vertices, widths, successors) made before."""
+    key = _map_key(lane_map)
+    known = _KNOWN_MAPS.pop(key, None)  # re-inserted: most recent last
+    if known is None:
+        if len(_KNOWN_MAPS) >= _KNOWN_MAPS_MAX:
+            del _KNOWN_MAPS[next(iter(_KNOWN_MAPS))]
+        known = lane_map
+    _KNOWN_MAPS[key] = known
+    return known
 
 
 class HighwaySceneAdapter:
