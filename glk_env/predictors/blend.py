@@ -76,6 +76,16 @@ def glk_gain(
     return cv / total, cv * ls / total
 
 
+def _velocity_direction(
+    vx: np.ndarray, vy: np.ndarray, speed: np.ndarray, c: np.ndarray, s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """e = v / |v| of eq. nabla, `[R]` each; the lane direction (c, s) at standstill
+    (|v| <= STANDSTILL_SPEED), where v / |v| is undefined."""
+    moving = speed > STANDSTILL_SPEED
+    inv = 1.0 / np.where(moving, speed, 1.0)
+    return np.where(moving, vx * inv, c), np.where(moving, vy * inv, s)
+
+
 def _jacobian_cs(
     c: np.ndarray,
     s: np.ndarray,
@@ -88,10 +98,7 @@ def _jacobian_cs(
     vx, vy = velocity[:, 0], velocity[:, 1]
     if speed is None:
         speed = np.hypot(vx, vy)
-    moving = speed > STANDSTILL_SPEED
-    inv = 1.0 / np.where(moving, speed, 1.0)
-    ex = np.where(moving, vx * inv, c)  # v / |v|, the lane direction at standstill
-    ey = np.where(moving, vy * inv, s)
+    ex, ey = _velocity_direction(vx, vy, speed, c, s)
     j = out
     j[:, 0, 0] = c * c
     j[:, 0, 1] = s * c
@@ -296,10 +303,7 @@ def _blend_matrix_scalar(
     The same entries as `_jacobian_cs` blended with A, written in one pass per matrix.
     """
     a = 1.0 - k
-    moving = speed > STANDSTILL_SPEED
-    inv = 1.0 / np.where(moving, speed, 1.0)
-    ex = np.where(moving, vx * inv, c)  # v / |v|, the lane direction at standstill
-    ey = np.where(moving, vy * inv, s)
+    ex, ey = _velocity_direction(vx, vy, speed, c, s)
     kc, ks = k * c, k * s
     m00 = kc * c + a  # (1-k) + k cos^2
     m01 = kc * s  # k sin cos
@@ -347,11 +351,7 @@ def _blend(
     np.add(cv, g, out=out_mu)
     if work.soa is not None:
         # Sigma_t = M Sigma_{t-1} M^T + Sigma via M = A blockdiag(P, Q) (scalar K)
-        vx, vy = mu[:, 2], mu[:, 3]
-        moving = speed > STANDSTILL_SPEED
-        inv = 1.0 / np.where(moving, speed, 1.0)
-        ex = np.where(moving, vx * inv, c)  # v / |v|, the lane direction at standstill
-        ey = np.where(moving, vy * inv, s)
+        ex, ey = _velocity_direction(mu[:, 2], mu[:, 3], speed, c, s)
         assert work.k_scalar is not None
         work.soa = _cov_step_scalar_soa(work.soa, c, s, ex, ey, work.k_scalar, dt, noise)
         _soa_to_matrix(work.soa, out_sigma)
@@ -687,11 +687,7 @@ def _wide_finish(
     k = work.k_scalar
     if work.soa is not None:
         assert k is not None
-        # e = v / |v|, the lane direction at standstill
-        moving = speed > STANDSTILL_SPEED
-        inv = 1.0 / np.where(moving, speed, 1.0)
-        e_x = np.where(moving, vx * inv, c)
-        e_y = np.where(moving, vy * inv, sn)
+        e_x, e_y = _velocity_direction(vx, vy, speed, c, sn)
         # Sigma_t = M Sigma_{t-1} M^T + Sigma via M = A blockdiag(P, Q) (scalar K)
         work.soa = _cov_step_scalar_soa(work.soa, c, sn, e_x, e_y, k, dt, work.noise_rows)
         _soa_to_matrix(work.soa, out_sigma)
