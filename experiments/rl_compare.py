@@ -20,7 +20,7 @@ reused unless `--force`.
 Default budget: 4 variants x 3 seeds x 2 envs = 24 runs of 6000 env steps (2 subprocess envs)
 plus 3 x 3 evaluation episodes each. Measured on this project's 2-core machine (with other
 work running beside it): about 2.5 min per highway-fast-v0 run and 0.2-1.1 min per replay
-run (the variants with predictions are the slower ones), 37 min in all. With so few steps the
+run (the variants with predictions are the slower ones), 30-37 min in all. With so few steps the
 agents are far from converged: the comparison is about early learning, and says so.
 """
 
