@@ -62,6 +62,7 @@ __all__ = [
     "glk_rollout",
     "glk_step",
     "lane_snap_step",
+    "mark_lane_rows",
     "scene_association",
 ]
 
@@ -75,6 +76,13 @@ def _check(name: str, value: float, lo: float = 0.0, hi: float = np.inf) -> floa
         raise ValueError(f"{name} must be in ({lo}, {hi}], got {value!r}")
     return v
 
+
+
+def mark_lane_rows(pred: Prediction, plan: LanePlan) -> None:
+    """Mark the plan's (agent, mode) rows of `pred` valid, with their probability and lane."""
+    pred.prob[plan.agent, plan.mode] = plan.prob
+    pred.valid[plan.agent, plan.mode] = True
+    pred.lane[plan.agent, plan.mode] = plan.lane
 
 class LaneFollowingPredictor(Predictor):
     """Shared machinery of `ls-cv`, `glk-cv` and their `-mm` variants.
@@ -231,18 +239,20 @@ class LaneFollowingPredictor(Predictor):
             num_modes=int(mode.max()) + 1 if mode.size else 1,
         )
 
-    def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
+    def _start_prediction(
+        self, scene: Scene, horizon_s: float, dt: float, model: str
+    ) -> tuple[Prediction, LanePlan, np.ndarray]:
+        """`(pred, plan, state [N, 4])`: the plan's `M` modes, and mode 0 of every valid agent
+        without a lane row already holding its CV fallback (lane -1, prob 1)."""
         times = time_grid(horizon_s, dt)
         steps = times.shape[0]
         n = scene.num_agents
         state = scene_state(scene)
         plan = self.plan(scene, horizon_s)
-        agent = plan.agent
         m = plan.num_modes
-        pred = empty_prediction(scene, times, m, self.name or self.blend)
-
+        pred = empty_prediction(scene, times, m, model)
         lane_agent = np.zeros(n, bool)
-        lane_agent[agent] = True
+        lane_agent[plan.agent] = True
         fallback = np.flatnonzero(scene.valid & ~lane_agent)
         if fallback.size:
             if fallback.size == n and m == 1:
@@ -253,8 +263,13 @@ class LaneFollowingPredictor(Predictor):
                 pred.cov[fallback, 0] = cov_f
             pred.prob[fallback, 0] = 1.0
             pred.valid[fallback, 0] = True
+        return pred, plan, state
 
+    def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
+        pred, plan, state = self._start_prediction(scene, horizon_s, dt, self.name or self.blend)
+        agent = plan.agent
         if agent.size:
+            n, m, steps = scene.num_agents, plan.num_modes, pred.times.shape[0]
             mode = plan.mode
             r = agent.shape[0]
             # Rows land at (agent, mode) of the time-major output buffers: [T, N*M, ...] views.
@@ -282,9 +297,7 @@ class LaneFollowingPredictor(Predictor):
                     route_index=plan.route_index,
                     out_rows=out_rows,
                 )
-            pred.prob[agent, mode] = plan.prob
-            pred.valid[agent, mode] = True
-            pred.lane[agent, mode] = plan.lane
+            mark_lane_rows(pred, plan)
         return pred
 
     def _row_gains(self, plan: LanePlan) -> tuple[np.ndarray, np.ndarray]:

@@ -48,7 +48,7 @@ import numpy as np
 
 from glk_env.geometry.projection import lane_segment_offsets
 from glk_env.geometry.routes import DEFAULT_WINDOW, RouteBatch, build_routes, project_on_routes
-from glk_env.predictors.base import Prediction, Predictor, register, time_grid
+from glk_env.predictors.base import Prediction, Predictor, register
 from glk_env.predictors.blend import (
     _deferred_covariances,
     _Lean,
@@ -59,8 +59,8 @@ from glk_env.predictors.blend import (
     glk_jacobian,
     lane_snap_step,
 )
-from glk_env.predictors.cv import cv_moments, cv_transition, empty_prediction, scene_state
-from glk_env.predictors.glk import LaneFollowingPredictor
+from glk_env.predictors.cv import cv_transition, scene_state
+from glk_env.predictors.glk import LaneFollowingPredictor, mark_lane_rows
 from glk_env.predictors.idm import MAX_DECEL, MIN_GAP, IDMParams, idm_acceleration
 from glk_env.predictors.lane_plan import LanePlan, scene_association
 from glk_env.predictors.lane_snap import DEFAULT_SIGMA_LS2_SNAP
@@ -342,26 +342,12 @@ class InteractivePredictor(LaneFollowingPredictor):
     # ------------------------------------------------------------------ predicting
 
     def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
-        times = time_grid(horizon_s, dt)
-        steps = times.shape[0]
-        n = scene.num_agents
-        state = scene_state(scene)
-        plan = self.plan(scene, horizon_s)
+        model = self.name or f"{self.blend}-idm"
+        pred, plan, state = self._start_prediction(scene, horizon_s, dt, model)
         agent = plan.agent
-        m = int(plan.mode.max()) + 1 if agent.size else 1
-        pred = empty_prediction(scene, times, m, self.name or f"{self.blend}-idm")
-
-        lane_agent = np.zeros(n, bool)
-        lane_agent[agent] = True
-        fallback = np.flatnonzero(scene.valid & ~lane_agent)
-        if fallback.size:
-            mean_f, cov_f = cv_moments(state[fallback], dt, steps, self.sigma_cv2)
-            pred.mean[fallback, 0] = mean_f
-            pred.cov[fallback, 0] = cov_f
-            pred.prob[fallback, 0] = 1.0
-            pred.valid[fallback, 0] = True
         if agent.size == 0:
             return pred
+        n, steps = scene.num_agents, pred.times.shape[0]
 
         mode = plan.mode
         routes = _row_routes(plan)
@@ -389,9 +375,7 @@ class InteractivePredictor(LaneFollowingPredictor):
         )
         pred.mean[agent, mode] = mean_r
         pred.cov[agent, mode] = cov_r
-        pred.prob[agent, mode] = plan.prob
-        pred.valid[agent, mode] = True
-        pred.lane[agent, mode] = plan.lane
+        mark_lane_rows(pred, plan)
         return pred
 
 
