@@ -24,6 +24,7 @@ or a non-finite mean/covariance.
 from __future__ import annotations
 
 import numpy as np
+from scipy.special import logsumexp
 
 __all__ = ["COV_FLOOR_M2", "gaussian_nll", "mixture_nll", "mixture_nll_per_step"]
 
@@ -134,18 +135,14 @@ def mixture_nll_per_step(
     total = w.sum(axis=1, keepdims=True)
     equal = usable / np.maximum(usable.sum(axis=1, keepdims=True), 1)
     w = np.where(total > 0, w / np.where(total > 0, total, 1.0), equal)  # [N, M]
-    # log sum_m w_m exp(-nll_m), stabilised by the largest term (log-sum-exp)
+    # log sum_m w_m exp(-nll_m) = logsumexp_m(log w_m - nll_m)
     with np.errstate(divide="ignore"):
         logw = np.log(w)
     terms = np.where(
         (w > 0)[:, :, None] & np.isfinite(comp), logw[:, :, None] - comp, -np.inf
     )  # [N, M, T]
-    top = terms.max(axis=1, initial=-np.inf)  # [N, T]
-    safe_top = np.where(np.isfinite(top), top, 0.0)
-    with np.errstate(divide="ignore"):
-        lse = safe_top + np.log(np.exp(terms - safe_top[:, None]).sum(axis=1))
-    out = -lse
-    return np.where(valid & np.isfinite(top), out, np.nan)
+    lse = logsumexp(terms, axis=1)  # [N, T]; -inf where no mode has a term
+    return np.where(valid & np.isfinite(lse), -lse, np.nan)
 
 
 def mixture_nll(
