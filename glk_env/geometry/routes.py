@@ -331,22 +331,24 @@ def _flat(routes: RouteBatch) -> _Flat:
 
 
 def clamped_sq_distance(
-    p: np.ndarray,
+    px: np.ndarray,
+    py: np.ndarray,
     ax: np.ndarray,
     ay: np.ndarray,
     ux: np.ndarray,
     uy: np.ndarray,
     ln: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Points `p [R, 2]` against W candidate segments each (start `a`, unit tangent `u`,
-    length `ln`, all `[R, W]`).
+    """Points `(px, py)` (m) against candidate segments (start `a`, unit tangent `u`,
+    length `ln`), in any layout that broadcasts: e.g. points `[R, 1]` against `[R, W]`
+    candidates, or points `[R]` against `[W, R]` planes.
 
-    Returns `(rx, ry, along, d2)`, all `[R, W]`: the offset from each segment start (m), the
-    unclamped along-track coordinate (m) and the squared distance to the clamped foot point
-    (m^2). In-place ufuncs: this is the hot loop of every rollout step.
+    Returns `(rx, ry, along, d2)` in the candidates' shape: the offset from each segment start
+    (m), the unclamped along-track coordinate (m) and the squared distance to the clamped foot
+    point (m^2). In-place ufuncs: this is the hot loop of every rollout step.
     """
-    rx = p[:, 0:1] - ax
-    ry = p[:, 1:2] - ay
+    rx = px - ax
+    ry = py - ay
     along = rx * ux
     along += ry * uy
     tc = np.maximum(along, 0.0)
@@ -380,7 +382,7 @@ def _project_window(
     ax, ay = fl.ax.take(cand), fl.ay.take(cand)
     ux, uy = fl.ux.take(cand), fl.uy.take(cand)
     ln = fl.ln.take(cand)
-    rx, ry, along, ex = clamped_sq_distance(p, ax, ay, ux, uy, ln)
+    rx, ry, along, ex = clamped_sq_distance(p[:, 0:1], p[:, 1:2], ax, ay, ux, uy, ln)
     # A tie with the next candidate (the outer wedge of a vertex, where both neighbours clamp
     # to it) goes to the later segment, so the lane heading does not depend on rounding.
     # Only the adjacent candidate is considered: a route may pass the same place twice.

@@ -501,7 +501,7 @@ def _lean_project(
     np.minimum(cand, lean.lastf_col, out=cand)
     # ax, ay, ux, uy, length `[R, W]` each: one gather of pack rows
     ax, ay, ux, uy, ln = lean.cand_pack.take(cand, 0).transpose(2, 0, 1)
-    _, _, along, ex = clamped_sq_distance(mu, ax, ay, ux, uy, ln)
+    _, _, along, ex = clamped_sq_distance(mu[:, 0:1], mu[:, 1:2], ax, ay, ux, uy, ln)
     # a tie with the next candidate goes to the later segment (see `_project_window`)
     sel = ex.argmin(1)
     sel += row_w
@@ -599,17 +599,7 @@ def _wide_project(
     np.maximum(cand, track.base, out=cand)
     np.minimum(cand, lean.lastf, out=cand)
     ax, ay, ux, uy, ln = lean.cand_t.take(cand, axis=1)
-    rx = mu[:, 0] - ax
-    ry = mu[:, 1] - ay
-    along = rx * ux
-    along += ry * uy
-    tc = np.maximum(along, 0.0)
-    np.minimum(tc, ln, out=tc)
-    ex = rx - tc * ux
-    ey = ry - tc * uy
-    ex *= ex
-    ey *= ey
-    ex += ey  # squared clamped distance [W, R]
+    _, _, along, ex = clamped_sq_distance(mu[:, 0], mu[:, 1], ax, ay, ux, uy, ln)  # [W, R]
     if w <= 8:  # first minimum over the few candidates, row by row
         best = ex[0]
         j = np.zeros(r, np.int64)
