@@ -333,13 +333,13 @@ def _blend(
     track: _Track,
     dt: float,
     gain: np.ndarray,
-    noise: np.ndarray,
     seg_hint: np.ndarray | None,
     window: int,
     out_mu: np.ndarray,
     out_sigma: np.ndarray,
     work: _Work,
 ) -> np.ndarray:
+    """One blend step of `glk_step` (noise and covariance state in `work`)."""
     g, c, s, seg, speed = _snap(mu, track, dt, seg_hint, window, work.g)
     # mu_cv = A mu
     cv = work.cv
@@ -349,14 +349,34 @@ def _blend(
     np.subtract(g, cv, out=g)
     g *= gain
     np.add(cv, g, out=out_mu)
+    _covariance_step(work, mu, sigma, c, s, speed, dt, out_sigma)
+    return seg
+
+
+def _covariance_step(
+    work: _Work,
+    mu: np.ndarray,
+    sigma: np.ndarray,
+    c: np.ndarray,
+    s: np.ndarray,
+    speed: np.ndarray,
+    dt: float,
+    out_sigma: np.ndarray,
+) -> None:
+    """Sigma_t = M Sigma_{t-1} M^T + Sigma, M = (I - K) A + K grad_g(mu), into `out_sigma`.
+
+    `(c, s)` is the lane direction at the projection of `mu [R, 4]`, `speed [R]` its |v|.
+    With the SoA state (`work.soa`, scalar K) the update runs on its `[10, R]` unique entries
+    via M = A blockdiag(P, Q); otherwise on `[R, 4, 4]` matrices (`sigma` the prior).
+    """
     if work.soa is not None:
-        # Sigma_t = M Sigma_{t-1} M^T + Sigma via M = A blockdiag(P, Q) (scalar K)
-        ex, ey = _velocity_direction(mu[:, 2], mu[:, 3], speed, c, s)
         assert work.k_scalar is not None
-        work.soa = _cov_step_scalar_soa(work.soa, c, s, ex, ey, work.k_scalar, dt, noise)
+        ex, ey = _velocity_direction(mu[:, 2], mu[:, 3], speed, c, s)
+        work.soa = _cov_step_scalar_soa(
+            work.soa, c, s, ex, ey, work.k_scalar, dt, work.noise_rows
+        )
         _soa_to_matrix(work.soa, out_sigma)
-        return seg
-    # M = (I - K) A + K grad_g(mu)
+        return
     if work.k_scalar is not None:
         m, mt = _blend_matrix_scalar(c, s, mu[:, 2], mu[:, 3], speed, dt, work.k_scalar, work)
     else:
@@ -364,7 +384,6 @@ def _blend(
         mt = work.mt
         mt[:] = m.transpose(0, 2, 1)  # a contiguous M^T: matmul on strided views is slower
     _cov_update(m, mt, sigma, work, out_sigma)
-    return seg
 
 
 def glk_step(
@@ -401,17 +420,7 @@ def glk_step(
     track = _Track(routes, r, route_index)
     hint = None if seg_hint is None else np.asarray(seg_hint, dtype=np.int64).reshape(r)
     seg = _blend(
-        mu,
-        sigma,
-        track,
-        dt,
-        gain,
-        noise,
-        hint,
-        window,
-        out_mu,
-        out_sigma,
-        _Work(r, dt, gain, noise),
+        mu, sigma, track, dt, gain, hint, window, out_mu, out_sigma, _Work(r, dt, gain, noise)
     )
     return out_mu, out_sigma, seg
 
@@ -673,19 +682,8 @@ def _wide_finish(
         g_c -= a_mu
         g_c *= gain[:, col]
         np.add(a_mu, g_c, out=out_mu[:, col])
-    c, sn = chosen[2], chosen[3]  # (cos, sin) theta_l at the projection point
-    k = work.k_scalar
-    if work.soa is not None:
-        assert k is not None
-        e_x, e_y = _velocity_direction(vx, vy, speed, c, sn)
-        # Sigma_t = M Sigma_{t-1} M^T + Sigma via M = A blockdiag(P, Q) (scalar K)
-        work.soa = _cov_step_scalar_soa(work.soa, c, sn, e_x, e_y, k, dt, work.noise_rows)
-        _soa_to_matrix(work.soa, out_sigma)
-        return f
-    m = _blend_matrix(c, sn, mu, dt, speed, work)
-    mt = work.mt
-    mt[:] = m.transpose(0, 2, 1)  # a contiguous M^T: matmul on strided views is slower
-    _cov_update(m, mt, sigma, work, out_sigma)
+    # (cos, sin) theta_l at the projection point
+    _covariance_step(work, mu, sigma, chosen[2], chosen[3], speed, dt, out_sigma)
     return f
 
 
