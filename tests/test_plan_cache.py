@@ -206,6 +206,18 @@ def test_fused_rollout_matches_iterated_glk_steps(rows, per_row, hinted):
                   route_index=idx, out_rows=where)
     np.testing.assert_array_equal(big_m[where], mean)
     np.testing.assert_array_equal(big_c[where], cov)
+    # time-major outputs with rows in a few runs (agents without a lane in between): the
+    # runs are written by slices, the other rows stay untouched
+    gaps = np.sort(rng.choice(np.arange(1, rows + 3), size=min(3, rows), replace=False))
+    runs = np.delete(np.arange(rows + 3), gaps)[:rows]
+    tm_m = np.full((15, rows + 3, 4), np.nan).transpose(1, 0, 2)
+    tm_c = np.full((15, rows + 3, 4, 4), np.nan).transpose(1, 0, 2, 3)
+    blend_rollout(mu0, rb, DT, 15, gain, noise, hint, out_mean=tm_m, out_cov=tm_c,
+                  route_index=idx, out_rows=runs)
+    np.testing.assert_array_equal(tm_m[runs], mean)
+    np.testing.assert_array_equal(tm_c[runs], cov)
+    rest = np.setdiff1d(np.arange(rows + 3), runs)
+    assert np.isnan(tm_m[rest]).all() and np.isnan(tm_c[rest]).all()
 
 
 # ------------------------------------------------------------------------------ association

@@ -361,9 +361,10 @@ def _covariance_step(
     s: np.ndarray,
     speed: np.ndarray,
     dt: float,
-    out_sigma: np.ndarray,
+    out_sigma: np.ndarray | None,
 ) -> None:
-    """Sigma_t = M Sigma_{t-1} M^T + Sigma, M = (I - K) A + K grad_g(mu), into `out_sigma`.
+    """Sigma_t = M Sigma_{t-1} M^T + Sigma, M = (I - K) A + K grad_g(mu), into `out_sigma`
+    (which may be None on the SoA path only: then just `work.soa` is updated).
 
     `(c, s)` is the lane direction at the projection of `mu [R, 4]`, `speed [R]` its |v|.
     With the SoA state (`work.soa`, scalar K) the update runs on its `[10, R]` unique entries
@@ -375,8 +376,10 @@ def _covariance_step(
         work.soa = _cov_step_scalar_soa(
             work.soa, c, s, ex, ey, work.k_scalar, dt, work.noise_rows
         )
-        _soa_to_matrix(work.soa, out_sigma)
+        if out_sigma is not None:  # None: the caller writes the SoA state where it belongs
+            _soa_to_matrix(work.soa, out_sigma)
         return
+    assert out_sigma is not None
     if work.k_scalar is not None:
         m, mt = _blend_matrix_scalar(c, s, mu[:, 2], mu[:, 3], speed, dt, work.k_scalar, work)
     else:
@@ -587,7 +590,7 @@ def _wide_step(
     fhint: np.ndarray,
     full: bool,
     out_mu: np.ndarray,
-    out_sigma: np.ndarray,
+    out_sigma: np.ndarray | None,
 ) -> np.ndarray:
     """`_lean_step` for many rows: candidates as `[W, R]` planes and 1-D arithmetic on
     `[R]` columns (numpy is slow on a short inner axis), covariance in the loop."""
@@ -643,7 +646,7 @@ def _wide_finish(
     chosen: np.ndarray,
     s_proj: np.ndarray,
     out_mu: np.ndarray,
-    out_sigma: np.ndarray,
+    out_sigma: np.ndarray | None,
 ) -> np.ndarray:
     """The rest of `_wide_step` after the projection `(f, chosen, s_proj)` of mu."""
     track, dt, work = lean.track, lean.dt, lean.work
@@ -758,6 +761,23 @@ def _deferred_covariances(lean: _Lean, steps: int, out: np.ndarray) -> None:
         sig += lean.work.noise
 
 
+_MAX_RUNS = 32  # more runs of consecutive output rows than this: one scatter instead
+
+
+def _row_runs(rows: np.ndarray, cov: np.ndarray) -> list[tuple[int, int, int]] | None:
+    """`rows [R]` as runs `(first output row, first rollout row, length)` of consecutive rows,
+    or None when there are more than `_MAX_RUNS` or the output's time blocks are not
+    contiguous (`cov [Q, T, 4, 4]`)."""
+    if rows.size == 0 or not cov[:, 0].flags.c_contiguous:
+        return None
+    cut = np.flatnonzero(np.diff(rows) != 1) + 1
+    if cut.size >= _MAX_RUNS:
+        return None
+    starts = np.concatenate([[0], cut])
+    ends = np.concatenate([cut, [rows.size]])
+    return [(int(rows[a]), int(a), int(b - a)) for a, b in zip(starts, ends, strict=True)]
+
+
 def blend_rollout(
     mu0: np.ndarray,
     routes: RouteBatch,
@@ -808,6 +828,10 @@ def blend_rollout(
             raise ValueError("out_rows needs out_mean and out_cov")
         rows_out = np.asarray(out_rows, dtype=np.int64).reshape(r)
         time_major = False
+    # rows_out as a few contiguous runs: slice copies instead of a scatter, and the SoA
+    # state written straight into its rows (one pass over the output instead of two)
+    runs = _row_runs(rows_out, cov) if rows_out is not None else None
+    soa_direct = runs is not None and work.soa is not None
     sig_next, mu_next = np.empty((r, 4, 4)), np.empty((r, 4))
     for t in range(steps):
         if time_major:
@@ -815,7 +839,7 @@ def blend_rollout(
             # back as its prior (batched matmul on strided views is much slower)
             out_mu, out_sigma = mean[:, t], cov[:, t]
         else:
-            out_mu, out_sigma = mu_next, sig_next
+            out_mu, out_sigma = mu_next, (None if soa_direct else sig_next)
         if deferred:
             fhint = _lean_step(lean, t, mu_prev, fhint, full, out_mu)
         else:
@@ -824,7 +848,15 @@ def blend_rollout(
         if time_major:
             mu_prev, sig_prev = out_mu, out_sigma
             continue
-        if rows_out is not None:
+        if runs is not None:
+            for dst, src, n in runs:
+                mean[dst : dst + n, t] = mu_next[src : src + n]
+                if soa_direct:
+                    assert work.soa is not None
+                    _soa_to_matrix(work.soa[:, src : src + n], cov[dst : dst + n, t])
+                elif not deferred:
+                    cov[dst : dst + n, t] = sig_next[src : src + n]
+        elif rows_out is not None:
             mean[rows_out, t] = mu_next  # a scatter inside one contiguous time block
             if not deferred:
                 cov[rows_out, t] = sig_next
