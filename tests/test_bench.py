@@ -369,6 +369,29 @@ def test_cli_refuses_bad_options(tmp_path):
         main(["--predict-dt", "0.3", "--out", str(tmp_path), "--quiet"])
 
 
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (None, "missing.csv: CitySim file not found"),
+        ("frameNum,carId,carCenterXft\n1,1,2\n", "missing required column(s)"),
+        ("frameNum,carId,carCenterXft,carCenterYft\n1,1,2,nan\n",
+         "column 'carCenterYft' has a missing or non-finite value nan at data row 1 (line 2)"),
+    ],
+)
+def test_cli_reports_bad_files_as_usage_errors(tmp_path, capsys, content, message):
+    from glk_env.cli.bench import main
+
+    csv = tmp_path / "missing.csv"
+    if content is not None:
+        csv.write_text(content)
+    with pytest.raises(SystemExit) as exc:
+        main(["--recording", str(csv), "--out", str(tmp_path / "out"), "--quiet"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("glk-bench: error: ") and message in err
+    assert "Traceback" not in err
+
+
 def test_cli_on_av2_two_recordings_shape(tmp_path):
     from glk_env.cli.bench import main
 

@@ -100,7 +100,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     tic = time.perf_counter()
     results = []
     for rec_path, lanes_path in _inputs(args, parser):
-        recording = load_recording(rec_path, fps=args.fps, lanes=lanes_path)
+        try:
+            recording = load_recording(rec_path, fps=args.fps, lanes=lanes_path)
+        except (OSError, ValueError) as exc:
+            # bad input files are the user's to fix: their message, not a traceback
+            parser.exit(2, f"{parser.prog}: error: {exc}\n")
         result = evaluate_recording(recording, models, protocol, progress=not args.quiet)
         result.record["path"] = str(rec_path)
         result.record["lanes_path"] = None if lanes_path is None else str(lanes_path)

@@ -99,8 +99,8 @@ def _numeric(path: Path, df: pd.DataFrame, name: str, required: bool) -> np.ndar
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             raise ValueError(
-                f"{path}: column {name!r} has a missing or non-finite value {values[i]!r} at "
-                f"data row {i + 1} (line {i + 2})"
+                f"{path}: column {name!r} has a missing or non-finite value "
+                f"{float(values[i])!r} at data row {i + 1} (line {i + 2})"
             )
     return values
 
