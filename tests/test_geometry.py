@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -432,3 +434,54 @@ def test_association_does_not_extrapolate_lanes_into_their_predecessor() -> None
     # at the map's boundary (no predecessor) a lane still extrapolates
     c = associate(lanes, np.array([[-1.0, 0.2]]), np.array([0.0]))
     assert lanes.ids[c.lane[0, 0]] == "approach" and c.s[0, 0] == pytest.approx(-1.0)
+
+
+# ------------------------------------------------------------------------ LaneMap successors
+
+TWO_LANES = [[[0.0, 0.0], [50.0, 0.0]], [[50.0, 0.0], [100.0, 0.0]]]
+
+
+@pytest.mark.parametrize(
+    ("ids", "successors"),
+    [
+        (None, [[1], []]),  # indices with the default ids
+        (None, {"0": ["1"]}),
+        (["a", "b"], {"a": ["b"]}),
+        (["a", "b"], [[1], []]),  # an int that is no id is an index
+        ([10, 20], {10: [20]}),  # integer ids: keys and entries are both ids
+        ([1, 0], {1: [0]}),  # ... even where an id is also a valid index
+        (["a", "b"], [np.array([1]), []]),
+    ],
+)
+def test_successors_name_lanes_the_same_way_in_keys_and_entries(ids, successors):
+    lm = LaneMap.from_polylines(TWO_LANES, ids=ids, successors=successors)
+    assert lm.successors == ((1,), ())
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"successors": [[-1], []]}, "successor -1 is neither a lane id nor a lane index 0..1"),
+        ({"successors": [[2], []]}, "successor 2 is neither"),
+        ({"successors": {"x": ["1"]}}, "successors key 'x' is neither"),
+        ({"successors": [[1]]}, "1 successor lists for 2 centre lines"),
+        ({"successors": ["1", []]}, "successors of lane '0' must be a list of lanes"),
+        ({"successors": [[], [0]]}, "lane '1' ends 100 m from the start of its successor '0'"),
+        ({"successors": [[0], []]}, "continues into itself only when closed"),
+    ],
+)
+def test_bad_successors_are_refused_by_name(kwargs, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        LaneMap.from_polylines(TWO_LANES, **kwargs)
+
+
+def test_successor_gap_limit_is_configurable_and_closed_loops_may_continue_into_themselves():
+    gapped = [[[0.0, 0.0], [50.0, 0.0]], [[62.0, 0.0], [100.0, 0.0]]]
+    with pytest.raises(ValueError, match="12 m"):
+        LaneMap.from_polylines(gapped, successors=[[1], []])
+    assert LaneMap.from_polylines(
+        gapped, successors=[[1], []], max_successor_gap_m=12.5
+    ).successors == ((1,), ())
+    th = np.linspace(0.0, 2 * np.pi, 73)
+    loop = LaneMap.from_polylines([np.c_[30 * np.cos(th), 30 * np.sin(th)]], successors=[[0]])
+    assert loop.successors == ((0,),)

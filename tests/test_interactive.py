@@ -134,7 +134,7 @@ def test_queue_brakes_together(name: str) -> None:
 )
 def test_unconverged_filter_is_the_cv_counterpart(interactive: str, reference: str) -> None:
     lm = LaneMap.from_polylines(
-        [[[0, 0], [100, 0], [150, 20]], [[0, 4], [100, 4]], [[100, 0], [160, -10]]],
+        [[[0, 0], [100, 0], [150, 20]], [[0, 4], [100, 4]], [[150, 20], [210, 10]]],
         successors={"0": ["2"]},
     )
     scene = Scene.create(

@@ -15,9 +15,23 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["DEFAULT_LANE_WIDTH", "LaneMap"]
+__all__ = ["DEFAULT_LANE_WIDTH", "DEFAULT_MAX_SUCCESSOR_GAP_M", "LaneMap"]
 
 DEFAULT_LANE_WIDTH = 3.5  # m, used when a lane has no width
+
+
+DEFAULT_MAX_SUCCESSOR_GAP_M = 10.0  # m from a lane's end to a successor's start
+_SELF_SUCCESSOR_GAP_M = 1.0  # m: a lane that continues into itself must be (nearly) closed
+
+
+def _lane_ref(index: Mapping[str, int], n: int, ref: object, what: str) -> int:
+    """Lane index of `ref`: by id when `str(ref)` is one, else an int index in 0 .. n-1."""
+    key = str(ref)
+    if key in index:
+        return index[key]
+    if isinstance(ref, (int, np.integer)) and not isinstance(ref, bool) and 0 <= ref < n:
+        return int(ref)
+    raise ValueError(f"LaneMap: {what} {ref!r} is neither a lane id nor a lane index 0..{n - 1}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,19 +80,24 @@ class LaneMap:
         ids: Sequence[str] | None = None,
         widths: Sequence[float | None] | None = None,
         successors: Mapping[str, Sequence[str]] | Sequence[Sequence[str | int]] | None = None,
+        max_successor_gap_m: float = DEFAULT_MAX_SUCCESSOR_GAP_M,
     ) -> LaneMap:
         """Build a map from centre lines (each `[K, 2]` m, in driving direction).
 
         Args:
             centerlines: one polyline per lane.
-            ids: lane ids; default "0", "1", ...
+            ids: lane ids (str() of each); default "0", "1", ...
             widths: lane widths in m (None entries take `DEFAULT_LANE_WIDTH`).
-            successors: per lane the ids (or indices) it continues into, as a mapping
-                from lane id or as a sequence aligned with `centerlines`.
+            successors: per lane the lanes it continues into, as a mapping from lane or as a
+                sequence aligned with `centerlines`. Keys and entries name a lane the same
+                way: by id (`str(x)` is an id), else an int is a lane index `0 .. n-1`.
+            max_successor_gap_m: largest distance from a lane's last vertex to the first
+                vertex of a successor (routes join them with a straight piece). A lane may
+                continue into itself only when it is closed (within 1 m).
 
         Raises:
             ValueError: naming the lane, on empty or non-finite polylines, duplicated ids,
-                or successors that name no lane.
+                successors that name no lane, or successors that start too far away.
         """
         n = len(centerlines)
         ids_t = tuple(str(i) for i in (ids if ids is not None else range(n)))
@@ -115,21 +134,35 @@ class LaneMap:
 
         succ: list[tuple[int, ...]] = [() for _ in range(n)]
         if successors is not None:
-            items = (
-                successors.items()
-                if isinstance(successors, Mapping)
-                else zip(ids_t, successors, strict=True)
-            )
-            for lane_id, nexts in items:
-                if str(lane_id) not in index:
-                    raise ValueError(f"LaneMap: successors given for unknown lane {lane_id!r}")
-                resolved = []
-                for nxt in nexts:
-                    key = ids_t[nxt] if isinstance(nxt, (int, np.integer)) else str(nxt)
-                    if key not in index:
-                        raise ValueError(f"LaneMap: lane {lane_id!r} has unknown successor {nxt!r}")
-                    resolved.append(index[key])
-                succ[index[str(lane_id)]] = tuple(dict.fromkeys(resolved))
+            if isinstance(successors, Mapping):
+                items = [(_lane_ref(index, n, key, "successors key"), nexts)
+                         for key, nexts in successors.items()]
+            else:
+                if len(successors) != n:
+                    raise ValueError(
+                        f"LaneMap: {len(successors)} successor lists for {n} centre lines"
+                    )
+                items = list(enumerate(successors))
+            for k, nexts in items:
+                if isinstance(nexts, (str, bytes)) or not hasattr(nexts, "__iter__"):
+                    raise ValueError(
+                        f"LaneMap: successors of lane {ids_t[k]!r} must be a list of lanes, "
+                        f"got {nexts!r}"
+                    )
+                resolved = [
+                    _lane_ref(index, n, nxt, f"lane {ids_t[k]!r} successor") for nxt in nexts
+                ]
+                for j in resolved:
+                    gap = float(np.hypot(*(polys[j][0] - polys[k][-1])))
+                    limit = _SELF_SUCCESSOR_GAP_M if j == k else max_successor_gap_m
+                    if not gap <= limit:
+                        raise ValueError(
+                            f"LaneMap: lane {ids_t[k]!r} ends {gap:.3g} m from the start of its "
+                            f"successor {ids_t[j]!r} (at most {limit:g} m"
+                            + (", and a lane continues into itself only when closed)"
+                               if j == k else "; see max_successor_gap_m)")
+                        )
+                succ[k] = tuple(dict.fromkeys(resolved))
         return LaneMap._pack(ids_t, polys, w, tuple(succ))
 
     @staticmethod
