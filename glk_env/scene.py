@@ -33,7 +33,7 @@ def _points(name: str, value: object, n: int | None = None) -> np.ndarray:
 
 
 def _vector(name: str, value: object, n: int, dtype: type) -> np.ndarray:
-    arr = np.asarray(value, dtype=dtype)
+    arr: np.ndarray = np.asarray(value, dtype=dtype)
     if arr.shape != (n,):
         raise ValueError(f"Scene.create: {name} must be [N] = [{n}], got shape {arr.shape}")
     return arr

@@ -134,6 +134,7 @@ class LaneMap:
 
         succ: list[tuple[int, ...]] = [() for _ in range(n)]
         if successors is not None:
+            items: list[tuple[int, Sequence[str | int]]]
             if isinstance(successors, Mapping):
                 items = [(_lane_ref(index, n, key, "successors key"), nexts)
                          for key, nexts in successors.items()]
