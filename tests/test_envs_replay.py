@@ -468,12 +468,30 @@ def test_render_rgb_array_and_world_to_pixel(straight: Recording) -> None:
     env.close()
 
 
-def test_human_render_without_display_is_a_clear_error(straight: Recording, monkeypatch) -> None:
+def test_human_render_without_display_warns_and_draws_off_screen(
+    straight: Recording, monkeypatch
+) -> None:
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.delenv("SDL_VIDEODRIVER", raising=False)
     env = make(straight, render_mode="human")
-    with pytest.raises(RuntimeError, match="display"):
+    with pytest.warns(UserWarning, match="without a display"):
         env.reset(seed=0)
+    env.step(env.action_space.sample())  # warned once; the window keeps working
+    env.close()
+
+
+def test_env_checker_with_every_render_mode_passes_headless(straight: Recording,
+                                                            monkeypatch) -> None:
+    # gymnasium's checker makes an env for each of metadata["render_modes"], human included
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    env = gym.make(REPLAY_ENV_ID, config={"recording": straight, "duration": 1.0},
+                   render_mode="rgb_array")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gym_check_env(env.unwrapped)
+    env.close()
 
 
 def test_ppo_short_run(straight: Recording) -> None:
@@ -501,9 +519,18 @@ def test_ppo_short_run(straight: Recording) -> None:
         ({"action": {"type": "ContinuousAction", "steering": 1}}, r"unknown config\['action'\]"),
         ({"reactive": "social-force"}, r"config\['reactive'\]"),
         ({"min_ego_track_s": 100.0}, r"min_ego_track_s"),
+        ({"normalize_reward": "no"}, r"config\['normalize_reward'\] must be True or False"),
+        ({"offroad_terminal": 1}, r"config\['offroad_terminal'\] must be True or False"),
+        ({"collision_terminal": "no"}, r"config\['collision_terminal'\] must be True, False"),
+        ({"seed": "abc"}, r"config\['seed'\] must be None or an int >= 0, got 'abc'"),
+        ({"reward_speed_range": 5}, r"config\['reward_speed_range'\] must be \[lo, hi\]"),
+        ({"reward_speed_range": [5, "a"]}, r"reward_speed_range'\] must be \[lo, hi\]"),
+        ({"history_s": -1.0}, r"config\['history_s'\] must be a number >= 0, got -1.0"),
     ],
     ids=["missing-file", "unknown-ego", "unknown-action", "unknown-key", "unknown-obs-key",
-         "unknown-feature", "frequency", "unknown-action-key", "reactive", "short-tracks"],
+         "unknown-feature", "frequency", "unknown-action-key", "reactive", "short-tracks",
+         "bool-normalize", "bool-offroad", "bool-collision", "seed", "speed-range-scalar",
+         "speed-range-text", "history"],
 )
 def test_bad_config_raises_clear_error(straight: Recording, config: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import sys
+import warnings
 from typing import Any
 
 import numpy as np
@@ -104,14 +105,21 @@ class TopDownRenderer:
         return np.transpose(pg.surfarray.array3d(surf), (1, 0, 2)).copy()
 
     def show(self, frame: np.ndarray, fps: float) -> None:
-        """Show a frame in a pygame window (`render_mode='human'`)."""
-        if not has_display():
-            raise RuntimeError(
-                "render_mode='human' needs a display (set DISPLAY) - use render_mode='rgb_array' "
-                "for off-screen frames or video recording"
-            )
+        """Show a frame in a pygame window (`render_mode='human'`).
+
+        Without a display, pygame's off-screen video driver takes the window (as for
+        highway-env's own envs, so checkers that try every render mode pass) and a warning
+        says that nothing will be seen.
+        """
         pg = self._pg
         if self._window is None:
+            if not has_display():
+                warnings.warn(
+                    "render_mode='human' without a display (DISPLAY is not set): frames go to "
+                    "an off-screen window; use render_mode='rgb_array' for frames or video",
+                    stacklevel=3,
+                )
+                os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
             pg.display.init()
             self._window = pg.display.set_mode((self.width, self.height))
             pg.display.set_caption("glk_env CitySimReplay")

@@ -300,8 +300,8 @@ class CitySimReplayEnv(gym.Env):
             v = cfg[key]
             ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
             if not ok or not np.isfinite(v) or (v < 0 if allow_zero else v <= 0):
-                raise ValueError(f"config[{key!r}] must be a number > {'=' if allow_zero else ''}0"
-                                 f", got {v!r}")
+                raise ValueError(f"config[{key!r}] must be a number {'>=' if allow_zero else '>'}"
+                                 f" 0, got {v!r}")
 
         positive("duration")
         positive("policy_frequency")
@@ -334,8 +334,26 @@ class CitySimReplayEnv(gym.Env):
                 f"got {cfg['reactive']!r}"
             )
         rng = cfg["reward_speed_range"]
-        if len(rng) != 2 or not float(rng[0]) < float(rng[1]):
+        numbers = (
+            isinstance(rng, (list, tuple, np.ndarray))
+            and len(rng) == 2
+            and all(isinstance(v, (int, float, np.integer, np.floating))
+                    and not isinstance(v, bool) and np.isfinite(v) for v in rng)
+        )
+        if not numbers or not float(rng[0]) < float(rng[1]):
             raise ValueError(f"config['reward_speed_range'] must be [lo, hi] m/s, got {rng!r}")
+        for key in ("normalize_reward", "offroad_terminal"):
+            if not isinstance(cfg[key], (bool, np.bool_)):
+                raise ValueError(f"config[{key!r}] must be True or False, got {cfg[key]!r}")
+        if cfg["collision_terminal"] is not None and not isinstance(
+            cfg["collision_terminal"], (bool, np.bool_)
+        ):
+            raise ValueError("config['collision_terminal'] must be True, False or None (the "
+                             f"action type's default), got {cfg['collision_terminal']!r}")
+        seed = cfg["seed"]
+        if seed is not None and (not isinstance(seed, (int, np.integer)) or isinstance(seed, bool)
+                                 or seed < 0):
+            raise ValueError(f"config['seed'] must be None or an int >= 0, got {seed!r}")
         for key in _REWARD_TERMS:
             v = cfg[key]
             if not isinstance(v, (int, float, np.integer, np.floating)) or not np.isfinite(v):
