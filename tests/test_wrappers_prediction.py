@@ -327,6 +327,57 @@ def test_bad_arguments(kwargs, word):
         _make(**kwargs)
 
 
+@pytest.mark.parametrize(
+    ("config", "kwargs", "message"),
+    [
+        # highway-fast-v0 steps 1 s: a 0.5 s score horizon never meets its truth
+        ({}, {"horizons_s": (0.5,)}, r"shorter than one env step \(1 s at policy_frequency=1 Hz\)"),
+        # on a 4 s model grid, a 1 s horizon is predicted to 4 s: past a 3 s episode
+        ({"duration": 3}, {"horizons_s": (1.0,), "dt": 4.0},
+         r"score_horizon_s=1.0 \(on the dt=4.0 s grid: 4 s\) is beyond the episode duration 3 s"),
+        ({"observation": {"type": "Kinematics", "order": "shuffled",
+                          "features": ["presence", "cos_h", "sin_h"]}}, {},
+         "order='shuffled' needs 'x' and 'y' among the Kinematics features"),
+        ({}, {"predictor_params": {"glk-cvv": {}}}, r"predictor_params: unknown model\(s\) "
+                                                    r"\['glk-cvv'\]"),
+    ],
+    ids=["below-one-step", "grid-past-duration", "shuffled-without-xy", "params-typo"],
+)
+def test_settings_the_env_cannot_serve_are_refused(config, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        _make(config=config, **kwargs)
+
+
+def test_scalar_horizon_and_single_score_name_are_accepted():
+    w = _make(horizons_s=2.0, score=CV)
+    assert w.horizons_s.tolist() == [2.0] and w.score_names == (CV,)
+    w.close()
+
+
+def test_score_horizons_between_env_steps_warn():
+    with pytest.warns(UserWarning, match=r"score horizons \[1.5\] s fall between env steps"):
+        _make(horizons_s=(1.0, 1.5)).close()
+
+
+def test_reset_after_reconfiguring_the_env_is_an_error():
+    w = _make()
+    w.reset(seed=0)
+    w.unwrapped.configure({"observation": {"type": "Kinematics", "vehicles_count": 8}})
+    with pytest.raises(ValueError, match=r"reconfigured after the wrapper was built.*"
+                                         r"vehicles_count: 5 -> 8"):
+        w.reset(seed=0)
+    w.close()
+
+
+def test_observation_that_breaks_its_own_space_is_an_error():
+    # highway-env lists every vehicle when vehicles_count=1 (its own space says one row)
+    w = _make(config={"observation": {"type": "Kinematics", "vehicles_count": 1}})
+    with pytest.raises(ValueError, match=r"shape \(\d+, 5\) for its observation space of "
+                                         r"shape \(1, 5\).*vehicles_count=1"):
+        w.reset(seed=0)
+    w.close()
+
+
 # --------------------------------------------------------------------------- replay-like env
 class _ReplayLike(gym.Env):
     """Exposes the scene itself, like the CitySim replay env: three cars at constant speed."""
@@ -376,6 +427,29 @@ def test_replay_like_env_supplies_scene_and_observed_ids():
     summary = info["prediction"]["episode"][CV]
     assert summary["complete"] == 3 * 5  # issued at 0 .. 2 s, horizon 2 s, 3 agents
     assert summary["ade"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_replay_slots_beyond_vehicles_count_take_the_next_nearest():
+    import glk_env.envs  # noqa: F401  (registers the replay env)
+    from glk_env.envs import REPLAY_ENV_ID
+
+    env = gym.make(REPLAY_ENV_ID, config={"duration": 3.0, "start": "first",
+                                          "observation": {"type": "Kinematics",
+                                                          "vehicles_count": 3}})
+    w = PredictionWrapper(env, vehicles=6, score=())
+    w.reset(seed=0)
+    scene, rows = w.last_scene, w.last_observed_rows
+    base = env.unwrapped
+    observed = base.glk_observed_ids()
+    assert observed.size == 3 and np.all(observed >= 0)
+    np.testing.assert_array_equal(scene.ids[rows[:3]], observed)
+    # the extra slots: the next vehicles by distance (the observation's "sorted" rule)
+    dist = np.hypot(*(scene.position - scene.position[0]).T)
+    rest = np.setdiff1d(np.arange(scene.num_agents), rows[:3])
+    want = rest[np.argsort(dist[rest], kind="stable")][:3]
+    assert want.size == 3
+    np.testing.assert_array_equal(rows[3:], want)
+    w.close()
 
 
 def test_citysim_replay_env_plugs_in():

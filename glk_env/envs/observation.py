@@ -183,8 +183,9 @@ class KinematicsObservation:
             "vy": [-2.0 * MAX_SPEED, 2.0 * MAX_SPEED],
         }
 
-    def select(self, scene: Scene) -> np.ndarray:
-        """`[R]` row indices into `scene` of the observed vehicles, ego (row 0) first."""
+    def select(self, scene: Scene, count: int | None = None) -> np.ndarray:
+        """`[R]` row indices into `scene` of the observed vehicles, ego (row 0) first: at
+        most `count` (default `vehicles_count`) rows."""
         pos = scene.position
         d = pos[1:] - pos[0]
         dist = np.hypot(d[:, 0], d[:, 1])
@@ -196,7 +197,7 @@ class KinematicsObservation:
         idx = np.flatnonzero(ok)
         if self.order == "sorted":
             idx = idx[np.argsort(dist[idx], kind="stable")]
-        idx = idx[: self.vehicles_count - 1] + 1
+        idx = idx[: (self.vehicles_count if count is None else count) - 1] + 1
         return np.concatenate([[0], idx]).astype(np.int64)
 
     def _norm_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -723,9 +723,24 @@ class CitySimReplayEnv(gym.Env):
         """The ego's agent id in the recording."""
         return int(self._ego_id)
 
-    def glk_observed_ids(self) -> np.ndarray:
-        """`[vehicles_count]` int64 agent ids of the last observation's rows (ego first, -1 pad)."""
-        return self.observation_type.observed_ids.copy()
+    def glk_observed_ids(self, count: int | None = None) -> np.ndarray:
+        """`[vehicles_count]` int64 agent ids of the last observation's rows (ego first, -1 pad).
+
+        With `count` > vehicles_count, `[count]`: those rows, then the next vehicles the
+        observation would have listed with more rows (as highway-env's `close_objects_to`
+        with a larger count), -1 padded.
+        """
+        ids = self.observation_type.observed_ids.copy()
+        if count is None or count <= ids.size:
+            return ids if count is None else ids[:count]
+        out = np.full(count, -1, dtype=np.int64)
+        out[: ids.size] = ids
+        if ids.size and np.all(ids >= 0) and self._current.num_agents:
+            rows = self.observation_type.select(self._current, count)
+            more = self._current.ids[rows]
+            more = more[~np.isin(more, ids)][: count - ids.size]
+            out[ids.size : ids.size + more.size] = more
+        return out
 
     def glk_scene(self) -> Scene:
         """All vehicles present now (ego first) with `history_s` of history at dt = 1 / pf.

@@ -11,10 +11,10 @@ Feature layout, per observed slot k and horizon h: `[presence, x, y]` (+ `[std_x
   `road.close_objects_to(ego, PERCEPTION_DISTANCE, count, see_behind, sort=order=="sorted",
   vehicles_only=not include_obstacles)`). With `order="shuffled"` the permutation applied by
   highway-env is recovered by matching the observation's rows to the unshuffled list on the
-  presence/x/y/vx/vy features (`linear_sum_assignment`; rows identical in those features are
-  interchangeable). Static road objects in the list (obstacles) are predicted to stay put with
-  zero std. For any other observation type the slots are the ego and its K-1 nearest vehicles
-  within `PERCEPTION_DISTANCE`.
+  presence/x/y/vx/vy features (`linear_sum_assignment`), so `order="shuffled"` needs `x` and
+  `y` among the features (a ValueError otherwise). Static road objects in the list
+  (obstacles) are predicted to stay put with zero std. For any other observation type the
+  slots are the ego and its K-1 nearest vehicles within `PERCEPTION_DISTANCE`.
 - x, y: the predicted position at `h` (the most probable mode), relative to the ego's *current*
   position (every row, the ego's too: its row is its own predicted displacement), or absolute
   when the Kinematics option `absolute` is True. With Kinematics' `normalize`, mapped with its
@@ -26,12 +26,24 @@ Feature layout, per observed slot k and horizon h: `[presence, x, y]` (+ `[std_x
 
 Prediction times: every model predicts on its grid `dt, 2 dt, ...` up to the longest horizon
 needed (rounded up to a multiple of `dt`); feature horizons that are not on the grid are
-interpolated linearly. Scoring: `OnlineScorer` (see `glk_env.wrappers.scoring`).
+interpolated linearly. Scoring: `OnlineScorer` (see `glk_env.wrappers.scoring`); the truth is
+seen once per env step (1 / `policy_frequency` s), so a score horizon must span at least one
+step, and a reporting horizon between two steps is scored at the step before it (a warning
+says so at construction).
+
+The observation space and the settings read from the env (Kinematics options, `duration`,
+`policy_frequency`) are fixed at construction. A reset after the env was reconfigured
+(`configure()`, `reset(options={"config": ...})`) so that they change raises a ValueError:
+wrap the reconfigured env anew. Put the wrapper outermost (outside `TimeLimit` and the like)
+so that it sees the end of the episode and reports its summary.
 """
 
 from __future__ import annotations
 
+import inspect
 import math
+import numbers
+import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any, Protocol, cast
 
@@ -55,7 +67,7 @@ class _SceneSource(Protocol):
 
     def glk_scene(self) -> Scene: ...
 
-    def glk_observed_ids(self) -> np.ndarray: ...
+    def glk_observed_ids(self, count: int | None = None) -> np.ndarray: ...
 
 
 class _SceneAdapter(Protocol):
@@ -110,6 +122,12 @@ class _Slots:
         self.origin = origin
 
 
+def _differs(a: Any, b: Any) -> bool:
+    if isinstance(a, spaces.Space) or isinstance(b, spaces.Space):
+        return not (type(a) is type(b) and a == b)
+    return bool(a != b)
+
+
 class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Adds predicted positions of the observed vehicles to the observation, and scores
     predictors online in `info["prediction"]`.
@@ -129,7 +147,8 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         score_horizon_s: horizon of the scored predictions, s; default `max(horizons_s)`.
         score_every: issue scored predictions every n-th step (>= 1).
         miss_threshold_m: FDE above which a scored prediction is a miss, m.
-        predictor_params: optional name -> keyword arguments for `make`.
+        predictor_params: optional name -> keyword arguments for `make` (names must be
+            registry models; those of models not in use are ignored).
         features_range: x/y ranges `{"x": [lo, hi], "y": [lo, hi]}` (m) for non-Kinematics
             observations.
         adapter: scene source to use instead of the default (an object with
@@ -162,6 +181,10 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         score_horizons_s: Sequence[float] | None = None,
         score_points: str = "steps",
     ) -> None:
+        if isinstance(horizons_s, numbers.Real):
+            horizons_s = (float(horizons_s),)
+        if isinstance(score, str):
+            score = (score,)
         gym.utils.RecordConstructorArgs.__init__(
             self,
             predictor=predictor,
@@ -201,17 +224,32 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not (np.isfinite(score_horizon_s) and score_horizon_s > 0):
             raise ValueError(f"score_horizon_s must be > 0, got {score_horizon_s!r}")
         base = env.unwrapped
-        duration = getattr(base, "config", {}).get("duration") if hasattr(base, "config") else None
+        config = getattr(base, "config", None)
+        config = config if isinstance(config, Mapping) else {}
+        duration = config.get("duration")
+
+        def on_grid(h: float) -> float:
+            return float(dt) * math.ceil(h / float(dt) - 1e-9)
+
         if duration is not None:
             if hz[-1] > float(duration) + 1e-9:
                 raise ValueError(
                     f"horizons_s={hz.tolist()} reach beyond the episode duration "
                     f"{duration} s: the truth could never be observed"
                 )
-            if score_horizon_s > float(duration) + 1e-9:
+            if on_grid(score_horizon_s) > float(duration) + 1e-9:
                 raise ValueError(
-                    f"score_horizon_s={score_horizon_s} is beyond the episode duration {duration} s"
+                    f"score_horizon_s={score_horizon_s} (on the dt={dt} s grid: "
+                    f"{on_grid(score_horizon_s):g} s) is beyond the episode duration "
+                    f"{duration} s"
                 )
+        frequency = config.get("policy_frequency")
+        step_s = 1.0 / float(frequency) if frequency else None
+        if score and step_s is not None and on_grid(score_horizon_s) < step_s - 1e-9:
+            raise ValueError(
+                f"score_horizon_s={score_horizon_s} is shorter than one env step ({step_s:g} s "
+                f"at policy_frequency={frequency} Hz): no scored prediction could meet its truth"
+            )
         if int(score_every) != score_every or score_every < 1:
             raise ValueError(f"score_every must be an integer >= 1, got {score_every!r}")
 
@@ -225,12 +263,22 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             vehicles = int(kin.vehicles_count) if kin is not None else 5
         if int(vehicles) != vehicles or vehicles < 1:
             raise ValueError(f"vehicles must be an integer >= 1, got {vehicles!r}")
+        if (kin is not None and kin.order == "shuffled" and int(kin.vehicles_count) > 2
+                and not {"x", "y"} <= set(kin.features)):
+            raise ValueError(
+                f"observation order='shuffled' needs 'x' and 'y' among the Kinematics features "
+                f"(got {list(kin.features)}): the wrapper follows highway-env's shuffle by "
+                "matching rows to vehicles on their positions"
+            )
         self.vehicles = int(vehicles)
         self.horizons_s = hz
         self.dt = float(dt)
 
         # one shared instance per model name (stateful models observe each scene once)
         params = dict(predictor_params or {})
+        unknown = sorted(set(params) - set(names))  # params of known, unused models are kept
+        if unknown:                                  # for configs shared by several variants
+            raise ValueError(f"predictor_params: unknown model(s) {unknown}; available: {names}")
         self._models: dict[str, Predictor] = {}
         for name in (predictor, *score):
             if name not in self._models:
@@ -244,9 +292,6 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.include_std = bool(include_std)
         self._n_feat = 5 if self.include_std else 3
 
-        def on_grid(h: float) -> float:
-            return self.dt * math.ceil(h / self.dt - 1e-9)
-
         self._feature_horizon = on_grid(float(hz[-1]))
         self._score_horizon = on_grid(float(score_horizon_s))
         self._scorer: OnlineScorer | None = None
@@ -255,6 +300,14 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 rep = hz[hz <= self._score_horizon + 1e-9]
             else:
                 rep = np.asarray(tuple(score_horizons_s), dtype=np.float64)
+            if step_s is not None:
+                between = [float(h) for h in rep if abs(h / step_s - round(h / step_s)) > 1e-6]
+                if between:
+                    warnings.warn(
+                        f"score horizons {between} s fall between env steps ({step_s:g} s at "
+                        f"policy_frequency={frequency} Hz): each is scored at the step before it",
+                        stacklevel=2,
+                    )
             self._scorer = OnlineScorer(
                 {name: self._models[name] for name in score},
                 horizon_s=self._score_horizon,
@@ -314,6 +367,10 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 dtype=np.float32,
             )
 
+        self._base_space = base_space
+        self._settings = self._env_settings()
+        ids_fn = getattr(base, "glk_observed_ids", None)
+        self._ids_take_count = callable(ids_fn) and "count" in inspect.signature(ids_fn).parameters
         self._adapter: _SceneAdapter | None = adapter
         self._scene: Scene | None = None
         self._prediction: Prediction | None = None
@@ -332,6 +389,37 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             # sampled every metre would make every lane projection 5000x dearer
             self._adapter = HighwaySceneAdapter(self.env, straight_spacing_m=_STRAIGHT_SPACING_M)
         return self._adapter.scene(include_ego=True)
+
+    def _env_settings(self) -> dict[str, Any]:
+        """What the wrapper fixed at construction from the env: its observation space, the
+        Kinematics options, `duration` and `policy_frequency` (compared at each reset)."""
+        base = self.env.unwrapped
+        config = getattr(base, "config", None)
+        config = config if isinstance(config, Mapping) else {}
+        out: dict[str, Any] = {
+            "observation_space": self.env.observation_space,
+            "duration": config.get("duration"),
+            "policy_frequency": config.get("policy_frequency"),
+        }
+        if self._kinematic:
+            kin = cast(_HighwayEnv, base).observation_type
+            for key in ("vehicles_count", "absolute", "normalize", "clip", "order", "see_behind"):
+                out[key] = getattr(kin, key, None)
+            out["features"] = list(kin.features)
+        return out
+
+    def _check_env_unchanged(self) -> None:
+        now = self._env_settings()
+        changed = [key for key in self._settings if _differs(now.get(key), self._settings[key])]
+        if changed:
+            detail = ", ".join(f"{k}: {self._settings[k]!r} -> {now.get(k)!r}"
+                               for k in changed if k != "observation_space")
+            raise ValueError(
+                f"PredictionWrapper: the env was reconfigured after the wrapper was built "
+                f"({', '.join(changed)}{'; ' + detail if detail else ''}); the wrapper's "
+                "observation space and checks were made for the old settings - wrap the "
+                "reconfigured env in a new PredictionWrapper"
+            )
 
     def _read_ranges(self) -> None:
         base = self.env.unwrapped
@@ -362,8 +450,10 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         static_xy = np.zeros((k_slots, 2))
         base = self.env.unwrapped
         if self._replay:
-            ids = np.asarray(cast(_SceneSource, base).glk_observed_ids(), dtype=np.int64)
-            ids = ids.reshape(-1)[:k_slots]
+            source = cast(_SceneSource, base)
+            got = source.glk_observed_ids(k_slots) if self._ids_take_count else \
+                source.glk_observed_ids()
+            ids = np.asarray(got, dtype=np.int64).reshape(-1)[:k_slots]
             rows[: ids.size] = self._rows_of_ids(scene, ids)
             origin = scene.position[rows[0]] if ids.size and rows[0] >= 0 else np.zeros(2)
             return _Slots(rows, static, static_xy, origin)
@@ -547,6 +637,15 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return None if self._slots is None else self._slots.rows.copy()
 
     def _observation(self, base_obs: Any) -> Any:
+        want = getattr(self._base_space, "shape", None)
+        if isinstance(self._base_space, spaces.Box) and np.shape(base_obs) != want:
+            hint = ""
+            if self._kinematic and self._settings.get("vehicles_count") == 1:
+                hint = " (highway-env lists every vehicle when vehicles_count=1; use >= 2)"
+            raise ValueError(
+                f"PredictionWrapper: the env returned an observation of shape "
+                f"{np.shape(base_obs)} for its observation space of shape {want}{hint}"
+            )
         if self.dict_obs:
             return {"observation": base_obs, "predictions": self._features.copy()}
         flat = np.asarray(base_obs, dtype=np.float32).ravel()
@@ -554,6 +653,7 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
+        self._check_env_unchanged()
         self._read_ranges()
         report = self._update(obs, first=True)
         info = dict(info)
