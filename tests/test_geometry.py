@@ -125,10 +125,25 @@ def test_project_onto_given_lanes():
     assert proj.d[0] == pytest.approx(1.0)
     assert proj.d[1] == pytest.approx(-3.0)
     assert proj.valid.tolist() == [True, True, False]
-    with pytest.raises(ValueError, match="lane index 5"):
+    with pytest.raises(ValueError, match=r"lanes\[1\] = 5: lane index out of range"):
         project_onto_lanes(lm, pts, np.array([0, 5, 0]))
+    with pytest.raises(ValueError, match=r"lanes\[0\] = 1.9 is not an integer lane index"):
+        project_onto_lanes(lm, pts, [1.9, 0, 0])
+    with pytest.raises(ValueError, match=r"lanes\[2\] = nan is not an integer"):
+        project_onto_lanes(lm, pts, [0, 0, np.nan])
+    with pytest.raises(ValueError, match=r"one entry per point \(3\), got 1"):
+        project_onto_lanes(lm, pts, [0])
+    np.testing.assert_array_equal(project_onto_lanes(lm, pts, [0.0, 1.0, -1.0]).d, proj.d)
     with pytest.raises(ValueError, match=r"\[N, 2\]"):
         project_onto_map(lm, np.zeros((3, 3)))
+    with pytest.raises(ValueError, match=r"points\[1\] = \[inf, 0.0\] is not finite"):
+        project_onto_map(lm, [[0.0, 0.0], [np.inf, 0.0]])
+
+
+def test_associate_names_a_non_finite_heading():
+    lm = LaneMap.from_polylines([[[0, 0], [10, 0]]])
+    with pytest.raises(ValueError, match=r"heading\[1\] = nan is not finite"):
+        associate(lm, [[5.0, 0.0], [6.0, 0.0]], [0.0, np.nan])
 
 
 @settings(max_examples=30, deadline=None)

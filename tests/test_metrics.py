@@ -142,6 +142,46 @@ def test_shape_errors_are_clear():
         fde(np.zeros((2, 1, 3, 2)), np.zeros((2, 3, 2)), np.ones((3, 3), bool))
 
 
+def _nan_mode_case():
+    pred = np.zeros((3, 2, 4, 2))
+    pred[1, 1, 2] = np.nan  # agent 1, mode 1, instant 2
+    return pred, np.ones((3, 4, 2)), np.tile(np.eye(2), (3, 2, 4, 1, 1)), np.full((3, 2), 0.5)
+
+
+@pytest.mark.parametrize(
+    "metric",
+    [lambda p, t, c, w: ade(p, t), lambda p, t, c, w: min_ade(p, t),
+     lambda p, t, c, w: min_fde(p, t), lambda p, t, c, w: weighted_ade(p, t, w),
+     lambda p, t, c, w: weighted_fde(p, t, w), lambda p, t, c, w: miss_rate(p, t),
+     lambda p, t, c, w: mixture_nll(p, c, t, w), lambda p, t, c, w: displacement_errors(p, t)],
+    ids=["ade", "min_ade", "min_fde", "weighted_ade", "weighted_fde", "miss_rate",
+         "mixture_nll", "displacement_errors"],
+)
+def test_non_finite_prediction_of_a_valid_mode_is_named(metric):
+    pred, truth, cov, w = _nan_mode_case()
+    with pytest.raises(ValueError, match=r"pred\[1, 1, 2\] = \[nan, nan\] is not finite"):
+        metric(pred, truth, cov, w)
+
+
+def test_non_finite_entries_where_masked_out_are_fine_and_bad_truth_or_cov_is_named():
+    pred, truth, cov, w = _nan_mode_case()
+    mode_valid = np.ones((3, 2), bool)
+    mode_valid[1, 1] = False  # the NaN mode is padding
+    want = min_ade(pred[:, :1], truth)
+    np.testing.assert_allclose(min_ade(pred, truth, mode_valid=mode_valid), want)
+    assert np.isfinite(mixture_nll(pred, cov, truth, w, mode_valid=mode_valid)).all()
+    valid = np.ones((3, 4), bool)
+    valid[1, 2] = False  # ... or the instant is not observed
+    assert np.isfinite(min_fde(pred, truth, valid)).all()
+    truth[0, 3] = np.nan
+    with pytest.raises(ValueError, match=r"truth\[0, 3\] = \[nan, nan\] is not finite"):
+        ade(pred[:, :1], truth)
+    truth[0, 3] = 1.0
+    cov[2, 0, 1, 0, 0] = np.inf
+    with pytest.raises(ValueError, match=r"cov\[2, 0, 1\] .* is not finite in a valid mode"):
+        mixture_nll(pred, cov, truth, w, mode_valid=mode_valid)
+
+
 # ----------------------------------------------------------------------- NLL
 
 

@@ -127,6 +127,9 @@ def associate(
     psi = np.asarray(heading, dtype=np.float64)
     if psi.shape != (n,):
         raise ValueError(f"heading must have shape [{n}], got {psi.shape}")
+    if not np.all(np.isfinite(psi)):
+        i = int(np.flatnonzero(~np.isfinite(psi))[0])
+        raise ValueError(f"associate: heading[{i}] = {float(psi[i])!r} is not finite")
     if max_candidates < 1:
         raise ValueError(f"associate: max_candidates must be >= 1, got {max_candidates}")
     max_heading = _check_positive("max_heading", max_heading)

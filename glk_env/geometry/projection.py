@@ -75,7 +75,8 @@ def _as_points(points: np.ndarray, name: str = "points") -> np.ndarray:
     if p.ndim != 2 or p.shape[1] != 2:
         raise ValueError(f"{name} must have shape [N, 2], got {p.shape}")
     if not np.all(np.isfinite(p)):
-        raise ValueError(f"{name} contains non-finite values")
+        i = int(np.flatnonzero(~np.isfinite(p).all(axis=1))[0])
+        raise ValueError(f"{name}[{i}] = {p[i].tolist()} is not finite")
     return p
 
 
@@ -272,15 +273,14 @@ def project_onto_lanes(lane_map: LaneMap, points: np.ndarray, lanes: np.ndarray)
     Rows whose lane is -1 or has no segment are invalid (finite zeros).
 
     Raises:
-        ValueError: naming the lane index when it is out of range.
+        ValueError: naming the entry when a lane index is not an integer or out of range, or
+            when `lanes` does not have one entry per point.
     """
     p = _as_points(points)
-    lanes = np.asarray(lanes, dtype=np.int64).reshape(p.shape[0])
-    bad = (lanes < -1) | (lanes >= lane_map.num_lanes)
-    if np.any(bad):
-        raise ValueError(
-            f"lane index {int(lanes[bad][0])} out of range for a map of {lane_map.num_lanes} lanes"
-        )
+    lanes = _lane_arg(lane_map, np.asarray(lanes).reshape(-1))
+    if lanes.shape[0] != p.shape[0]:
+        raise ValueError(f"lanes must have one entry per point ({p.shape[0]}), got "
+                         f"{lanes.shape[0]}")
     off = lane_segment_offsets(lane_map)
     lo = np.where(lanes >= 0, off[np.maximum(lanes, 0)], 0)
     hi = np.where(lanes >= 0, off[np.maximum(lanes, 0) + 1], 0)

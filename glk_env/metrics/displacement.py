@@ -15,7 +15,9 @@ Definitions (the paper's words):
 
 Degenerate legal input never raises: a prediction with no valid instant, or no valid mode, gets
 NaN (the quantity is undefined there) and is left out by `masked_mean`, which returns
-`(nan, 0)` when nothing is left. Nothing else is ever NaN.
+`(nan, 0)` when nothing is left. Nothing else is ever NaN. Masked-out entries may hold
+anything (NaN padding); a non-finite truth at a valid instant, or a non-finite prediction of a
+valid mode at a valid instant, is bad input: a ValueError names the first one.
 """
 
 from __future__ import annotations
@@ -63,7 +65,26 @@ def _check(
     mode_valid = np.asarray(mode_valid, dtype=bool)
     if mode_valid.shape != (n, m):
         raise ValueError(f"mode_valid must have shape [N, M] = {(n, m)}, got {mode_valid.shape}")
+    _require_finite(pred, truth, valid, mode_valid)
     return pred, truth, valid, mode_valid
+
+
+def _require_finite(
+    pred: np.ndarray, truth: np.ndarray, valid: np.ndarray, mode_valid: np.ndarray
+) -> None:
+    """ValueError naming the first non-finite truth at a valid instant, or prediction of a
+    valid mode at a valid instant (a predictor's NaN must not pass for a missing mode)."""
+    bad_truth = valid & ~np.isfinite(truth).all(axis=-1)
+    if bad_truth.any():
+        i, t = np.argwhere(bad_truth)[0]
+        raise ValueError(f"truth[{i}, {t}] = {truth[i, t].tolist()} is not finite at an "
+                         "instant marked valid")
+    used = mode_valid[:, :, None] & valid[:, None, :]
+    bad = used & ~np.isfinite(pred).all(axis=-1)
+    if bad.any():
+        i, k, t = np.argwhere(bad)[0]
+        raise ValueError(f"pred[{i}, {k}, {t}] = {pred[i, k, t].tolist()} is not finite in a "
+                         "valid mode at a valid instant")
 
 
 def displacement_errors(
@@ -77,6 +98,10 @@ def displacement_errors(
         valid: `[N, T]` bool, default all True.
     """
     pred, truth, valid, _ = _check(pred, truth, valid)
+    return _errors(pred, truth, valid)
+
+
+def _errors(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> np.ndarray:
     # Zero the masked truth first so that garbage there (NaN fill) cannot leak into the result.
     diff = pred - np.where(valid[..., None], truth, 0.0)[:, None]
     err = np.hypot(diff[..., 0], diff[..., 1])
@@ -89,7 +114,11 @@ def ade(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) ->
     Args: see the module docstring (`pred [N, M, T, 2]`, `truth [N, T, 2]`, `valid [N, T]`).
     """
     pred, truth, valid, _ = _check(pred, truth, valid)
-    err = displacement_errors(pred, truth, valid)
+    return _ade(pred, truth, valid)
+
+
+def _ade(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    err = _errors(pred, truth, valid)
     count = valid.sum(axis=1)  # [N]
     total = err.sum(axis=2)  # [N, M]
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -103,7 +132,11 @@ def fde(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) ->
     Args: see the module docstring (`pred [N, M, T, 2]`, `truth [N, T, 2]`, `valid [N, T]`).
     """
     pred, truth, valid, _ = _check(pred, truth, valid)
-    err = displacement_errors(pred, truth, valid)
+    return _fde(pred, truth, valid)
+
+
+def _fde(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    err = _errors(pred, truth, valid)
     t = valid.shape[1]
     if t == 0:
         return np.full(err.shape[:2], np.nan)
@@ -144,7 +177,7 @@ def min_ade(
 ) -> np.ndarray:
     """`[N]` m, minADE_n = min over valid modes of ADE_{n,m}; NaN where undefined."""
     pred, truth, valid, mode_valid = _check(pred, truth, valid, mode_valid)
-    return _masked_min(ade(pred, truth, valid), mode_valid)
+    return _masked_min(_ade(pred, truth, valid), mode_valid)
 
 
 def min_fde(
@@ -155,7 +188,7 @@ def min_fde(
 ) -> np.ndarray:
     """`[N]` m, minFDE_n = min over valid modes of FDE_{n,m}; NaN where undefined."""
     pred, truth, valid, mode_valid = _check(pred, truth, valid, mode_valid)
-    return _masked_min(fde(pred, truth, valid), mode_valid)
+    return _masked_min(_fde(pred, truth, valid), mode_valid)
 
 
 def _weighted(values: np.ndarray, prob: np.ndarray, mode_valid: np.ndarray) -> np.ndarray:
@@ -184,7 +217,7 @@ def weighted_ade(
         prob: `[N, M]` mode probabilities (renormalised over the usable modes).
     """
     pred, truth, valid, mode_valid = _check(pred, truth, valid, mode_valid)
-    return _weighted(ade(pred, truth, valid), prob, mode_valid)
+    return _weighted(_ade(pred, truth, valid), prob, mode_valid)
 
 
 def weighted_fde(
@@ -196,7 +229,7 @@ def weighted_fde(
 ) -> np.ndarray:
     """`[N]` m, sum_m p_m FDE_{n,m} / sum_m p_m over valid modes with p_m > 0; NaN if none."""
     pred, truth, valid, mode_valid = _check(pred, truth, valid, mode_valid)
-    return _weighted(fde(pred, truth, valid), prob, mode_valid)
+    return _weighted(_fde(pred, truth, valid), prob, mode_valid)
 
 
 def is_miss(

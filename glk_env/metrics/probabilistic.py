@@ -16,15 +16,19 @@ Singular covariances: every covariance is regularised as S' = S + floor I with
 `COV_FLOOR_M2 = 1e-2 m^2` (a 0.1 m std, about the positional accuracy of drone tracks; after
 clipping negative eigenvalues of a slightly indefinite input to 0), so a deterministic
 prediction (Sigma = 0) gives a large but finite NLL. The online scorer
-(`glk_env.wrappers.scoring`) uses the same floor, so bench and online NLL agree. NaN appears
-only where the quantity is undefined: a prediction with no valid instant or no usable mode,
-or a non-finite mean/covariance.
+(`glk_env.wrappers.scoring`) uses the same floor, so bench and online NLL agree. In the
+mixture functions NaN appears only where the quantity is undefined (a prediction with no valid
+instant or no usable mode); as in `glk_env.metrics.displacement`, a non-finite truth at a valid
+instant, or a non-finite mean or covariance of a valid mode there, is a ValueError naming it.
+`gaussian_nll` itself is elementwise and gives NaN where its inputs are not finite.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.special import logsumexp
+
+from glk_env.metrics.displacement import _require_finite
 
 __all__ = ["COV_FLOOR_M2", "gaussian_nll", "mixture_nll", "mixture_nll_per_step"]
 
@@ -104,6 +108,13 @@ def _check(
                              ("mode_valid", mode_valid, (n, m))):
         if arr.shape != shape:
             raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    _require_finite(pred, truth, valid, mode_valid)
+    used = mode_valid[:, :, None] & valid[:, None, :]
+    bad = used & ~np.isfinite(cov).all(axis=(-2, -1))
+    if bad.any():
+        i, k, s = np.argwhere(bad)[0]
+        raise ValueError(f"cov[{i}, {k}, {s}] = {cov[i, k, s].tolist()} is not finite in a "
+                         "valid mode at a valid instant")
     return pred, cov, truth, prob, valid, mode_valid
 
 
