@@ -204,6 +204,22 @@ def test_observe_then_predict() -> None:
     assert pred_a.filter.num_vehicles == 0
 
 
+def test_observing_back_in_time_without_reset_is_an_error() -> None:
+    lm = LaneMap.from_polylines([[[0.0, 0.0], [1000.0, 0.0]]])
+    scenes = platoon_scenes(lm, 1.0)
+    model = make("glk-idm", num_particles=50, seed=0)
+    for scene in scenes:
+        model.observe(scene)
+    with pytest.raises(ValueError, match=r"scene time 0 s is before the last observed 1 s; "
+                                         r"call reset\(\)"):
+        model.observe(scenes[0])  # an episode replayed from its start
+    model.reset()
+    for scene in scenes:  # after a reset the same sequence is taken in again
+        model.observe(scene)
+    _, count = model.filter.estimate(scenes[-1].ids)
+    assert np.all(count[1:] >= 1)
+
+
 def test_degenerate_scenes_stay_finite() -> None:
     lm = LaneMap.from_polylines([[[0.0, 0.0], [100.0, 0.0]]])
     p = make("glk-idm", min_observations=0, num_particles=10)

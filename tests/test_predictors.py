@@ -72,6 +72,27 @@ def test_registry_names():
     assert make("glk-cv").name == "glk-cv"
 
 
+@pytest.mark.parametrize(
+    ("name", "params", "message"),
+    [
+        ("glk-cv-mm", {"max_modes": 2.7}, "max_modes must be an integer >= 1, got 2.7"),
+        ("glk-cv-mm", {"max_modes": "3"}, "max_modes must be an integer >= 1, got '3'"),
+        ("ls-cv-mm", {"max_routes_per_lane": 0}, "max_routes_per_lane must be an integer >= 1"),
+        ("glk-cv", {"window": True}, "window must be an integer >= 1, got True"),
+        ("glk-cv", {"remark1": "no"}, "remark1 must be True or False, got 'no'"),
+        ("glk-cv", {"share_plan": "false"}, "share_plan must be True or False"),
+        ("glk-cv", {"route_margin": "x"}, r"route_margin must be a number in \(0.0, inf\]"),
+        ("cv-turn", {"eps": "x"}, r"eps must be a number in \[0.0, inf\], got 'x'"),
+        ("glk-idm", {"num_particles": 1.5}, "num_particles must be an integer >= 1, got 1.5"),
+        ("glk-idm", {"min_observations": -1}, "min_observations must be an integer >= 0"),
+    ],
+)
+def test_parameters_are_not_coerced(name, params, message):
+    with pytest.raises(ValueError, match=message):
+        make(name, **params)
+    assert make("glk-cv-mm", max_modes=3.0).max_modes == 3  # an integral float is an integer
+
+
 # --------------------------------------------------------------------------------------- CV
 
 

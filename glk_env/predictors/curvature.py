@@ -24,6 +24,7 @@ from glk_env.predictors.cv import (
     finish_unimodal,
     scene_state,
 )
+from glk_env.predictors.params import check_number
 from glk_env.scene import Scene, wrap_angle
 
 __all__ = ["DEFAULT_DECAY", "DEFAULT_YAW_EPS", "ConstantVelocityTurn", "turn_moments", "yaw_step"]
@@ -86,12 +87,8 @@ class ConstantVelocityTurn(Predictor):
         eps: float = DEFAULT_YAW_EPS,
         sigma_cv2: float | np.ndarray = DEFAULT_SIGMA_CV2,
     ) -> None:
-        if not (0.0 <= float(decay) <= 1.0):
-            raise ValueError(f"decay must be in [0, 1], got {decay!r}")
-        if not (np.isfinite(eps) and eps >= 0):
-            raise ValueError(f"eps must be >= 0, got {eps!r}")
-        self.decay = float(decay)
-        self.eps = float(eps)
+        self.decay = check_number("decay", decay, 0.0, 1.0, closed_lo=True)
+        self.eps = check_number("eps", eps, 0.0, closed_lo=True)
         self.sigma_cv2 = as_variances(sigma_cv2, 1, "sigma_cv2")[0].copy()
 
     def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:

@@ -47,6 +47,7 @@ from glk_env.predictors.cv import (
     scene_state,
 )
 from glk_env.predictors.lane_plan import _MEMO, LanePlan, _freeze, scene_association
+from glk_env.predictors.params import check_flag, check_integer, check_number
 from glk_env.scene import Scene
 
 __all__ = [
@@ -70,11 +71,8 @@ DEFAULT_HEADING_THRESHOLD = np.pi / 6  # rad, beyond it lane keeping is invalid 
 DEFAULT_ROUTE_MARGIN = 20.0  # m of route beyond s + |v| horizon
 
 
-def _check(name: str, value: float, lo: float = 0.0, hi: float = np.inf) -> float:
-    v = float(value)
-    if not (np.isfinite(v) and lo < v <= hi):
-        raise ValueError(f"{name} must be in ({lo}, {hi}], got {value!r}")
-    return v
+def _check(name: str, value: object, lo: float = 0.0, hi: float = np.inf) -> float:
+    return check_number(name, value, lo, hi)
 
 
 
@@ -128,22 +126,17 @@ class LaneFollowingPredictor(Predictor):
         self.sigma_cv2 = as_variances(sigma_cv2, 1, "sigma_cv2")[0].copy()
         self.sigma_ls2 = as_variances(sigma_ls2, 1, "sigma_ls2")[0].copy()
         self.heading_threshold = _check("heading_threshold", heading_threshold, 0.0, np.pi)
-        if int(max_modes) < 1:
-            raise ValueError(f"max_modes must be >= 1, got {max_modes!r}")
-        if int(max_routes_per_lane) < 1:
-            raise ValueError(f"max_routes_per_lane must be >= 1, got {max_routes_per_lane!r}")
-        if int(window) < 1:
-            raise ValueError(f"window must be >= 1, got {window!r}")
-        self.max_modes = int(max_modes)
-        self.max_routes_per_lane = int(max_routes_per_lane)
+        self.max_modes = check_integer("max_modes", max_modes, 1)
+        self.max_routes_per_lane = check_integer("max_routes_per_lane", max_routes_per_lane, 1)
+        window = check_integer("window", window, 1)
         self.max_lateral = None if max_lateral is None else _check("max_lateral", max_lateral)
         self.max_heading = _check("max_heading", max_heading, 0.0, np.pi)
-        self.remark1 = bool(remark1)
+        self.remark1 = check_flag("remark1", remark1)
         self.remark1_lateral_scale = _check("remark1_lateral_scale", remark1_lateral_scale)
         self.remark1_heading_scale = _check("remark1_heading_scale", remark1_heading_scale)
         self.route_margin = _check("route_margin", route_margin)
         self.window = int(window)
-        self.share_plan = bool(share_plan)
+        self.share_plan = check_flag("share_plan", share_plan)
 
     def _plan_key(self, horizon_s: float) -> tuple[object, ...]:
         return (

@@ -31,7 +31,8 @@ stepped jointly, one Python loop over time steps only):
 The IDM parameters `theta = (v0, s0, s1, T, a_max, b)` of every agent come from the online
 particle filter (`glk_env.predictors.particle_filter.IDMParticleFilter`) that `observe(scene)`
 feeds: at every observed scene (time order, at least `update_interval_s` apart; closer scenes
-are skipped, `dt <= 0` too) each agent's leader is found on its first route and the filter is
+are skipped, the same instant too; an earlier one is a ValueError: `reset()` first) each
+agent's leader is found on its first route and the filter is
 updated with its speed, gap and the leader's speed. The highest-weight particle drives the
 prediction (the paper); `estimate="mean"` uses the weighted mean.
 
@@ -73,6 +74,7 @@ from glk_env.predictors.leaders import (
     vehicle_lengths,
 )
 from glk_env.predictors.multimodal import DEFAULT_MAX_MODES
+from glk_env.predictors.params import check_integer, check_number
 from glk_env.predictors.particle_filter import IDMParticleFilter, IDMPrior
 from glk_env.scene import Scene
 
@@ -257,15 +259,12 @@ class InteractivePredictor(LaneFollowingPredictor):
         **lane_params: object,
     ) -> None:
         super().__init__(**lane_params)  # type: ignore[arg-type]
-        if int(min_observations) < 0:
-            raise ValueError(f"min_observations must be >= 0, got {min_observations!r}")
         if estimate not in ("best", "mean"):
             raise ValueError(f"estimate must be 'best' or 'mean', got {estimate!r}")
         for name, value in (("lookahead", lookahead), ("lateral_tol", lateral_tol),
                             ("heading_tol", heading_tol), ("default_length", default_length)):
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-        self.min_observations = int(min_observations)
+            check_number(name, value)
+        self.min_observations = check_integer("min_observations", min_observations, 0)
         self.estimate = estimate
         self.lookahead = float(lookahead)
         self.lateral_tol = float(lateral_tol)
@@ -325,8 +324,15 @@ class InteractivePredictor(LaneFollowingPredictor):
         t = float(scene.time)
         if self._last_time is not None:
             elapsed = t - self._last_time
-            if elapsed <= 0 or elapsed < self.filter.update_interval_s - 1e-6:
-                return
+            if elapsed < -1e-9:
+                # an episode replayed without reset(): the filter would silently stop learning
+                raise ValueError(
+                    f"{self.name or type(self).__name__}.observe: scene time {t:g} s is before "
+                    f"the last observed {self._last_time:g} s; call reset() to start a new "
+                    "sequence"
+                )
+            if elapsed < self.filter.update_interval_s - 1e-6:
+                return  # the same instant again, or closer than the update interval
         self._last_time = t
         state = scene_state(scene)
         leader, gap = self._agent_leaders(scene, state)

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from glk_env.predictors.idm import MAX_DECEL, MIN_GAP, PARAM_NAMES, V0_FLOOR
+from glk_env.predictors.params import check_integer
 
 __all__ = ["IDMParticleFilter", "IDMPrior", "systematic_resample"]
 
@@ -186,8 +187,7 @@ class IDMParticleFilter:
         min_gap: float = MIN_GAP,
         max_decel: float = MAX_DECEL,
     ) -> None:
-        if int(num_particles) < 1:
-            raise ValueError(f"num_particles must be >= 1, got {num_particles!r}")
+        num_particles = check_integer("num_particles", num_particles, 1)
         values = {
             "speed_sigma": speed_sigma, "accel_sigma": accel_sigma,
             "outlier_floor": outlier_floor, "jitter": jitter,
