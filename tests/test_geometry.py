@@ -500,3 +500,20 @@ def test_successor_gap_limit_is_configurable_and_closed_loops_may_continue_into_
     th = np.linspace(0.0, 2 * np.pi, 73)
     loop = LaneMap.from_polylines([np.c_[30 * np.cos(th), 30 * np.sin(th)]], successors=[[0]])
     assert loop.successors == ((0,),)
+
+
+@pytest.mark.parametrize(
+    ("lane", "length", "message"),
+    [
+        ([0.6], [10.0], r"lane\[0\] = 0.6 is not an integer lane index"),
+        ([0], [np.nan], r"length\[0\] = nan must be a finite number >= 0 m"),
+        ([0, 1], [10.0, -1.0], r"length\[1\] = -1.0 must be"),
+        ([3], [10.0], "lane index 3 out of range"),
+    ],
+)
+def test_build_routes_refuses_bad_queries_by_name(lane, length, message):
+    lm = LaneMap.from_polylines(TWO_LANES, successors=[[1], []])
+    with pytest.raises(ValueError, match=message):
+        build_routes(lm, lane, length)
+    routes, rq, _ = build_routes(lm, [0.0], [60.0])  # integral floats are lane indices
+    assert rq.tolist() == [0] and routes.num_vertices[0] == 3

@@ -752,8 +752,21 @@ def build_route_templates(
     Raises:
         ValueError: naming the lane when it has no segment or is out of range.
     """
-    lane = np.asarray(lane, dtype=np.int64).reshape(-1)
+    raw = np.asarray(lane).reshape(-1)
+    if raw.size and raw.dtype.kind not in "iu":
+        f = raw.astype(np.float64)
+        bad_i = np.flatnonzero(~np.isfinite(f) | (f != np.round(f)))
+        if bad_i.size:
+            i = int(bad_i[0])
+            raise ValueError(f"build_routes: lane[{i}] = {raw[i].item()!r} is not an integer "
+                             "lane index")
+    lane = raw.astype(np.int64)
     length = np.broadcast_to(np.asarray(length, dtype=np.float64), lane.shape)
+    bad_len = ~np.isfinite(length) | (length < 0)
+    if bad_len.any():
+        i = int(np.flatnonzero(bad_len)[0])
+        raise ValueError(f"build_routes: length[{i}] = {float(length[i])!r} must be a finite "
+                         "number >= 0 m")
     n = lane.shape[0]
     if n == 0:
         empty = RouteBatch._from_padded(
