@@ -221,7 +221,7 @@ class CitySimReplayEnv(gym.Env):
     Args:
         config: overrides of `default_config()`.
         render_mode: None, "rgb_array" (frames `(screen_height, screen_width, 3)` uint8) or
-            "human" (a pygame window; needs a display).
+            "human" (a pygame window; off-screen, with a warning, without a display).
     """
 
     # not a ClassVar: gym.Env declares an instance attribute, and `_build` sets it per env
