@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 from pathlib import Path
@@ -372,7 +373,7 @@ def test_cli_refuses_bad_options(tmp_path):
 @pytest.mark.parametrize(
     ("content", "message"),
     [
-        (None, "missing.csv: CitySim file not found"),
+        (None, "missing.csv: recording file not found"),
         ("frameNum,carId,carCenterXft\n1,1,2\n", "missing required column(s)"),
         ("frameNum,carId,carCenterXft,carCenterYft\n1,1,2,nan\n",
          "column 'carCenterYft' has a missing or non-finite value nan at data row 1 (line 2)"),
@@ -388,8 +389,74 @@ def test_cli_reports_bad_files_as_usage_errors(tmp_path, capsys, content, messag
         main(["--recording", str(csv), "--out", str(tmp_path / "out"), "--quiet"])
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert err.startswith("glk-bench: error: ") and message in err
+    assert "glk-bench: error: " in err and message in err
     assert "Traceback" not in err
+
+
+def test_cli_reports_broken_gzip_and_bool_cells(tmp_path, capsys):
+    from glk_env.cli.bench import main
+
+    good = "frameNum,carId,carCenterXft,carCenterYft\n" + "".join(
+        f"{f},1,{f},0\n" for f in range(40))
+    cases = {
+        "trunc.csv.gz": (gzip.compress(good.encode())[:30], "cannot read the file (EOFError"),
+        "fake.csv.gz": (good.encode(), "cannot read the file (BadGzipFile"),
+        "bool.csv": (good.replace(",1,", ",True,", 1).encode(),
+                     "column 'carId' has a non-numeric value True at data row 1 (line 2)"),
+    }
+    for name, (data, message) in cases.items():
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(SystemExit) as exc:
+            main(["--recording", str(tmp_path / name), "--out", str(tmp_path / "o"), "--quiet"])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err
+        assert f"{name}: {message}" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--models", "cv,cv"], "--models names ['cv'] more than once"),
+        (["--models", ", ,"], "--models ', ,' names no model"),
+        (["--lanes", "a.json", "b.json"], "one --lanes for the default recording, got 2"),
+        (["--lanes", "nope.json"], "nope.json: lanes file not found"),
+    ],
+)
+def test_cli_refuses_bad_arguments_before_evaluating(tmp_path, capsys, argv, message):
+    from glk_env.cli.bench import main
+
+    with pytest.raises(SystemExit) as exc:
+        main([*argv, "--out", str(tmp_path / "o"), "--quiet"])
+    assert exc.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()  # nothing was evaluated or written
+
+
+def test_cli_unwritable_out_fails_first(tmp_path, capsys):
+    from glk_env.cli.bench import main
+
+    blocker = tmp_path / "afile"
+    blocker.write_text("")
+    with pytest.raises(SystemExit) as exc:
+        main(["--out", str(blocker / "sub"), "--quiet", "--models", "cv"])
+    assert exc.value.code == 2
+    assert "cannot create the output directory" in capsys.readouterr().err
+
+
+def test_cli_takes_several_paths_per_option_and_derived_lanes(tmp_path):
+    from glk_env.cli.bench import main
+
+    av2 = AV2_SCENARIO
+    out = tmp_path / "two"
+    # a shell glob gives several paths after one --recording
+    assert main(["--recording", str(av2), str(av2), "--models", "cv", "--out", str(out),
+                 "--quiet", "--no-plots"]) == 0
+    record = json.loads((out / "results.json").read_text())
+    assert len(record["recordings"]) == 2
+    out = tmp_path / "derived"
+    assert main(["--lanes", "from_tracks", "--duration", "10", "--models", "cv,ls-cv",
+                 "--out", str(out), "--quiet", "--no-plots"]) == 0
+    record = json.loads((out / "results.json").read_text())
+    assert record["recordings"][0]["lanes_path"] == "from_tracks"
 
 
 def test_cli_on_av2_two_recordings_shape(tmp_path):

@@ -325,6 +325,24 @@ def test_missing_file(tmp_path):
         read_citysim(tmp_path / "nope.csv")
 
 
+@pytest.mark.parametrize("ids", [(1, 1 + 2**32), (-1, 2**31), (-(2**62), 2**62)])
+def test_any_int64_car_ids_keep_their_own_rows(tmp_path, ids):
+    # the (agent, frame) lookup key once multiplied the id by 2^32 and wrapped around
+    path = tmp_path / "ids.csv"
+    rows = [f"{f},{car},{f},{5 * k}" for k, car in enumerate(ids) for f in range(10)]
+    path.write_text("frameNum,carId,carCenterXft,carCenterYft\n" + "\n".join(rows) + "\n")
+    rec = read_citysim(path)
+    xy, ok = rec.positions_at(np.array(ids), np.array([0.1, 0.2]))
+    assert ok.all()
+    np.testing.assert_allclose(xy[:, :, 1], [[0.0, 0.0], [5 * FEET_TO_M, 5 * FEET_TO_M]])
+    scene = rec.scene_at(0.1, history_s=0.1)
+    assert scene.ids.tolist() == sorted(ids)
+    np.testing.assert_allclose(scene.position[:, 1], [0.0, 5 * FEET_TO_M])  # ids ascending
+    assert scene.history is not None and scene.history.valid.all()
+    _, found = rec.rows_at(np.array([ids[0], 12345]), np.array([0, 0]))
+    assert found.tolist() == [True, False]
+
+
 # ------------------------------------------------------------------------- synthetic round trip
 @pytest.fixture(scope="module")
 def synthetic_csv(tmp_path_factory):

@@ -29,12 +29,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="ADE/FDE tables and sorted-error plots of trajectory predictors on "
         "recordings (Isele et al., Gaussian Lane Keeping, Section Evaluation).",
     )
-    p.add_argument("--recording", action="append", type=Path, metavar="PATH",
-                   help="CitySim CSV(.gz) or AV2 scenario parquet; repeatable (one ADE/FDE "
-                   "column pair each). Default: the embedded synthetic recording.")
-    p.add_argument("--lanes", action="append", type=Path, metavar="PATH",
-                   help="glk-lanes/1 JSON; one for all recordings or one per --recording. "
-                   "Default: the recording's own map, else lanes derived from the tracks.")
+    p.add_argument("--recording", action="extend", nargs="+", type=Path, metavar="PATH",
+                   help="CitySim CSV(.gz) or AV2 scenario parquet; several paths (a shell "
+                   "glob) or repeated (one ADE/FDE column pair each). Default: the embedded "
+                   "synthetic recording.")
+    p.add_argument("--lanes", action="extend", nargs="+", metavar="PATH",
+                   help="glk-lanes/1 JSON, or 'from_tracks' to derive the lanes; one for all "
+                   "recordings or one per recording. Default: the recording's own map, else "
+                   "lanes derived from the tracks.")
     p.add_argument("--fps", type=float, default=None, help="override the file's frame rate")
     p.add_argument("--horizon", type=float, default=d.horizon_s, help="s (default %(default)s)")
     p.add_argument("--interval", type=float, default=d.interval_s,
@@ -58,22 +60,47 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _lanes_arg(value: str) -> str | Path:
+    from glk_env.data.io import FROM_TRACKS
+
+    return FROM_TRACKS if value == FROM_TRACKS else Path(value)
+
+
 def _inputs(
     args: argparse.Namespace, parser: argparse.ArgumentParser
-) -> list[tuple[Path, Path | None]]:
+) -> list[tuple[Path, str | Path | None]]:
+    lanes: list[str | Path] = [_lanes_arg(v) for v in (args.lanes or [])]
     if args.recording:
         recordings = list(args.recording)
-        lanes = list(args.lanes or [])
         if len(lanes) == 1:
             lanes = lanes * len(recordings)
         elif lanes and len(lanes) != len(recordings):
-            parser.error(f"give one --lanes for all recordings or one per --recording "
+            parser.error(f"give one --lanes for all recordings or one per recording "
                          f"({len(recordings)}), got {len(lanes)}")
-        return list(zip(recordings, lanes or [None] * len(recordings), strict=True))
-    from glk_env.data.synthetic import default_recording_paths
+        pairs: list[tuple[Path, str | Path | None]] = list(
+            zip(recordings, lanes or [None] * len(recordings), strict=True)
+        )
+    else:
+        from glk_env.data.synthetic import default_recording_paths
 
-    csv_path, lanes_path = default_recording_paths()
-    return [(csv_path, args.lanes[0] if args.lanes else lanes_path)]
+        if len(lanes) > 1:
+            parser.error(f"one --lanes for the default recording, got {len(lanes)}")
+        csv_path, lanes_path = default_recording_paths()
+        pairs = [(csv_path, lanes[0] if lanes else lanes_path)]
+    # every input file exists before the first (maybe long) evaluation starts
+    for rec_path, lanes_path in pairs:
+        for path, what in ((rec_path, "recording"), (lanes_path, "lanes")):
+            if isinstance(path, Path) and not path.is_file():
+                parser.error(f"{path}: {what} file not found")
+    return pairs
+
+
+def _output_dir(out: Path, parser: argparse.ArgumentParser) -> None:
+    """Create `out` now, so that an unwritable place fails before the evaluation."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        parser.error(f"--out {out}: cannot create the output directory ({exc.strerror})")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -87,22 +114,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         parser.error(str(exc))
     models = None
-    if args.models:
+    if args.models is not None:
         models = [m.strip() for m in args.models.split(",") if m.strip()]
         from glk_env.predictors import available
 
+        if not models:
+            parser.error(f"--models {args.models!r} names no model")
         unknown = [m for m in models if m not in available()]
         if unknown:
             parser.error(f"unknown model(s) {unknown}; available: {', '.join(available())}")
+        dup = sorted({m for m in models if models.count(m) > 1})
+        if dup:
+            parser.error(f"--models names {dup} more than once")
 
     from glk_env.data.io import load_recording
 
+    inputs = _inputs(args, parser)
+    _output_dir(args.out, parser)
     tic = time.perf_counter()
     results = []
-    for rec_path, lanes_path in _inputs(args, parser):
+    for rec_path, lanes_path in inputs:
         try:
             recording = load_recording(rec_path, fps=args.fps, lanes=lanes_path)
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, EOFError) as exc:
             # bad input files are the user's to fix: their message, not a traceback
             parser.exit(2, f"{parser.prog}: error: {exc}\n")
         result = evaluate_recording(recording, models, protocol, progress=not args.quiet)

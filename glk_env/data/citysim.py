@@ -33,6 +33,7 @@ size does not change).
 
 from __future__ import annotations
 
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -58,6 +59,10 @@ _BOX = tuple(f"boundingBox{i}{c}ft" for i in range(1, 5) for c in "XY")
 _LANE = "laneId"
 
 
+# a truncated or fake .gz: gzip/zlib raise these, naming neither the file nor the cause
+_BROKEN_FILE = (EOFError, OSError, zlib.error)
+
+
 def _read_header(path: Path) -> list[str]:
     try:
         header = pd.read_csv(path, nrows=0)
@@ -65,6 +70,8 @@ def _read_header(path: Path) -> list[str]:
         raise ValueError(f"{path}: empty file (no header, no rows)") from None
     except (UnicodeDecodeError, pd.errors.ParserError) as exc:
         raise ValueError(f"{path}: not a readable CSV file ({exc})") from None
+    except _BROKEN_FILE as exc:
+        raise ValueError(f"{path}: cannot read the file ({type(exc).__name__}: {exc})") from None
     return [str(c) for c in header.columns]
 
 
@@ -76,6 +83,10 @@ def _read_columns(path: Path, usecols: list[str]) -> pd.DataFrame:
             return pd.read_csv(path, usecols=usecols, low_memory=False)
         except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
             raise ValueError(f"{path}: cannot parse CSV ({exc})") from None
+        except _BROKEN_FILE as exc:
+            raise ValueError(
+                f"{path}: cannot read the file ({type(exc).__name__}: {exc})"
+            ) from None
 
 
 def _numeric(path: Path, df: pd.DataFrame, name: str, required: bool) -> np.ndarray:
@@ -84,12 +95,16 @@ def _numeric(path: Path, df: pd.DataFrame, name: str, required: bool) -> np.ndar
     the header is row 1)."""
     col = df[name]
     if pd.api.types.is_bool_dtype(col.dtype) or not pd.api.types.is_numeric_dtype(col.dtype):
-        as_num = pd.to_numeric(col, errors="coerce")
-        bad = as_num.isna().to_numpy() & col.notna().to_numpy()
+        # True/False cells (a bool column, or bools among numbers) are not numbers
+        is_bool = col.map(lambda v: isinstance(v, (bool, np.bool_))).to_numpy(dtype=bool)
+        as_num = pd.to_numeric(col.mask(is_bool), errors="coerce")
+        bad = (as_num.isna().to_numpy() & col.notna().to_numpy()) | is_bool
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
+            cell = col.iloc[i]
+            cell = cell.item() if isinstance(cell, np.generic) else cell  # True, not np.True_
             raise ValueError(
-                f"{path}: column {name!r} has a non-numeric value {col.iloc[i]!r} at data row "
+                f"{path}: column {name!r} has a non-numeric value {cell!r} at data row "
                 f"{i + 1} (line {i + 2})"
             )
         col = as_num

@@ -122,13 +122,18 @@ class Recording:
 
     def _index(self) -> None:
         set_ = object.__setattr__
-        key = self.agent * _FRAME_SPAN + (self.frame - self.frame.min(initial=0))
+        ids, starts = np.unique(self.agent, return_index=True)
+        # (dense agent index, frame offset) as one int64: any int64 ids, frames spanning < 2^32
+        f0 = self.frame.min(initial=0)
+        span = int(self.frame.max(initial=0)) - int(f0)
+        if span >= int(_FRAME_SPAN):
+            raise ValueError(f"{self.name}: frames span {span} frames, more than 2^32")
+        key = np.searchsorted(ids, self.agent) * _FRAME_SPAN + (self.frame - f0)
         if key.shape[0] > 1 and np.any(np.diff(key) == 0):
             i = int(np.flatnonzero(np.diff(key) == 0)[0])
             raise ValueError(
                 f"{self.name}: duplicated row for agent {self.agent[i]} at frame {self.frame[i]}"
             )
-        ids, starts = np.unique(self.agent, return_index=True)
         set_(self, "agent_ids", ids)
         set_(self, "agent_offsets", np.append(starts, self.agent.shape[0]).astype(np.int64))
         set_(self, "_key", key)
@@ -204,9 +209,12 @@ class Recording:
         )
         if self.num_rows == 0:
             return np.zeros(ids.shape, dtype=np.int64), np.zeros(ids.shape, dtype=bool)
-        key = ids * _FRAME_SPAN + (frames - self.frame.min(initial=0))  # same offset as _index
+        k = np.clip(np.searchsorted(self.agent_ids, ids), 0, self.agent_ids.shape[0] - 1)
+        offset = frames - self.frame.min(initial=0)
+        known = (self.agent_ids[k] == ids) & (offset >= 0) & (offset < _FRAME_SPAN)
+        key = k * _FRAME_SPAN + np.where(known, offset, 0)  # the keys of `_index`
         rows = np.clip(np.searchsorted(self._key, key), 0, self.num_rows - 1)
-        return rows, self._key[rows] == key
+        return rows, known & (self._key[rows] == key)
 
     def rows_in_frame(self, frame: int) -> np.ndarray:
         """Row indices of all agents present at `frame` (sorted by agent id)."""
