@@ -77,16 +77,17 @@ def _inputs(
         elif lanes and len(lanes) != len(recordings):
             parser.error(f"give one --lanes for all recordings or one per recording "
                          f"({len(recordings)}), got {len(lanes)}")
+        per_rec: list[str | Path | None] = list(lanes) if lanes else [None] * len(recordings)
         pairs: list[tuple[Path, str | Path | None]] = list(
-            zip(recordings, lanes or [None] * len(recordings), strict=True)
+            zip(recordings, per_rec, strict=True)
         )
     else:
         from glk_env.data.synthetic import default_recording_paths
 
         if len(lanes) > 1:
             parser.error(f"one --lanes for the default recording, got {len(lanes)}")
-        csv_path, lanes_path = default_recording_paths()
-        pairs = [(csv_path, lanes[0] if lanes else lanes_path)]
+        csv_path, default_lanes = default_recording_paths()
+        pairs = [(csv_path, lanes[0] if lanes else default_lanes)]
     # every input file exists before the first (maybe long) evaluation starts
     for rec_path, lanes_path in pairs:
         for path, what in ((rec_path, "recording"), (lanes_path, "lanes")):
