@@ -103,6 +103,10 @@ MALFORMED = {
     "duplicated id": (_lane(1, id="a1"), r"lane 1 \(id 'a1'\) duplicates.*lane 0"),
     "unknown successor": (_lane(0, successors=["zz"]), r"lane 0 \(id 'a1'\).*unknown successor"),
     "successors not a list": (_lane(0, successors="a2"), r"lane 0 \(id 'a1'\).*successors"),
+    "successor far away": (_lane(1, centerline=[[30, 0], [40, 0]]),
+                           r"lane 'a1' ends 29 m from the start of its successor 'a2'"),
+    "open lane as its own successor": (_lane(1, successors=["a2"], centerline=[[1, 0], [5, 0]]),
+                                       r"continues into itself only when closed"),
 }
 
 
@@ -508,3 +512,16 @@ def test_synthetic_lanes_without_lane_id_short(synthetic):
         assert nearest < 0.15, (lane_id, nearest)
     routes, required, _ = true_movements(short, truth)
     assert_covers_movements(lanes, routes, required)
+
+
+def test_a_map_without_usable_lanes_warns_that_lane_models_are_cv(tmp_path):
+    from glk_env.data.io import load_recording
+
+    csv = tmp_path / "rec.csv"
+    csv.write_text("frameNum,carId,carCenterXft,carCenterYft\n"
+                   + "".join(f"{f},1,{f},0\n" for f in range(40)))
+    lanes = tmp_path / "rec.lanes.json"
+    lanes.write_text(json.dumps({"format": "glk-lanes/1", "lanes": []}))
+    with pytest.warns(UserWarning, match=r"rec\.csv: its lane map has no lane with two or more"):
+        rec = load_recording(csv)
+    assert rec.lanes is not None and rec.lanes.num_segments == 0

@@ -70,7 +70,9 @@ def find_av2_map(scenario_path: str | Path) -> Path:
         return match[0]
     what = "no" if not found else f"{len(found)} ambiguous"
     raise FileNotFoundError(
-        f"{scenario_path}: {what} log_map_archive_*.json beside the scenario; pass map_path"
+        f"{scenario_path}: {what} log_map_archive_*.json beside the scenario; pass map_path "
+        "(read_av2) or lanes (load_recording: a glk-lanes/1 file or 'from_tracks'; glk-bench "
+        "--lanes PATH or --lanes from_tracks)"
     )
 
 
@@ -142,7 +144,10 @@ def read_av2_map(
         widths.append(width)
         nexts = seg.get("successors") or []
         succ[lane_id] = [str(s) for s in nexts if str(s) in kept]
-    return LaneMap.from_polylines(lines, ids=ids, widths=widths, successors=succ)
+    try:
+        return LaneMap.from_polylines(lines, ids=ids, widths=widths, successors=succ)
+    except ValueError as exc:  # the map's own checks (successor gaps, ...): name the file
+        raise ValueError(f"{path}: {exc}") from None
 
 
 def av2_track_ids(scenario_path: str | Path) -> tuple[str, ...]:

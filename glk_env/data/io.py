@@ -16,6 +16,7 @@ Lanes, in this order:
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 from glk_env.data.av2 import AV2_FPS, read_av2
@@ -105,4 +106,10 @@ def load_recording(
     if rec.lanes is None and given is None:
         derived = lanes_from_tracks(rec)
         rec = with_lanes(rec, derived if derived.num_lanes else None)
+    if rec.lanes is not None and rec.lanes.num_segments == 0:
+        warnings.warn(
+            f"{path}: its lane map has no lane with two or more vertices; every lane model "
+            "falls back to CV on it",
+            stacklevel=2,
+        )
     return rec

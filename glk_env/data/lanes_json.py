@@ -10,7 +10,9 @@ Format::
 - `id` (string, or an integer that is read as its string) and `centerline` (a list of at least
   one `[x, y]` pair of finite numbers, in driving direction) are required per lane.
 - `successors` (list of lane ids of this file) and `width` (> 0) are optional; a lane without
-  width gets `DEFAULT_LANE_WIDTH`.
+  width gets `DEFAULT_LANE_WIDTH`. A successor must start within 10 m of the lane's last
+  vertex (`LaneMap.from_polylines`' `max_successor_gap_m`), and a lane may be its own successor
+  only when it is closed (last vertex within 1 m of the first).
 - Any other key, per lane (e.g. `"zone"`) or at the top level (e.g. `"source"`), is ignored by
   the reader and may be written with `write_lanes(..., extra=..., lane_extra=...)`.
 - `units` is optional and defaults to `"m"`; `"ft"` is accepted too and converted to metres
@@ -136,7 +138,10 @@ def read_lanes(path: str | Path) -> LaneMap:
                 raise ValueError(
                     f"{path}: lane {k} (id {ids[k]!r}) has unknown successor {s!r}"
                 )
-    return LaneMap.from_polylines(lines, ids=ids, widths=widths, successors=succ_raw)
+    try:
+        return LaneMap.from_polylines(lines, ids=ids, widths=widths, successors=succ_raw)
+    except ValueError as exc:  # the map's own checks (successor gaps, ...): name the file
+        raise ValueError(f"{path}: {exc}") from None
 
 
 def write_lanes(
