@@ -257,10 +257,18 @@ def test_history_dt_sets_the_scene_history_spacing(straight):
 
 def test_empty_and_too_short_recordings_give_count_zero():
     short = _recording(_track(0, 0, 3, "straight"))
-    res = evaluate_recording(short, [ExactCV()], Protocol())
+    with pytest.warns(UserWarning, match=r"spans 3 s, less than the 6 s horizon"):
+        res = evaluate_recording(short, [ExactCV()], Protocol())
     m = res.record["models"]["test-cv"]
     assert m["n_predictions"] == 0 and math.isnan(m["ade"]) and math.isnan(m["nll"])
     assert res.models["test-cv"].errors.shape == (0, 12)
+
+
+def test_score_points_between_frames_warn(straight):
+    # 0.25 s at 10 fps is 2.5 frames: the truth is taken at the nearest frame
+    with pytest.warns(UserWarning, match=r"step_s=0.25 s is 2.5 frames at 10 fps"):
+        evaluate_recording(straight, [ExactCV()],
+                           Protocol(step_s=0.25, horizon_s=1.0, predict_dt=0.05))
 
 
 @pytest.mark.parametrize(

@@ -171,6 +171,21 @@ def test_cli_writes_both_files(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert exc.value.code == 2
 
 
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--warmup", "0", "--duration", "5"], "no car is in view during the 5 s recorded"),
+        (["--seed", "-1", "--duration", "1"], "seed must be an integer >= 0, got -1"),
+    ],
+)
+def test_cli_refuses_what_its_reader_would(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                           argv: list[str], message: str) -> None:
+    with pytest.raises(SystemExit) as exc:
+        synth_main(["--out", str(tmp_path), *argv])
+    assert exc.value.code == 2 and message in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())  # no header-only file left behind
+
+
 # ---------------------------------------------------------------- the shipped recording
 
 

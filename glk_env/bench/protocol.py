@@ -41,6 +41,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time as _time
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -412,6 +413,27 @@ def _summary(m: ModelErrors, t: int) -> dict[str, Any]:
     return out
 
 
+def _warn_about_timing(recording: Recording, protocol: Protocol) -> None:
+    """Warn where the protocol's times do not fit the recording (the results stay defined)."""
+    name, fps = recording.name, recording.fps
+    for what, value in (("step_s", protocol.step_s), ("interval_s", protocol.interval_s)):
+        frames = value * fps
+        if abs(frames - round(frames)) > 1e-6:
+            warnings.warn(
+                f"{name}: {what}={value:g} s is {frames:.3g} frames at {fps:g} fps; times are "
+                "matched to the nearest frame, so some are off by up to half a frame",
+                stacklevel=3,
+            )
+    if recording.num_rows:
+        span = (float(recording.frame.max()) - float(recording.frame.min())) / fps
+        if span < protocol.horizon_s:
+            warnings.warn(
+                f"{name}: the recording spans {span:.3g} s, less than the {protocol.horizon_s:g}"
+                " s horizon: no prediction can have a complete future",
+                stacklevel=3,
+            )
+
+
 def evaluate_recording(
     recording: Recording,
     models: Sequence[str | Predictor] | None = None,
@@ -438,6 +460,7 @@ def evaluate_recording(
     """
     protocol = protocol or Protocol()
     protocol.validate()
+    _warn_about_timing(recording, protocol)
     resolved, skipped = resolve_models(models)
     for _, p in resolved:
         p.reset()

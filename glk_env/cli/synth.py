@@ -66,6 +66,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             position_noise_m=args.noise,
             mean_headway_s=args.headway,
             warmup_s=args.warmup,
+            allow_empty=False,
         )
     except ValueError as exc:
         parser.error(str(exc))

@@ -431,6 +431,7 @@ def generate_default(
     gzip_above_bytes: int = 8_000_000,
     warmup_s: float = 20.0,
     mean_headway_s: float = 10.0,
+    allow_empty: bool = True,
 ) -> tuple[Path, Path]:
     """Simulate, then write `<name>.csv` (or `.csv.gz`) and `<name>.lanes.json` in `out_dir`.
 
@@ -441,17 +442,27 @@ def generate_default(
         name: file stem.
         position_noise_m: see `tracks_to_citysim`.
         gzip_above_bytes: gzip the CSV when its plain size exceeds this many bytes.
+        allow_empty: write a header-only CSV when no car is in view (a valid empty
+            recording for the generator's own users; `read_citysim` refuses such a file, so
+            `glk-synth` passes False and gets a ValueError instead).
 
     Returns:
         `(csv_path, lanes_path)`.
     """
     if not name or "/" in name:
         raise ValueError(f"name must be a plain file stem, got {name!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     out = Path(out_dir)
     tracks = simulate_intersection(
         seed, duration_s, fps, warmup_s=warmup_s, mean_headway_s=mean_headway_s
     )
     frame = tracks_to_citysim(tracks, position_noise_m=position_noise_m, seed=seed)
+    if len(frame) == 0 and not allow_empty:  # `read_citysim` refuses a header-only file
+        raise ValueError(
+            f"no car is in view during the {duration_s:g} s recorded (warmup {warmup_s:g} s, "
+            f"mean headway {mean_headway_s:g} s); record longer or warm up longer"
+        )
     buf = io.StringIO()
     frame.to_csv(buf, index=False, lineterminator="\n")
     data = buf.getvalue().encode("utf-8")
