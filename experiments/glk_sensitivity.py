@@ -45,6 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=REPO / "experiments" / "results")
     parser.add_argument("--duration", type=float, default=100.0, help="s of each recording")
     args = parser.parse_args(argv)
+    if not args.duration > 0:
+        parser.error(f"--duration must be > 0 s, got {args.duration}")
     csv, lanes = default_recording_paths()
     recordings = {"synthetic intersection": load_recording(csv, lanes=lanes),
                   "AV2 scenario": load_recording(AV2)}

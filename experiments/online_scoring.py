@@ -226,6 +226,14 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error("--episodes must be >= 1")
+    from glk_env.predictors import available
+
+    if unknown := [m for m in args.models if m not in available()]:
+        p.error(f"--models: unknown {unknown}; available: {', '.join(available())}")
+    import highway_env  # noqa: F401  (registers the envs checked here)
+
+    if unknown := [e for e in args.env if e not in gym.registry]:
+        p.error(f"--env: unknown env id(s) {unknown}")
 
     from glk_env.metrics.plots import sorted_error_curve
 

@@ -63,6 +63,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-plots", action="store_true")
     args = p.parse_args(argv)
     models = [m.strip() for m in args.models.split(",")] if args.models else None
+    from glk_env.predictors import available
+
+    if models is not None and (unknown := [m for m in models if m not in available()]):
+        p.error(f"--models: unknown {unknown}; available: {', '.join(available())}")
+    if args.av2 is not None and not args.av2.is_file():
+        p.error(f"--av2 {args.av2}: file not found")
+    if not args.duration > 0:
+        p.error(f"--duration must be > 0 s, got {args.duration}")
 
     from glk_env.data.io import load_recording
     from glk_env.data.synthetic import default_recording_paths

@@ -62,3 +62,21 @@ def test_online_scoring_smoke(online_scoring: ModuleType, tmp_path: Path):
     for key in ("ade", "fde"):
         png = out / f"online_scoring_highway_fast_v0_{key}.png"
         assert png.is_file() and png.stat().st_size > 1000
+
+
+@pytest.mark.parametrize(
+    ("script", "argv", "message"),
+    [
+        ("paper_tables", ["--av2", "nope.parquet"], "--av2 nope.parquet: file not found"),
+        ("paper_tables", ["--models", "foo"], "--models: unknown ['foo']"),
+        ("glk_sensitivity", ["--duration", "0"], "--duration must be > 0 s, got 0.0"),
+        ("online_scoring", ["--env", "foo-v0"], "--env: unknown env id(s) ['foo-v0']"),
+        ("online_scoring", ["--models", "foo"], "--models: unknown ['foo']"),
+    ],
+)
+def test_scripts_refuse_bad_arguments_by_name(script, argv, message, tmp_path, capsys):
+    module = _script(script)
+    with pytest.raises(SystemExit) as exc:
+        module.main([*argv, "--out", str(tmp_path / "out")])
+    assert exc.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
