@@ -303,6 +303,25 @@ def test_successors_link_split_paths(tmp_path):
     assert lanes.successors[1 - a] == ()
 
 
+@pytest.mark.parametrize("spacing_m", [0.0, 1.0])
+def test_opposite_directions_on_one_line_are_two_lanes(tmp_path, spacing_m):
+    # a two-way road whose centre lines (nearly) coincide: averaging the two directions
+    # cancelled them out into one zero-length lane
+    rng = np.random.default_rng(1)
+    east, west = line((0, 0), (80, 0)), line((80, spacing_m), (0, spacing_m))
+    tracks = [along(p, 10.0, rng.normal(0, 0.05)) for p in (east, west) for _ in range(3)]
+    rec = read_citysim(write_csv(make_citysim_rows(tracks, noise_m=0.03), tmp_path / "two.csv"))
+    lanes = lanes_from_tracks(rec, use_lane_id=False)
+    assert lanes.num_lanes == 2
+    for truth in (east, west):
+        # the lane driven the same way: it starts where the truth starts
+        best = min(range(2), key=lambda k: float(np.hypot(*(lanes.centerline(k)[0]
+                                                                - truth[0]))))
+        assert np.hypot(*(lanes.centerline(best)[0] - truth[0])) < 5.0
+        assert np.hypot(*(lanes.centerline(best)[-1] - truth[-1])) < 5.0
+        assert_recovers(lanes.centerline(best), truth)
+
+
 def test_partial_tracks_support_but_do_not_make_lanes(tmp_path):
     # one complete east-bound car and two seen only in part (already on the road at the
     # start, still on it at the end): not a lane of their own, but support for the path

@@ -208,13 +208,28 @@ def _distances_to_lines(points: np.ndarray, lines: np.ndarray) -> np.ndarray:
     return out
 
 
+_OPPOSITE_M = 1.0e6  # m, the "distance" of tracks driven in opposite directions
+
+
 def _modified_hausdorff(lines: np.ndarray) -> np.ndarray:
     """`[N, N]` m, symmetric modified Hausdorff distance (Dubuisson & Jain 1994) of the
     polylines `lines [N, K, 2]`: the larger of the two mean distances of one polyline's
-    vertices to the other polyline. Insensitive to where along the path the vertices lie."""
+    vertices to the other polyline. Insensitive to where along the path the vertices lie, so
+    pairs driven in opposite directions (mean unit tangents pointing apart) are set
+    `_OPPOSITE_M` apart: a two-way road is two lanes, not one averaged to nothing."""
     directed = np.stack([_distances_to_lines(line, lines).mean(axis=1) for line in lines])
     out: np.ndarray = np.maximum(directed, directed.T)
+    heading = _mean_headings(lines)
+    out[heading @ heading.T < 0] = _OPPOSITE_M
     np.fill_diagonal(out, 0.0)
+    return out
+
+
+def _mean_headings(lines: np.ndarray) -> np.ndarray:
+    """`[N, 2]` mean unit tangent of each polyline of `lines [N, K, 2]` (0 where it has none)."""
+    step = np.diff(lines, axis=1)
+    norm = np.hypot(step[..., 0], step[..., 1])
+    out: np.ndarray = (step / np.where(norm > 0, norm, 1.0)[..., None]).mean(axis=1)
     return out
 
 
@@ -486,8 +501,11 @@ def lanes_from_tracks(
 
     if drop_subpaths and not use_lane_id and len(lines) > 1:
         length = np.array([np.sum(np.hypot(*np.diff(c, axis=0).T)) for c in lines])
+        heading = _mean_headings(np.stack([resample_by_arc_length(c, _CLUSTER_POINTS)
+                                           for c in lines]))
         inside = [
             any(length[j] > length[i]
+                and float(heading[i] @ heading[j]) > 0  # a lane the other way is no part
                 and _polyline_distance(lines[i], lines[j]).max() <= subpath_distance_m
                 for j in range(len(lines)) if j != i)
             for i in range(len(lines))
