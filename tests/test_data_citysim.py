@@ -325,6 +325,16 @@ def test_missing_file(tmp_path):
         read_citysim(tmp_path / "nope.csv")
 
 
+def test_a_row_longer_than_the_header_is_an_error(tmp_path):
+    path = tmp_path / "long.csv"
+    rows = [f"{f},1,{f},10" for f in range(8)]
+    rows[4] += ",99"  # a field the header does not name
+    path.write_text("frameNum,carId,carCenterXft,carCenterYft\n" + "\n".join(rows) + "\n")
+    with pytest.raises(ValueError, match=r"long\.csv: a row has more fields than the header.*"
+                                         r"4,1,4,10,99"):
+        read_citysim(path)
+
+
 @pytest.mark.parametrize("ids", [(1, 1 + 2**32), (-1, 2**31), (-(2**62), 2**62)])
 def test_any_int64_car_ids_keep_their_own_rows(tmp_path, ids):
     # the (agent, frame) lookup key once multiplied the id by 2^32 and wrapped around

@@ -33,6 +33,7 @@ size does not change).
 
 from __future__ import annotations
 
+import re
 import zlib
 from pathlib import Path
 
@@ -78,7 +79,12 @@ def _read_header(path: Path) -> list[str]:
 def _read_columns(path: Path, usecols: list[str]) -> pd.DataFrame:
     try:
         return pd.read_csv(path, usecols=usecols, engine="pyarrow")
-    except Exception:  # pyarrow refuses some legal files; the C engine explains
+    except Exception as first:  # pyarrow refuses some legal files; the C engine explains
+        text = str(first)
+        extra = re.search(r"Expected (\d+) columns, got (\d+)", text)
+        if extra and int(extra.group(2)) > int(extra.group(1)):
+            # more fields than the header: the C engine would drop them quietly
+            raise ValueError(f"{path}: a row has more fields than the header ({text})") from None
         try:
             return pd.read_csv(path, usecols=usecols, low_memory=False)
         except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
