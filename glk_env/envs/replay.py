@@ -43,7 +43,8 @@ The reward is `sum(config[name] * value)`: 0 for a stopped car, up to 0.5 per st
 
 End. `terminated` on collision (when `collision_terminal`; its default None means "except in
 LogReplay", where an overlap is the data's, not the agent's: recorded boxes do touch at busy
-intersections), or off-road when `offroad_terminal`; `truncated` at `duration` s, at the end of
+intersections; the reward and `info["crashed"]` still report such an overlap, as they describe
+the logged drive), or off-road when `offroad_terminal`; `truncated` at `duration` s, at the end of
 the ego's log (LogReplay), at the end of the recording (other modes), or when the ego leaves
 the map through the end of a lane that has no successor (that is not off-road).
 `info`: `speed`, `crashed`, `action`, `rewards`, `ego_id`, `time`.
