@@ -155,6 +155,33 @@ def test_slots_follow_kinematics_rows(env_id, order):
     assert checked > 0
 
 
+def test_rows_stay_paired_when_the_env_changes_the_road_after_observing():
+    # intersection-v0 removes and spawns vehicles at the end of `step`, after its
+    # observation: listing the road afterwards paired rows with other vehicles' futures
+    config = {"observation": {"type": "Kinematics", "vehicles_count": 6, "absolute": False,
+                              "normalize": False, "features": ["presence", "x", "y"]},
+              "duration": 13}
+    checked = 0
+    for seed in (0, 1, 2):
+        w = PredictionWrapper(gym.make("intersection-v0", config=config), predictor="cv",
+                              score=(), horizons_s=(0.1, 1.0), dict_obs=True,
+                              include_std=False)
+        obs, _ = w.reset(seed=seed)
+        for _ in range(12):
+            base, pred = obs["observation"], obs["predictions"]
+            for k in range(1, 6):  # row 0 is the ego: absolute in highway-env's own row
+                if base[k, 0] == 1 and pred[k, 0, 0] == 1:
+                    # 0.1 s ahead of the very vehicle of the row: within a few metres
+                    assert np.hypot(*(pred[k, 0, 1:3] - base[k, 1:3])) < 3.0, (seed, k)
+                    checked += 1
+                assert not (pred[k, 0, 0] == 1 and base[k, 0] == 0)
+            obs, _, term, trunc, _ = w.step(1)
+            if term or trunc:
+                break
+        w.close()
+    assert checked > 50
+
+
 def test_shuffled_with_empty_rows_in_the_middle():
     config = {"observation": {"type": "Kinematics", "vehicles_count": 6, "order": "shuffled"}}
     w = _make(config=config, horizons_s=(1.0,))

@@ -128,6 +128,41 @@ def _differs(a: Any, b: Any) -> bool:
     return bool(a != b)
 
 
+def _listing(obs_type: Any, k_slots: int) -> list[Any]:
+    """The ego and the objects highway-env's Kinematics observation lists now, as many as
+    `max(k_slots, vehicles_count)` (its own call: `close_objects_to` sorted or in road
+    order, so the first `vehicles_count` are exactly the observation's rows)."""
+    env = obs_type.env
+    ego = getattr(obs_type, "observer_vehicle", None) or env.vehicle
+    count = max(k_slots, int(obs_type.vehicles_count)) - 1
+    if count <= 0:
+        return [ego]
+    close = env.road.close_objects_to(
+        ego,
+        env.PERCEPTION_DISTANCE,
+        count=count,
+        see_behind=obs_type.see_behind,
+        sort=obs_type.order == "sorted",
+        vehicles_only=not getattr(obs_type, "include_obstacles", True),
+    )
+    return [ego, *close]
+
+
+class _ListingObserve:
+    """Stands in for a Kinematics observation's `observe`: lists the vehicles first (into
+    `obs_type._glk_listed`), then observes. A plain object, not a closure over the wrapper,
+    so that copies of the env carry their own."""
+
+    def __init__(self, obs_type: Any, k_slots: int) -> None:
+        self.obs_type = obs_type
+        self.observe = obs_type.observe  # the bound original
+        self.k_slots = k_slots
+
+    def __call__(self) -> Any:
+        self.obs_type._glk_listed = _listing(self.obs_type, self.k_slots)
+        return self.observe()
+
+
 class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Adds predicted positions of the observed vehicles to the observation, and scores
     predictors online in `info["prediction"]`.
@@ -479,28 +514,23 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         hw = cast(_HighwayEnv, base)
         obs_type = hw.observation_type
         vc = int(obs_type.vehicles_count)
-        n_list = max(k_slots, vc) - 1
-        objs: list[Any] = [ego]
-        if n_list > 0:
-            close = hw.road.close_objects_to(
-                ego,
-                hw.PERCEPTION_DISTANCE,
-                count=n_list,
-                see_behind=obs_type.see_behind,
-                sort=obs_type.order == "sorted",
-                vehicles_only=not getattr(obs_type, "include_obstacles", True),
-            )
-            objs += list(close)
+        # the list the observation was made from (see `_ListingObserve`), else the road now
+        listed = getattr(obs_type, "_glk_listed", None)
+        objs: list[Any] = list(listed) if listed is not None else _listing(obs_type, k_slots)
         if obs_type.order == "shuffled" and vc > 2 and base_obs is not None:
             objs = self._unshuffle(objs, vc, obs_type, base_obs)
         objs = objs[:k_slots]  # None marks an empty row shuffled into the middle
         road_vehicles = {id(v) for v in hw.road.vehicles}
+        road_objects = {id(o) for o in getattr(hw.road, "objects", ())}
+        # a vehicle the env removed after observing it (intersection-v0 does) is no longer
+        # on the road: its slot is empty, not a static object
         is_vehicle = np.array([o is not None and id(o) in road_vehicles for o in objs])
+        is_static = np.array([o is not None and id(o) in road_objects for o in objs])
         ids = np.array([adapter.id_of(o) if v else -1 for o, v in zip(objs, is_vehicle,
                                                                       strict=True)])
         n = len(objs)
         rows[:n] = np.where(is_vehicle, self._rows_of_ids(scene, ids), -1)
-        static[:n] = ~is_vehicle & np.array([o is not None for o in objs])
+        static[:n] = is_static & ~is_vehicle
         if np.any(static):
             static_xy[np.flatnonzero(static)] = [objs[i].position for i in np.flatnonzero(static)]
         return _Slots(rows, static, static_xy, origin)
@@ -651,9 +681,22 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         flat = np.asarray(base_obs, dtype=np.float32).ravel()
         return np.concatenate([flat, self._features.ravel()])
 
+    def _hook_observation(self) -> None:
+        """Make highway-env's Kinematics observation record the vehicles of its rows (it is
+        rebuilt at every reset). Some envs change the road after observing it in `step`
+        (intersection-v0 removes and spawns vehicles), so listing the road afterwards could
+        pair a row with another vehicle's prediction."""
+        if not self._kinematic or self._replay:
+            return
+        obs_type: Any = cast(_HighwayEnv, self.env.unwrapped).observation_type
+        if not isinstance(obs_type.observe, _ListingObserve):
+            obs_type.observe = _ListingObserve(obs_type, self.vehicles)
+        obs_type._glk_listed = None  # the reset observation: the road now is the road it saw
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self._check_env_unchanged()
+        self._hook_observation()
         self._read_ranges()
         report = self._update(obs, first=True)
         info = dict(info)
