@@ -45,7 +45,7 @@ DEFAULTS: dict[str, Any] = {
         "vehicles": 5,  # K neighbours whose futures are predicted
         "horizons_s": [1.0, 2.0, 3.0],
         "dict_obs": False,
-        "score": [],  # extra models scored online (ADE/FDE in info["prediction"])
+        "score": [],  # models scored online besides the feature model (info["prediction"])
         # model name -> keyword arguments for glk_env.predictors.make (e.g. min_observations)
         "predictor_params": {},
     },

@@ -52,6 +52,32 @@ def _register_envs() -> None:
         import glk_env  # noqa: F401
 
 
+def _numbers(key: str, value: Any) -> tuple[float, ...]:
+    """A number or a list of numbers as a tuple; ValueError naming `key` otherwise."""
+    items = [value] if isinstance(value, (int, float)) and not isinstance(value, bool) else value
+    try:
+        return tuple(float(v) for v in items)
+    except (TypeError, ValueError):
+        raise ValueError(f"{key} must be a number or a list of numbers, got {value!r}") from None
+
+
+def _names(key: str, value: Any) -> tuple[str, ...]:
+    """A name or a list of names as a tuple (a bare string is one name, not its letters)."""
+    if isinstance(value, str):
+        return (value,)
+    if value is None:
+        return ()
+    if not all(isinstance(v, str) for v in value):
+        raise ValueError(f"{key} must be a model name or a list of them, got {value!r}")
+    return tuple(value)
+
+
+def _flag(key: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ValueError(f"{key} must be true or false, got {value!r}")
+    return value
+
+
 def prediction_kwargs(observation: Mapping[str, Any]) -> dict[str, Any] | None:
     """`PredictionWrapper` keyword arguments of an `observation` config section, or None.
 
@@ -68,10 +94,12 @@ def prediction_kwargs(observation: Mapping[str, Any]) -> dict[str, Any] | None:
         return None
     return {
         "predictor": model,
-        "horizons_s": tuple(float(h) for h in observation["horizons_s"]),
+        "horizons_s": _numbers("observation.horizons_s", observation["horizons_s"]),
         "vehicles": int(observation["vehicles"]),
-        "score": tuple(observation["score"]),
-        "dict_obs": bool(observation["dict_obs"]),
+        # the feature model is scored too: its online error is the one the policy lives with
+        "score": tuple(dict.fromkeys(
+            (*_names("observation.score", observation["score"]), model))),
+        "dict_obs": _flag("observation.dict_obs", observation["dict_obs"]),
         "predictor_params": {k: dict(v) for k, v in observation["predictor_params"].items()},
     }
 
@@ -132,6 +160,9 @@ def make_env(
     return env
 
 
+_SEED_DOMAIN = 0x676C6B  # "glk": the training envs' own seed stream
+
+
 def make_vec(
     config: Mapping[str, Any],
     n_envs: int | None = None,
@@ -144,7 +175,10 @@ def make_vec(
     Args:
         config: a full run config (see `agents.config.DEFAULTS`).
         n_envs: default `config["env"]["n_envs"]`.
-        seed: env i is seeded with `seed + i`; default `config["seed"]`.
+        seed: the run's seed, default `config["seed"]`. Env i is seeded with `base + i`,
+            `base` a 31-bit number drawn from `numpy.random.SeedSequence(seed)`: runs with
+            seeds s and s + 1 share no env seed (with `seed + i`, env 1 of run s was env 0 of
+            run s + 1, so "independent" training seeds replayed each other's episodes).
         vec_env: "subproc" or "dummy"; default `config["env"]["vec_env"]` ("dummy" when n_envs
             is 1, where a subprocess buys nothing).
         env_config_extra: entries added to `env.config` (e.g. evaluation-only settings).
@@ -169,9 +203,15 @@ def make_vec(
     return make_vec_env(
         factory,
         n_envs=n,
-        seed=int(config["seed"] if seed is None else seed),
+        seed=env_seed_base(int(config["seed"] if seed is None else seed)),
         vec_env_cls=cls,
     )
+
+
+def env_seed_base(seed: int) -> int:
+    """The first training-env seed of a run seeded `seed` (see `make_vec`)."""
+    state = np.random.SeedSequence([int(seed), _SEED_DOMAIN]).generate_state(1)[0]
+    return int(state) >> 1  # 31 bits, and room for + i
 
 
 def obs_layout(env: gym.Env) -> ObsLayout:

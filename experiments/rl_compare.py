@@ -5,8 +5,9 @@ each env under the same budget (env steps per run), evaluates each run on held-o
 and compares each variant with `base` by Welch's t-test over training seeds (the unit of
 replication) on the mean evaluation return, with 95 % t confidence intervals.
 
-    python experiments/rl_compare.py                      # defaults: about an hour, 2 cores
-    python experiments/rl_compare.py --budget 300 --seeds 0 --episodes 1 --out /tmp/rl  # smoke
+    python experiments/rl_compare.py                      # defaults: about 30-40 min, 2 cores
+    python experiments/rl_compare.py --budget 300 --seeds 0 --episodes 1 --out /tmp/rl \
+        --runs-dir ""                                     # smoke run, all under /tmp/rl
     python experiments/rl_compare.py --envs highway roundabout --budget 20000
 
 Writes to `--out` (default `experiments/results`): `rl_compare.csv` (one row per run),
@@ -43,7 +44,7 @@ _ROOT = Path(__file__).resolve().parents[1]
 if str(_ROOT) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(_ROOT))
 
-from agents.config import load_config  # noqa: E402
+from agents.config import load_config, save_config  # noqa: E402
 from agents.envs import VARIANTS  # noqa: E402
 from agents.evaluate import evaluate_run, mean_ci  # noqa: E402
 from agents.train import train  # noqa: E402
@@ -116,7 +117,8 @@ def run_grid(
                 config = load_config(CONFIG_DIR / ENVS[env_name], [*extra, *overrides])
                 t0 = time.time()
                 try:
-                    summary = None if force else _reusable(run_dir, budget, episodes, eval_seeds)
+                    summary = None if force else _reusable(run_dir, config, episodes,
+                                                           eval_seeds)
                     if summary is None:
                         train(config)
                         summary = evaluate_run(run_dir, episodes, eval_seeds)
@@ -140,17 +142,28 @@ def run_grid(
     return rows, notes
 
 
+def _as_saved(config: dict[str, Any]) -> dict[str, Any]:
+    """`config` as `load_config` reads it back from the run's `config.yaml`."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "config.yaml"
+        save_config(config, path)
+        return load_config(path)
+
+
 def _reusable(
-    run_dir: Path, budget: int, episodes: int, eval_seeds: Sequence[int]
+    run_dir: Path, config: dict[str, Any], episodes: int, eval_seeds: Sequence[int]
 ) -> dict[str, Any] | None:
-    """The saved evaluation of a finished run with these settings, else None."""
+    """The saved evaluation of a finished run of exactly this resolved `config` (every
+    `--set` override included) and evaluation, else None."""
     try:
         summary = json.loads((run_dir / "eval.json").read_text())
-        steps = load_config(run_dir / "config.yaml")["algo"]["total_timesteps"]
+        saved = load_config(run_dir / "config.yaml")
     except (OSError, ValueError):
         return None
     same = (
-        int(steps) == budget
+        saved == _as_saved(config)
         and summary.get("episodes_per_seed") == episodes
         and summary.get("seeds") == [int(s) for s in eval_seeds]
     )
@@ -390,6 +403,13 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.budget < 1:
         parser.error("--budget must be >= 1")
+    if args.episodes < 1:
+        parser.error("--episodes must be >= 1")
+    try:  # a bad override is a usage error now, not a traceback after the first run
+        for env_name in args.envs:
+            load_config(CONFIG_DIR / ENVS[env_name], list(args.set))
+    except ValueError as exc:
+        parser.error(f"--set: {exc}")
     return args
 
 

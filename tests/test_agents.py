@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import math
 import sys
 from pathlib import Path
@@ -18,7 +19,14 @@ if str(_ROOT) not in sys.path:  # `agents` is not part of an older editable inst
     sys.path.insert(0, str(_ROOT))
 
 from agents.callbacks import EpisodeMetricsCallback, episode_prediction_metrics  # noqa: E402
-from agents.config import DEFAULTS, apply_overrides, load_config, merge, parse_override  # noqa: E402
+from agents.config import (  # noqa: E402
+    DEFAULTS,
+    apply_overrides,
+    load_config,
+    merge,
+    parse_override,
+    save_config,
+)
 from agents.ego_split import EgoSplitWrapper, held_out  # noqa: E402
 from agents.envs import VARIANTS, make_env, make_vec, obs_layout, prediction_kwargs  # noqa: E402
 from agents.evaluate import evaluate_run, mean_ci, run_episodes  # noqa: E402
@@ -93,11 +101,35 @@ def test_shipped_configs_load(path: Path) -> None:
 def test_variants_map_to_wrapper_arguments() -> None:
     obs = dict(DEFAULTS["observation"], variant="+glk-cv", score=["cv"], vehicles=4)
     kw = prediction_kwargs(obs)
+    # the feature model is scored too, after the configured ones
     assert kw == {"predictor": "glk-cv", "horizons_s": (1.0, 2.0, 3.0), "vehicles": 4,
-                  "score": ("cv",), "dict_obs": False, "predictor_params": {}}
+                  "score": ("cv", "glk-cv"), "dict_obs": False, "predictor_params": {}}
+    assert prediction_kwargs(dict(obs, score=["glk-cv", "cv"]))["score"] == ("glk-cv", "cv")
     assert prediction_kwargs(dict(obs, variant="base")) is None
     with pytest.raises(ValueError, match="unknown variant"):
         prediction_kwargs(dict(obs, variant="+magic"))
+
+
+def test_scalar_observation_values_are_one_item_and_bad_ones_are_named() -> None:
+    obs = dict(DEFAULTS["observation"], variant="+cv")
+    kw = prediction_kwargs(dict(obs, score="glk-cv", horizons_s=2))
+    assert kw is not None and kw["score"] == ("glk-cv", "cv") and kw["horizons_s"] == (2.0,)
+    with pytest.raises(ValueError, match=r"observation\.horizons_s must be a number or a list"):
+        prediction_kwargs(dict(obs, horizons_s="soon"))
+    with pytest.raises(ValueError, match=r"observation\.dict_obs must be true or false"):
+        prediction_kwargs(dict(obs, dict_obs="maybe"))
+    with pytest.raises(ValueError, match=r"observation\.score must be a model name"):
+        prediction_kwargs(dict(obs, score=[1]))
+
+
+def test_training_seeds_share_no_env_seed() -> None:
+    from agents.envs import env_seed_base
+
+    n_envs = 8
+    used = [set(range(env_seed_base(s), env_seed_base(s) + n_envs)) for s in range(20)]
+    assert all(not (a & b) for i, a in enumerate(used) for b in used[i + 1 :])
+    assert env_seed_base(3) == env_seed_base(3)  # deterministic
+    assert all(0 <= env_seed_base(s) < 2**31 for s in range(20))
 
 
 def test_glk_idm_features_differ_from_glk_cv_with_shipped_params() -> None:
@@ -506,3 +538,30 @@ def test_compare_writes_table_and_plots(tmp_path: Path) -> None:
     assert "a note" in text
     for name in ("rl_compare.csv", "rl_compare_curves.png", "rl_compare_final.png"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_rl_compare_refuses_bad_arguments_before_training(capsys) -> None:
+    from experiments.rl_compare import parse_args
+
+    for argv, message in ((["--episodes", "0"], "--episodes must be >= 1"),
+                          (["--set", "foo.bar=1"], "--set: ")):
+        with pytest.raises(SystemExit) as exc:
+            parse_args(argv)
+        assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_rl_compare_reuses_a_run_only_with_the_same_resolved_config(tmp_path: Path) -> None:
+    from experiments.rl_compare import _reusable
+
+    cfg = load_config(_ROOT / "agents" / "configs" / "highway_fast_ppo.yaml",
+                      ["env.config.duration=5"])
+    run = tmp_path / "run"
+    run.mkdir()
+    save_config(cfg, run / "config.yaml")
+    (run / "eval.json").write_text(json.dumps({"episodes_per_seed": 1, "seeds": [7],
+                                               "metrics": {}}))
+    assert _reusable(run, cfg, 1, [7]) is not None
+    changed = load_config(_ROOT / "agents" / "configs" / "highway_fast_ppo.yaml",
+                          ["env.config.duration=8"])
+    assert _reusable(run, changed, 1, [7]) is None  # a --set override differs: train again
+    assert _reusable(run, cfg, 2, [7]) is None
