@@ -95,9 +95,22 @@ def build_model(config: Mapping[str, Any], env: VecEnv, probe: gym.Env) -> BaseA
         raise TypeError(f"algo.kwargs {sorted(kwargs)} for {name}: {exc}") from exc
 
 
+def _check_integers(config: Mapping[str, Any]) -> None:
+    """ValueError naming the key when a count the run needs is not an integer (an override
+    such as `seed=abc` would otherwise fail deep inside as `int('abc')`)."""
+    for key, lo in (("seed", 0), ("algo.total_timesteps", 1), ("train.torch_threads", 0),
+                    ("env.n_envs", 1)):
+        value: Any = config
+        for part in key.split("."):
+            value = value[part]
+        if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+            raise ValueError(f"{key} must be an integer >= {lo}, got {value!r}")
+
+
 def train(config: Mapping[str, Any]) -> Path:
     """Train one run; returns its directory (see the module docstring for its contents)."""
     config = copy.deepcopy(dict(config))
+    _check_integers(config)
     threads = int(config["train"]["torch_threads"])
     if threads > 0:
         torch.set_num_threads(threads)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -565,3 +566,20 @@ def test_rl_compare_reuses_a_run_only_with_the_same_resolved_config(tmp_path: Pa
                           ["env.config.duration=8"])
     assert _reusable(run, changed, 1, [7]) is None  # a --set override differs: train again
     assert _reusable(run, cfg, 2, [7]) is None
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [("seed=abc", "seed must be an integer >= 0, got 'abc'"),
+     ("algo.total_timesteps=0", "algo.total_timesteps must be an integer >= 1"),
+     ("env.n_envs=1.5", "env.n_envs must be an integer >= 1, got 1.5")],
+)
+def test_train_names_a_bad_count_before_building_anything(override: str, message: str,
+                                                          tmp_path: Path) -> None:
+    from agents.train import train
+
+    cfg = load_config(_ROOT / "agents" / "configs" / "highway_fast_ppo.yaml",
+                      [override, f"train.run_dir={tmp_path / 'run'}"])
+    with pytest.raises(ValueError, match=re.escape(message)):
+        train(cfg)
+    assert not (tmp_path / "run").exists()
