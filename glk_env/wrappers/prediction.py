@@ -9,12 +9,15 @@ Feature layout, per observed slot k and horizon h: `[presence, x, y]` (+ `[std_x
 `include_std`), zeros for empty slots.
 - Slots: the vehicles of highway-env's `Kinematics` observation, same order (ego first, then
   `road.close_objects_to(ego, PERCEPTION_DISTANCE, count, see_behind, sort=order=="sorted",
-  vehicles_only=not include_obstacles)`). With `order="shuffled"` the permutation applied by
-  highway-env is recovered by matching the observation's rows to the unshuffled list on the
-  presence/x/y/vx/vy features (`linear_sum_assignment`), so `order="shuffled"` needs `x` and
-  `y` among the features (a ValueError otherwise). Static road objects in the list
-  (obstacles) are predicted to stay put with zero std. For any other observation type the
-  slots are the ego and its K-1 nearest vehicles within `PERCEPTION_DISTANCE`.
+  vehicles_only=not include_obstacles)`), listed when the observation is made (its `observe`
+  records them): envs such as intersection-v0 remove and spawn vehicles after observing. A
+  vehicle removed after the observation is an empty slot. With `order="shuffled"` the
+  permutation applied by highway-env is recovered by matching the observation's rows to the
+  unshuffled list on the presence/x/y/vx/vy features (`linear_sum_assignment`), so
+  `order="shuffled"` needs `x` and `y` among the features (a ValueError otherwise). Static
+  road objects in the list (obstacles) are predicted to stay put with zero std. For any other
+  observation type the slots are the ego and its K-1 nearest vehicles within
+  `PERCEPTION_DISTANCE`.
 - x, y: the predicted position at `h` (the most probable mode), relative to the ego's *current*
   position (every row, the ego's too: its row is its own predicted displacement), or absolute
   when the Kinematics option `absolute` is True. With Kinematics' `normalize`, mapped with its
