@@ -27,7 +27,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from agents.callbacks import EpisodeMetricsCallback
 from agents.config import load_config, save_config
-from agents.envs import make_env, make_vec, obs_layout
+from agents.envs import env_seed_base, make_env, make_vec, obs_layout
 from agents.features import VehicleSetExtractor
 
 __all__ = ["ALGORITHMS", "build_model", "main", "policy_kwargs", "run_dir_of", "train"]
@@ -81,11 +81,12 @@ def build_model(config: Mapping[str, Any], env: VecEnv, probe: gym.Env) -> BaseA
         "MlpPolicy"
     )
     kwargs = dict(algo["kwargs"])
+    seed = int(config["seed"])
     try:
-        return ALGORITHMS[name](
+        model = ALGORITHMS[name](
             policy,
             env,
-            seed=int(config["seed"]),
+            seed=seed,
             device=algo["device"],
             policy_kwargs=policy_kwargs(config, probe),
             verbose=int(config["train"]["verbose"]),
@@ -93,6 +94,10 @@ def build_model(config: Mapping[str, Any], env: VecEnv, probe: gym.Env) -> BaseA
         )
     except TypeError as exc:
         raise TypeError(f"algo.kwargs {sorted(kwargs)} for {name}: {exc}") from exc
+    # SB3's `seed` re-seeds the vec env with seed + i; give the envs back their own stream
+    # (`make_vec`), or env 1 of training seed s replays env 0 of seed s + 1
+    env.seed(env_seed_base(seed))
+    return model
 
 
 def _check_integers(config: Mapping[str, Any]) -> None:

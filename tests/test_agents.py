@@ -583,3 +583,23 @@ def test_train_names_a_bad_count_before_building_anything(override: str, message
     with pytest.raises(ValueError, match=re.escape(message)):
         train(cfg)
     assert not (tmp_path / "run").exists()
+
+
+def test_training_seeds_do_not_replay_each_others_episodes() -> None:
+    # SB3's `seed=` re-seeds the vec env with seed + i; `build_model` restores the run's
+    # own env seeds, so env 1 of seed 0 and env 0 of seed 1 see different traffic
+    from agents.train import build_model
+
+    first = {}
+    for seed in (0, 1):
+        cfg = load_config(_ROOT / "agents" / "configs" / "highway_fast_ppo.yaml",
+                          [f"seed={seed}", "env.n_envs=2", "env.vec_env=dummy",
+                           "env.config.duration=2"])
+        env = make_vec(cfg)
+        probe = make_env(cfg["env"]["id"], cfg["env"]["config"], cfg["observation"])
+        build_model(cfg, env, probe)
+        first[seed] = env.reset()
+        env.close()
+        probe.close()
+    assert not np.array_equal(first[0][1], first[1][0])
+    assert not np.array_equal(first[0][0], first[1][0])
