@@ -81,6 +81,7 @@ from glk_env.envs.observation import KinematicsObservation
 from glk_env.envs.reactive import ReactiveTraffic
 from glk_env.geometry.lane_map import LaneMap
 from glk_env.geometry.projection import project_onto_map
+from glk_env.predictors.params import check_flag
 from glk_env.scene import AgentHistory, Scene
 
 __all__ = ["CitySimReplayEnv"]
@@ -344,8 +345,7 @@ class CitySimReplayEnv(gym.Env):
         if not numbers or not float(rng[0]) < float(rng[1]):
             raise ValueError(f"config['reward_speed_range'] must be [lo, hi] m/s, got {rng!r}")
         for key in ("normalize_reward", "offroad_terminal"):
-            if not isinstance(cfg[key], (bool, np.bool_)):
-                raise ValueError(f"config[{key!r}] must be True or False, got {cfg[key]!r}")
+            check_flag(f"config[{key!r}]", cfg[key])
         if cfg["collision_terminal"] is not None and not isinstance(
             cfg["collision_terminal"], (bool, np.bool_)
         ):
