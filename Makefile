@@ -4,14 +4,19 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 # The CPU build on this machine's wheel cache; elsewhere an ordinary PyPI torch of that version.
 TORCH_SPEC ?= torch==2.13.0
+# The exact versions the suite passed with (pyproject.toml keeps ranges for library users).
+CONSTRAINTS ?= requirements/constraints.txt
+# `make test-latest`: the newest versions pyproject.toml allows, in a venv of their own.
+LATEST_VENV ?= .venv-latest
+LATEST_BIN := $(LATEST_VENV)/bin
 
-.PHONY: setup bench test lint typecheck benchmark clean
+.PHONY: setup bench test lint typecheck benchmark test-latest lock clean
 
-$(BIN)/glk-bench: pyproject.toml
+$(BIN)/glk-bench: pyproject.toml $(CONSTRAINTS)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
 	$(BIN)/pip install "$(TORCH_SPEC)"
-	$(BIN)/pip install -e ".[dev]"
+	$(BIN)/pip install -c $(CONSTRAINTS) -e ".[dev]"
 	touch $@
 
 setup: $(BIN)/glk-bench
@@ -31,5 +36,23 @@ typecheck: setup
 benchmark: setup
 	$(BIN)/python benchmarks/run.py --json results/benchmark.json
 
+# Drift check: every dependency at the newest release pyproject.toml allows (torch stays at
+# TORCH_SPEC: a newer torch is a multi-GB CUDA download and none of our numbers depend on it).
+test-latest:
+	rm -rf $(LATEST_VENV)
+	$(PYTHON) -m venv $(LATEST_VENV)
+	$(LATEST_BIN)/pip install --upgrade pip
+	$(LATEST_BIN)/pip install "$(TORCH_SPEC)"
+	echo "$(TORCH_SPEC)" > $(LATEST_VENV)/torch-pin.txt
+	$(LATEST_BIN)/pip install --upgrade --upgrade-strategy eager -c $(LATEST_VENV)/torch-pin.txt -e ".[dev]"
+	$(LATEST_BIN)/pip freeze --exclude-editable | grep -iE '^(numpy|scipy|numba|pandas|gymnasium|highway.env|stable.baselines3|torch)=' || true
+	$(LATEST_BIN)/python -m pytest -n 2 tests
+
+# After a green `make test-latest`: write its versions into the lock (review the diff).
+lock:
+	test -x $(LATEST_BIN)/pip || { echo "run make test-latest first"; exit 1; }
+	{ sed -n '/^#/p' $(CONSTRAINTS); $(LATEST_BIN)/pip freeze --exclude-editable | grep -v '^glk-env' | sed -E 's/^(torch==[^+]*)\+.*/\1/'; } > $(CONSTRAINTS).new
+	mv $(CONSTRAINTS).new $(CONSTRAINTS)
+
 clean:
-	rm -rf $(VENV) results
+	rm -rf $(VENV) $(LATEST_VENV) results

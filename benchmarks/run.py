@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import platform
 import sys
 import time
 from pathlib import Path
@@ -32,21 +31,9 @@ def _merge(into: dict[str, Any], new: dict[str, Any]) -> None:
 
 
 def _machine() -> dict[str, Any]:
-    import numpy as np
+    from glk_env.versions import installed_versions, machine
 
-    info: dict[str, Any] = {
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-    }
-    try:
-        import os
-
-        info["cpus"] = os.cpu_count()
-    except Exception:  # pragma: no cover - informational only
-        pass
-    return info
+    return {**machine(), "versions": installed_versions()}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -396,12 +396,31 @@ def test_reset_after_reconfiguring_the_env_is_an_error():
     w.close()
 
 
-def test_observation_that_breaks_its_own_space_is_an_error():
-    # highway-env lists every vehicle when vehicles_count=1 (its own space says one row)
-    w = _make(config={"observation": {"type": "Kinematics", "vehicles_count": 1}})
-    with pytest.raises(ValueError, match=r"shape \(\d+, 5\) for its observation space of "
-                                         r"shape \(1, 5\).*vehicles_count=1"):
+class _ExtraRow(gym.ObservationWrapper):
+    """An env whose observations carry one row more than its own space declares."""
+
+    def observation(self, observation):
+        return np.concatenate([observation, observation[-1:]], axis=0)
+
+
+@pytest.mark.parametrize("count", [1, 5])
+def test_observation_that_breaks_its_own_space_is_an_error(count):
+    # the broken observation is made here, whatever the installed highway-env does
+    env = _ExtraRow(gym.make("highway-fast-v0", config={
+        "observation": {"type": "Kinematics", "vehicles_count": count}}))
+    w = PredictionWrapper(env, predictor=CV, score=SCORE)
+    message = rf"shape \({count + 1}, 5\) for its observation space of shape \({count}, 5\)"
+    with pytest.raises(ValueError, match=message) as info:
         w.reset(seed=0)
+    # the vehicles_count=1 hint names the old upstream behaviour only where it applies
+    assert ("vehicles_count=1" in str(info.value)) == (count == 1)
+    w.close()
+
+
+def test_an_observation_that_fits_its_space_passes_with_one_vehicle():
+    w = _make(config={"observation": {"type": "Kinematics", "vehicles_count": 1}})
+    obs, _ = w.reset(seed=0)
+    assert w.observation_space.contains(obs)
     w.close()
 
 

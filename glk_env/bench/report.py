@@ -49,10 +49,13 @@ def json_ready(value: Any) -> Any:
 
 def results_json(results: Sequence[BenchResult]) -> dict[str, Any]:
     """`{"recordings": [record, ...]}`, plus the single record's own keys when there is one."""
+    from glk_env.versions import installed_versions, machine
+
     records = [json_ready(r.record) for r in results]
     doc: dict[str, Any] = {"recordings": records}
     if len(records) == 1:
         doc.update({k: v for k, v in records[0].items() if k != "recordings"})
+    doc["machine"] = {**machine(), "versions": installed_versions()}
     return doc
 
 

@@ -674,7 +674,8 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if isinstance(self._base_space, spaces.Box) and np.shape(base_obs) != want:
             hint = ""
             if self._kinematic and self._settings.get("vehicles_count") == 1:
-                hint = " (highway-env lists every vehicle when vehicles_count=1; use >= 2)"
+                hint = (" (some older highway-env releases list every vehicle when "
+                        "vehicles_count=1; use >= 2 or a newer highway-env)")
             raise ValueError(
                 f"PredictionWrapper: the env returned an observation of shape "
                 f"{np.shape(base_obs)} for its observation space of shape {want}{hint}"
