@@ -1,0 +1,46 @@
+"""The numbers stay: every model on the shipped data equals the pinned values to 1e-9.
+
+The pins (`tests/pinned/numbers.npz`, written by `tests/pinned/pins.py`) were made before the
+compiled engine replaced the numpy paths, so a redesign cannot change a prediction unseen. A
+change of numbers on purpose (a protocol fix) re-pins in a commit of its own that says why.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent / "pinned"))
+from pins import PINS, compute_pins
+
+EXACT = 1e-9
+
+
+@pytest.fixture(scope="module")
+def pinned() -> dict[str, np.ndarray]:
+    with np.load(PINS) as f:
+        return {k: f[k] for k in f.files}
+
+
+@pytest.fixture(scope="module")
+def now() -> dict[str, np.ndarray]:
+    return compute_pins()
+
+
+def test_the_same_arrays_are_computed(pinned, now):
+    assert sorted(now) == sorted(pinned)
+
+
+@pytest.mark.parametrize("part", ["bench/default", "bench/av2", "online/highway-fast",
+                                  "online/replay"])
+def test_numbers_equal_the_pins(pinned, now, part):
+    keys = [k for k in pinned if k.startswith(part + "/")]
+    assert keys, f"no pinned arrays under {part}"
+    for key in keys:
+        want, got = pinned[key], now[key]
+        assert got.shape == want.shape, f"{key}: shape {got.shape}, pinned {want.shape}"
+        np.testing.assert_allclose(got, want, rtol=0.0, atol=EXACT, equal_nan=True,
+                                   err_msg=key)
