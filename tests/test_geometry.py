@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from glk_env.geometry import (
     LaneMap,
     RouteBatch,
+    RouteStore,
     associate,
     build_route_templates,
     build_routes,
@@ -225,37 +226,6 @@ def test_associate_brute_force_path_matches_kd_path():
 
 
 
-@given(st.integers(0, 10_000), st.sampled_from(["curved", "grid"]), st.integers(0, 40))
-@settings(max_examples=30, deadline=None)
-def test_associate_strategies_agree(seed, kind, n):
-    # small calls screen every segment, large ones go through the KD tree: same Association
-    import glk_env.geometry.association as assoc_mod
-
-    rng = np.random.default_rng(seed)
-    if kind == "grid":  # integer grid: many exact distance ties between lanes and segments
-        lines = [np.c_[np.arange(11.0), np.full(11, float(k))] for k in range(4)]
-        lines += [np.c_[np.full(11, float(k)), np.arange(11.0)] for k in range(0, 11, 5)]
-        pos = rng.integers(0, 11, size=(n, 2)).astype(float) + rng.choice([0.0, 0.5], (n, 2))
-    else:
-        t = np.linspace(0, np.pi, 40)
-        lines = [np.c_[r * np.cos(t), r * np.sin(t)] for r in (20.0, 23.5, 27.0)]
-        pos = rng.uniform(-30, 30, size=(n, 2))
-    lm = LaneMap.from_polylines(lines)
-    heading = rng.uniform(-np.pi, np.pi, n)
-    results = []
-    for screen_all, wide in ((0, 0), (10**9, 0), (0, 10**9), (10**9, 10**9)):
-        old = assoc_mod._ALL_SEGMENT_PAIRS, assoc_mod._WIDE_QUERY_PAIRS
-        assoc_mod._ALL_SEGMENT_PAIRS, assoc_mod._WIDE_QUERY_PAIRS = screen_all, wide
-        try:
-            results.append(associate(lm, pos, heading, max_candidates=4))
-        finally:
-            assoc_mod._ALL_SEGMENT_PAIRS, assoc_mod._WIDE_QUERY_PAIRS = old
-    for other in results[1:]:
-        for field in results[0].__dataclass_fields__:
-            np.testing.assert_array_equal(
-                getattr(other, field), getattr(results[0], field), err_msg=field
-            )
-
 # ---------------------------------------------------------------------------------- routes
 
 
@@ -299,9 +269,10 @@ def test_shared_route_store_is_append_only():
         [[[0, 0], [10, 0]], [[10, 0], [20, 0]], [[10, 0], [15, 5]]],
         successors=[[1, 2], [], []],
     )
-    first, _, _, rows_a = build_route_templates(lm, np.array([1]), np.array([5.0]), shared=True)
+    store = RouteStore(lm)
+    first, _, _, rows_a = build_route_templates(lm, np.array([1]), np.array([5.0]), store=store)
     second, _, _, rows_b = build_route_templates(
-        lm, np.array([1, 0]), np.array([5.0, 15.0]), shared=True
+        lm, np.array([1, 0]), np.array([5.0, 15.0]), store=store
     )
     assert rows_b[0] == rows_a[0]  # an existing route keeps its row
     assert second.num_routes == first.num_routes + 2  # (0, 1) and (0, 2) are new

@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from glk_env.geometry import LaneMap
-from glk_env.geometry.routes import build_routes, project_on_routes
+from glk_env.geometry.route_store import build_routes
+from glk_env.geometry.routes import project_on_routes
 from glk_env.predictors import make
 from glk_env.predictors.idm import IDMParams, idm_acceleration
 from glk_env.predictors.interactive import InteractivePredictor

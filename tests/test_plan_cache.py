@@ -1,12 +1,12 @@
-"""Caches and fast paths of the lane-following predictors give the uncached / reference results.
+"""What is kept and shared gives the results of a fresh computation.
 
-- per-`LaneMap` route memo (`glk_env.geometry.routes._MapRoutes`): exact enumeration intervals,
-  one memo per map object;
-- per-scene plan / association memo (`glk_env.predictors.lane_plan._SceneMemo`): shared between
-  predictors, invalidated by a new scene, changed inputs or another map;
+- the route store of a map (`glk_env.geometry.RouteStore`): exact enumeration intervals, one
+  store per map object, append-only, starting over when full;
+- the `MapIndex` a predictor keeps (one per map object) and the joint call
+  `predict_together` (one plan per distinct `PlanParams`);
 - the fused rollout steps (`_lean_step` for few rows, `_wide_step` for many) against the
   step-by-step `glk_step`;
-- association's dense-lane path (more KD candidates than the first query asks for).
+- association on densely sampled lanes (many candidate pieces per agent).
 """
 
 from __future__ import annotations
@@ -16,10 +16,17 @@ import dataclasses
 import numpy as np
 import pytest
 
-from glk_env.geometry import LaneMap, RouteBatch, associate, build_route_templates
+from glk_env.geometry import (
+    LaneMap,
+    MapIndex,
+    RouteBatch,
+    RouteStore,
+    associate,
+    build_route_templates,
+    enumerate_routes,
+)
 from glk_env.geometry.association import DEFAULT_MAX_LATERAL_FRACTION
-from glk_env.geometry.routes import _enumerate_bounded, _map_routes, enumerate_routes
-from glk_env.predictors import make
+from glk_env.predictors import make, predict_together, predict_together_timed
 from glk_env.predictors.blend import _SOA_MIN_ROWS, blend_rollout, glk_gain, glk_step
 from glk_env.scene import Scene
 
@@ -60,99 +67,128 @@ def assert_same_prediction(a, b) -> None:
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
 
 
-# ------------------------------------------------------------------------------ route memo
+# ------------------------------------------------------------------------------ route store
 
 
 @pytest.mark.parametrize("max_routes", [1, 2, 4])
-def test_enumeration_memo_is_exact_across_lengths(max_routes):
+def test_route_store_intervals_are_exact_across_lengths(max_routes):
     lm = fork_map()
+    store = RouteStore(lm)
     lengths = np.linspace(0.0, 120.0, 241)
     for length in np.random.default_rng(0).permutation(lengths):
-        fresh, lo, hi = _enumerate_bounded(lm, _map_routes(lm), 0, float(length), max_routes)
+        fresh, lo, hi = RouteStore(lm)._search(0, float(length), max_routes)
         assert lo < length <= hi
-        assert enumerate_routes(lm, 0, float(length), max_routes) == fresh
-    # the memo holds a few intervals, not one entry per length
-    assert len(_map_routes(lm).found[(0, max_routes)]) <= 6
+        assert enumerate_routes(lm, 0, float(length), max_routes, store=store) == fresh
+    # the store holds a few intervals, not one entry per length
+    assert len(store.found[(0, max_routes)]) <= 6
 
 
-def test_route_memo_is_per_map():
+def test_route_store_is_per_map():
     with_turn, without = fork_map(True), fork_map(False)
     assert enumerate_routes(with_turn, 0, 100.0) == [(0, 1, 3), (0, 2)]
     assert enumerate_routes(without, 0, 100.0) == [(0, 1, 3)]
-    assert enumerate_routes(with_turn, 0, 100.0) == [(0, 1, 3), (0, 2)]
     a = build_route_templates(with_turn, np.array([0]), np.array([100.0]), 4)[0]
     b = build_route_templates(without, np.array([0]), np.array([100.0]), 4)[0]
     assert a.num_routes == 2 and b.num_routes == 1
+    with pytest.raises(ValueError, match="another lane map"):
+        build_route_templates(without, np.array([0]), np.array([1.0]), store=RouteStore(with_turn))
 
 
-def test_route_templates_memo_returns_read_only_equal_batches():
+def test_route_store_returns_one_read_only_batch_for_known_routes():
     lm = fork_map()
-    first = build_route_templates(lm, np.array([0, 1, 0]), [45.0, 10.0, 45.0], 3)
-    again = build_route_templates(lm, np.array([0, 1, 0]), [44.0, 11.0, 46.0], 3)
-    assert again[0] is first[0]  # same enumerations -> the memoised batch
+    store = RouteStore(lm)
+    first = build_route_templates(lm, np.array([0, 1, 0]), [45.0, 10.0, 45.0], 3, store=store)
+    again = build_route_templates(lm, np.array([0, 1, 0]), [44.0, 11.0, 46.0], 3, store=store)
+    assert again[0] is first[0]  # same enumerations -> the same stored batch
     for x, y in zip(first[1:], again[1:], strict=True):
         np.testing.assert_array_equal(x, y)
     with pytest.raises(ValueError):
         first[0].vertices[0, 0, 0] = 1.0
 
 
-# ------------------------------------------------------------------------------ plan memo
+def test_a_full_route_store_starts_over_with_the_same_routes(monkeypatch):
+    import glk_env.geometry.route_store as rs
+
+    lm = fork_map()
+    queries = (np.array([0, 1, 2, 3]), np.array([100.0, 30.0, 5.0, 5.0]))
+    want = build_route_templates(lm, *queries, 3)
+    monkeypatch.setattr(rs, "_STORE_ROUTES", 3)  # fewer than one call's 5 routes
+    store = RouteStore(lm)
+    build_route_templates(lm, np.array([1, 2]), np.array([5.0, 5.0]), 3, store=store)
+    got = build_route_templates(lm, *queries, 3, store=store)
+    np.testing.assert_array_equal(got[1], want[1])
+    np.testing.assert_array_equal(got[2], want[2])
+    for g, w in zip(got[3], want[3], strict=True):
+        assert got[0].lanes[g].tolist() == want[0].lanes[w].tolist()
+
+
+# ------------------------------------------------------------------------------ map index
 
 
 @pytest.mark.parametrize("name", ["ls-cv", "glk-cv", "ls-cv-mm", "glk-cv-mm", "glk-idm"])
-def test_shared_plan_gives_the_uncached_prediction(name):
-    scene = ring_scene(40, seed=1)
-    cached = make(name).predict(scene, 3.0, DT)
-    again = make(name).predict(scene, 3.0, DT)  # served from the memo
-    plain = make(name, share_plan=False).predict(scene, 3.0, DT)
-    assert_same_prediction(cached, plain)
-    assert_same_prediction(again, plain)
+def test_a_kept_index_gives_the_fresh_index_prediction(name):
+    model = make(name)
+    for seed in range(3):  # the index fills up with routes from scene to scene
+        scene = ring_scene(40, seed=seed)
+        kept = model.predict(scene, 3.0, DT)
+        fresh = make(name).predict(scene, 3.0, DT)
+        assert_same_prediction(kept, fresh)
+        plan = model.plan(scene, 3.0, MapIndex.build(scene.lanes))
+        np.testing.assert_array_equal(plan.route_index.shape, plan.agent.shape)
+        with pytest.raises(ValueError):
+            plan.agent[0] = 1  # plans may be shared: read-only
 
 
-def test_plan_memo_follows_scene_inputs_and_map():
+def test_a_predictor_keeps_one_index_per_map_and_refuses_a_foreign_one():
     scene = ring_scene(30, seed=2)
     model = make("glk-cv")
-    plan = model.plan(scene, 3.0)
-    assert model.plan(scene, 3.0) is plan
-    assert make("ls-cv").plan(scene, 3.0) is plan  # same plan parameters: shared
-    assert make("glk-cv", route_margin=5.0).plan(scene, 3.0) is not plan
-    assert model.plan(scene, 2.0) is not plan
-    with pytest.raises(ValueError):
-        plan.agent[0] = 1  # cached arrays are read-only
-
-    # another scene object, same values: recomputed, equal
-    copy = dataclasses.replace(scene)
-    other = model.plan(copy, 3.0)
-    assert other is not plan
-    np.testing.assert_array_equal(other.route_index, plan.route_index)
-
-    # inputs changed in place: the memo notices
-    moved = dataclasses.replace(scene, position=scene.position.copy())
-    before = model.predict(moved, 3.0, DT)
-    moved.position[:] += np.array([0.0, 3.0])
-    after = model.predict(moved, 3.0, DT)
-    fresh = make("glk-cv", share_plan=False).predict(moved, 3.0, DT)
-    assert_same_prediction(after, fresh)
-    assert not np.array_equal(before.mean, after.mean)
-
-    # the same agents on another map: another plan, another prediction
+    model.predict(scene, 3.0, DT)
+    index = model.map_index(scene.lanes)
+    assert model.map_index(scene.lanes) is index
     shifted = LaneMap.from_polylines(
         [circle(31.0 + 4.0 * k, 72) for k in range(4)], successors=[[k] for k in range(4)]
     )
     on_other = dataclasses.replace(scene, lanes=shifted)
-    a = model.predict(scene, 3.0, DT)
     b = model.predict(on_other, 3.0, DT)
-    assert not np.array_equal(a.mean, b.mean)
-    assert_same_prediction(b, make("glk-cv", share_plan=False).predict(on_other, 3.0, DT))
+    assert model.map_index(shifted) is not index
+    assert_same_prediction(b, make("glk-cv").predict(on_other, 3.0, DT))
+    assert not np.array_equal(model.predict(scene, 3.0, DT).mean, b.mean)
+    with pytest.raises(ValueError, match="another lane map"):
+        model.plan(on_other, 3.0, index)
+    with pytest.raises(ValueError, match="another lane map"):
+        associate(shifted, scene.position, scene.heading, index=index)
 
 
-def test_idm_observe_shares_the_association_with_predict():
+def test_idm_observe_and_predict_use_the_models_index():
     scene = ring_scene(20, seed=3)
     model = make("glk-idm")
     model.observe(scene)
-    plain = make("glk-idm", share_plan=False)
-    plain.observe(scene)
-    assert_same_prediction(model.predict(scene, 2.0, DT), plain.predict(scene, 2.0, DT))
+    index = model.map_index(scene.lanes)
+    assert index.routes.row  # observe looked up its routes in the model's index
+    again = make("glk-idm")
+    again.observe(scene)
+    assert_same_prediction(model.predict(scene, 2.0, DT), again.predict(scene, 2.0, DT))
+
+
+def test_predict_together_equals_each_models_own_prediction():
+    names = ("glk-cv", "ls-cv", "glk-cv-mm", "cv", "glk-idm")
+    models = [make(n) for n in names] + [make("glk-cv", remark1=True)]
+    solo = [make(n) for n in names] + [make("glk-cv", remark1=True)]
+    index = None
+    for seed in range(3):
+        scene = ring_scene(12, seed=10 + seed)
+        for m, s in zip(models, solo, strict=True):
+            m.observe(scene)
+            s.observe(scene)
+        index = MapIndex.reuse(index, scene.lanes)
+        got, seconds = predict_together_timed(models, scene, 2.0, DT, index=index)
+        assert len(seconds) == len(models) and min(seconds) >= 0.0
+        for g, m in zip(got, solo, strict=True):
+            assert_same_prediction(g, m.predict(scene, 2.0, DT))
+    # no lane map, or an empty scene: every model still predicts
+    bare = dataclasses.replace(ring_scene(5, seed=1), lanes=None)
+    for g, m in zip(predict_together(models, bare, 1.0, DT), solo, strict=True):
+        assert_same_prediction(g, m.predict(bare, 1.0, DT))
 
 
 # ------------------------------------------------------------------------------ fast steps
@@ -241,22 +277,3 @@ def test_dense_lanes_association_matches_brute_force(spacing):
         for j in np.flatnonzero(a.valid[i]):
             assert a.d[i, j] == pytest.approx(pos[i, 1] - 3.5 * a.lane[i, j], abs=1e-9)
             assert a.s[i, j] == pytest.approx(pos[i, 0], abs=1e-9)
-
-
-def test_models_sharing_a_plan_roll_out_together_with_the_same_numbers():
-    glk, ls, mm = make("glk-cv"), make("ls-cv"), make("glk-cv-mm")
-    remark = make("glk-cv", remark1=True)
-    solo = {name: make(name, share_plan=False) for name in ("glk-cv", "ls-cv", "glk-cv-mm")}
-    solo_remark = make("glk-cv", remark1=True, share_plan=False)
-    for seed in range(4):  # from the second scene on, the later models are served
-        scene = ring_scene(12, seed=10 + seed)
-        got = [m.predict(scene, 2.0, DT) for m in (glk, ls, mm, remark)]
-        want = [solo[n].predict(scene, 2.0, DT) for n in ("glk-cv", "ls-cv", "glk-cv-mm")]
-        want.append(solo_remark.predict(scene, 2.0, DT))
-        for g, w in zip(got, want, strict=True):
-            assert_same_prediction(g, w)
-    # another horizon or step is another rollout
-    scene = ring_scene(12, seed=20)
-    glk.predict(scene, 2.0, DT)
-    assert_same_prediction(ls.predict(scene, 1.0, DT), solo["ls-cv"].predict(scene, 1.0, DT))
-    assert_same_prediction(ls.predict(scene, 2.0, 0.2), solo["ls-cv"].predict(scene, 2.0, 0.2))

@@ -80,7 +80,6 @@ def test_registry_names():
         ("ls-cv-mm", {"max_routes_per_lane": 0}, "max_routes_per_lane must be an integer >= 1"),
         ("glk-cv", {"window": True}, "window must be an integer >= 1, got True"),
         ("glk-cv", {"remark1": "no"}, "remark1 must be True or False, got 'no'"),
-        ("glk-cv", {"share_plan": "false"}, "share_plan must be True or False"),
         ("glk-cv", {"route_margin": "x"}, r"route_margin must be a number in \(0.0, inf\]"),
         ("cv-turn", {"eps": "x"}, r"eps must be a number in \[0.0, inf\], got 'x'"),
         ("glk-idm", {"num_particles": 1.5}, "num_particles must be an integer >= 1, got 1.5"),

@@ -51,6 +51,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from glk_env.data.recording import Recording
+from glk_env.geometry.map_index import MapIndex
 from glk_env.metrics.displacement import (
     DEFAULT_MISS_THRESHOLD_M,
     ade,
@@ -62,6 +63,7 @@ from glk_env.metrics.displacement import (
 )
 from glk_env.metrics.probabilistic import mixture_nll
 from glk_env.predictors.base import Prediction, Predictor, available, make, time_grid
+from glk_env.predictors.joint import predict_together_timed
 
 __all__ = [
     "DEFAULT_AGENT_TYPES",
@@ -482,6 +484,7 @@ def evaluate_recording(
     t0s: list[np.ndarray] = []
     bar = tqdm(frames, desc=f"bench {recording.name}", unit="frame", disable=not progress,
                leave=False)
+    index: MapIndex | None = None  # of the scenes' lane map, kept across frames
     for frame, issuing in zip(bar, is_issue, strict=True):
         t = float(frame) / recording.fps
         scene = recording.scene_at(t, history_s=protocol.history_s,
@@ -498,10 +501,13 @@ def evaluate_recording(
         ids = scene.ids[idx]
         agents.append(ids)
         t0s.append(np.full(ids.shape, t))
-        for name, p in resolved:
-            tic = _time.perf_counter()
-            pred = p.predict(scene, protocol.horizon_s, protocol.predict_dt)
-            seconds[name] += _time.perf_counter() - tic
+        if scene.lanes is not None:
+            index = MapIndex.reuse(index, scene.lanes)
+        preds, spent = predict_together_timed([p for _, p in resolved], scene,
+                                              protocol.horizon_s, protocol.predict_dt,
+                                              index=index)
+        for (name, _), pred, sec in zip(resolved, preds, spent, strict=True):
+            seconds[name] += sec
             if pred.times.shape != pred_times.shape or not np.allclose(pred.times, pred_times):
                 raise ValueError(f"model {name!r} returned times {pred.times[:3]}..., expected "
                                  f"time_grid({protocol.horizon_s}, {protocol.predict_dt})")

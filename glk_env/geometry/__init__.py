@@ -2,6 +2,7 @@
 
 from glk_env.geometry.association import Association, associate
 from glk_env.geometry.lane_map import DEFAULT_LANE_WIDTH, LaneMap
+from glk_env.geometry.map_index import MapIndex
 from glk_env.geometry.projection import (
     LanePoint,
     Projection,
@@ -13,12 +14,15 @@ from glk_env.geometry.projection import (
     project_onto_map,
     project_onto_segments,
 )
-from glk_env.geometry.routes import (
-    RouteBatch,
-    RouteProjection,
+from glk_env.geometry.route_store import (
+    RouteStore,
     build_route_templates,
     build_routes,
     enumerate_routes,
+)
+from glk_env.geometry.routes import (
+    RouteBatch,
+    RouteProjection,
     frenet_to_cartesian,
     locate_on_routes,
     point_on_routes,
@@ -30,9 +34,11 @@ __all__ = [
     "Association",
     "LaneMap",
     "LanePoint",
+    "MapIndex",
     "Projection",
     "RouteBatch",
     "RouteProjection",
+    "RouteStore",
     "associate",
     "build_route_templates",
     "build_routes",

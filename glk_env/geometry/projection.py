@@ -20,13 +20,16 @@ Conventions (used by every query in `glk_env.geometry`):
 
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from glk_env.geometry.lane_map import LaneMap
+
+if TYPE_CHECKING:
+    from glk_env.geometry.map_index import MapIndex
 
 __all__ = [
     "LanePoint",
@@ -214,33 +217,32 @@ def _nearest_among(
     return best, best_dist
 
 
-_TREES: weakref.WeakKeyDictionary[LaneMap, tuple[cKDTree, float]] = weakref.WeakKeyDictionary()
-
-
 def segment_tree(lane_map: LaneMap) -> tuple[cKDTree, float]:
-    """A KD-tree over segment midpoints and half the longest segment (m), cached per map."""
-    hit = _TREES.get(lane_map)
-    if hit is None:
-        mid = 0.5 * (lane_map.seg_start + lane_map.seg_end)
-        hit = (cKDTree(mid), 0.5 * float(lane_map.seg_length.max(initial=0.0)))
-        _TREES[lane_map] = hit
-    return hit
+    """A KD-tree over segment midpoints and half the longest segment (m) (a `MapIndex`
+    keeps it: `MapIndex.segment_tree`)."""
+    mid = 0.5 * (lane_map.seg_start + lane_map.seg_end)
+    return cKDTree(mid), 0.5 * float(lane_map.seg_length.max(initial=0.0))
 
 
 def nearest_segments(
-    lane_map: LaneMap, points: np.ndarray, k: int = 8
+    lane_map: LaneMap, points: np.ndarray, k: int = 8, *, index: MapIndex | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact nearest segment (clamped distance) of each point `[N, 2]`: `(seg [N], dist [N])`.
 
-    A KD-tree over segment midpoints proposes the k nearest; the answer is provably exact when
-    the best clamped distance D satisfies `D <= r_k - L_max / 2` (r_k: k-th midpoint distance),
-    and rows failing that check fall back to a brute-force scan of all segments.
+    A KD-tree over segment midpoints (`index.segment_tree`, built here without an index)
+    proposes the k nearest; the answer is provably exact when the best clamped distance D
+    satisfies `D <= r_k - L_max / 2` (r_k: k-th midpoint distance), and rows failing that
+    check fall back to a brute-force scan of all segments.
     """
     p = _as_points(points)
     n, s_count = p.shape[0], lane_map.num_segments
     if s_count == 0 or n == 0:
         return np.full(n, -1, np.int64), np.full(n, np.inf)
-    tree, half = segment_tree(lane_map)
+    if index is None:
+        tree, half = segment_tree(lane_map)
+    else:
+        index.check(lane_map)
+        tree, half = index.segment_tree
     k = min(k, s_count)
     r, idx = tree.query(p, k=k)
     r = r.reshape(n, k)
@@ -256,14 +258,17 @@ def nearest_segments(
     return best, dist
 
 
-def project_onto_map(lane_map: LaneMap, points: np.ndarray) -> Projection:
+def project_onto_map(
+    lane_map: LaneMap, points: np.ndarray, *, index: MapIndex | None = None
+) -> Projection:
     """Project points `[N, 2]` (m) onto the nearest lane of the whole map.
 
     The nearest segment (clamped distance) decides the lane; see the module docstring for
-    the s/d conventions. Empty maps give `valid = False` everywhere.
+    the s/d conventions. Empty maps give `valid = False` everywhere. `index`: this map's
+    `MapIndex` (its KD tree is reused; built for this call without).
     """
     p = _as_points(points)
-    seg, _ = nearest_segments(lane_map, p)
+    seg, _ = nearest_segments(lane_map, p, index=index)
     return project_onto_segments(lane_map, p, seg)
 
 

@@ -8,6 +8,7 @@ import glk_env.predictors.interactive  # noqa: F401  (registers ls-idm, glk-idm 
 from glk_env.predictors import curvature, cv, glk, lane_snap, multimodal  # noqa: F401
 from glk_env.predictors.base import Prediction, Predictor, available, make, register, time_grid
 from glk_env.predictors.blend import glk_jacobian, glk_rollout, glk_step, lane_snap_step
+from glk_env.predictors.joint import predict_together, predict_together_timed
 
 __all__ = [
     "Prediction",
@@ -18,6 +19,8 @@ __all__ = [
     "glk_step",
     "lane_snap_step",
     "make",
+    "predict_together",
+    "predict_together_timed",
     "register",
     "time_grid",
 ]

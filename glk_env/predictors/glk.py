@@ -6,12 +6,11 @@ successors (`lane_plan.LanePlan`), roll out the blend (`glk_env.predictors.blend
 with K from the per-step variances, or K = I for lane snapping) and fall back to CV where no
 lane is usable.
 
-Caches (results identical with `share_plan=False`): the association and `LanePlan` of the
-last scene are memoised and shared by every lane-following model with the same plan
-parameters (`lane_plan._SceneMemo`); few-row models that predicted the previous scene on the
-same plan are rolled out together, one step loop for all (`_shared_rollout`); route
-enumerations, polylines and a route store are kept per `LaneMap`
-(`glk_env.geometry.routes._MapRoutes`).
+A prediction is a pure function of (parameters, scene, map index): the predictor keeps the
+`MapIndex` of the last lane map it saw (`map_index`; a new one only for another map object),
+and `plan` is `lane_plan.make_plan` with the predictor's `PlanParams`. Several models on one
+scene share their plans only through the explicit call
+`glk_env.predictors.joint.predict_together`.
 
 Defaults (per prediction step; the paper gives no values): sigma_cv2 = 0.2, sigma_ls2 = 1.8, so
 K = 0.1 per step (at dt = 0.1 s the lateral offset to the lane decays like 0.9^t: ~35 % left
@@ -20,16 +19,14 @@ after 1 s, ~4 % after 3 s) and Sigma = 0.18 per step.
 
 from __future__ import annotations
 
-import weakref
-
 import numpy as np
 
 from glk_env.geometry.association import DEFAULT_MAX_HEADING
-from glk_env.geometry.projection import lane_segment_offsets
-from glk_env.geometry.routes import DEFAULT_WINDOW, build_route_templates
+from glk_env.geometry.lane_map import LaneMap
+from glk_env.geometry.map_index import MapIndex
+from glk_env.geometry.routes import DEFAULT_WINDOW
 from glk_env.predictors.base import Prediction, Predictor, register, time_grid
 from glk_env.predictors.blend import (
-    _SOA_MIN_ROWS,
     DEFAULT_SIGMA_LS2,
     STANDSTILL_SPEED,
     blend_rollout,
@@ -46,7 +43,7 @@ from glk_env.predictors.cv import (
     empty_prediction,
     scene_state,
 )
-from glk_env.predictors.lane_plan import _MEMO, LanePlan, _freeze, scene_association
+from glk_env.predictors.lane_plan import LanePlan, PlanParams, make_plan, scene_association
 from glk_env.predictors.params import check_flag, check_integer, check_number
 from glk_env.scene import Scene
 
@@ -57,6 +54,7 @@ __all__ = [
     "GaussianLaneKeeping",
     "LaneFollowingPredictor",
     "LanePlan",
+    "PlanParams",
     "blend_rollout",
     "glk_gain",
     "glk_jacobian",
@@ -118,7 +116,6 @@ class LaneFollowingPredictor(Predictor):
         remark1_heading_scale: float = 0.2,
         route_margin: float = DEFAULT_ROUTE_MARGIN,
         window: int = DEFAULT_WINDOW,
-        share_plan: bool = True,
     ) -> None:
         if blend not in ("glk", "ls"):
             raise ValueError(f"blend must be 'glk' or 'ls', got {blend!r}")
@@ -136,112 +133,45 @@ class LaneFollowingPredictor(Predictor):
         self.remark1_heading_scale = _check("remark1_heading_scale", remark1_heading_scale)
         self.route_margin = _check("route_margin", route_margin)
         self.window = int(window)
-        self.share_plan = check_flag("share_plan", share_plan)
+        self._index: MapIndex | None = None
 
-    def _plan_key(self, horizon_s: float) -> tuple[object, ...]:
-        return (
-            float(horizon_s),
-            self.max_lateral,
-            self.max_heading,
-            self.heading_threshold,
-            self.max_modes,
-            self.max_routes_per_lane,
-            self.route_margin,
+    @property
+    def plan_params(self) -> PlanParams:
+        """What this model's `LanePlan` depends on besides the scene and horizon."""
+        return PlanParams(
+            max_lateral=self.max_lateral,
+            max_heading=self.max_heading,
+            heading_threshold=self.heading_threshold,
+            max_modes=self.max_modes,
+            max_routes_per_lane=self.max_routes_per_lane,
+            route_margin=self.route_margin,
         )
 
-    def plan(self, scene: Scene, horizon_s: float) -> LanePlan:
-        """Associate lanes, apply the heading threshold and build routes (no rollout).
+    def map_index(self, lane_map: LaneMap) -> MapIndex:
+        """The `MapIndex` of `lane_map`, kept by this predictor until it sees another map."""
+        self._index = MapIndex.reuse(self._index, lane_map)
+        return self._index
 
-        With `share_plan` (default) the result is memoised for the last scene and shared
-        with every lane-following predictor of the same plan parameters (read-only arrays).
-        """
-        if not self.share_plan:
-            return self._make_plan(scene, horizon_s)
-        memo = _MEMO.bind(scene)
-        key = self._plan_key(horizon_s)
-        hit = memo.plans.get(key)
-        if hit is None:
-            hit = self._make_plan(scene, horizon_s)
-            _freeze(*(getattr(hit, f) for f in hit.__dataclass_fields__ if f not in
-                      ("routes", "num_modes")))
-            memo.plans[key] = hit
-        return hit
-
-    def _make_plan(self, scene: Scene, horizon_s: float) -> LanePlan:
-        n = scene.num_agents
-        lm = scene.lanes
-        state = scene_state(scene)
-        if lm is None or lm.num_segments == 0 or n == 0:
-            return LanePlan.empty()
-        multimodal = self.max_modes > 1
-        assoc = scene_association(
-            scene,
-            self.max_lateral,
-            self.max_heading,
-            max(self.max_modes, 4),
-            self.share_plan,
-        )
-        usable = (
-            assoc.valid
-            & (np.abs(assoc.heading_diff) <= self.heading_threshold)
-            & scene.valid[:, None]
-        )
-        if multimodal:
-            cand_agent, cand_col = np.nonzero(usable)  # agent-major, best lane first
-        else:
-            has = usable.any(axis=1)
-            cand_agent = np.flatnonzero(has)
-            cand_col = np.argmax(usable, axis=1)[has]
-        if cand_agent.size == 0:
-            return LanePlan.empty()
-        lane_c = assoc.lane[cand_agent, cand_col]
-        s_c = assoc.s[cand_agent, cand_col]
-        speed = np.hypot(state[cand_agent, 2], state[cand_agent, 3])
-        need = np.maximum(s_c, 0.0) + speed * horizon_s + self.route_margin
-        routes, rq, _, row_route = build_route_templates(
-            lm, lane_c, need, self.max_routes_per_lane if multimodal else 1,
-            shared=self.share_plan,
-        )
-        agent = cand_agent[rq]
-        # mode index = rank of the row among its agent's rows (rows are agent-major)
-        counts = np.bincount(agent, minlength=n)
-        starts = np.cumsum(counts) - counts
-        mode = np.arange(agent.shape[0]) - starts[agent]
-        keep = mode < self.max_modes
-        score = assoc.score[cand_agent, cand_col]
-        best = np.full(n, np.inf)
-        np.minimum.at(best, cand_agent, score)
-        routes_per_cand = np.bincount(rq, minlength=cand_agent.shape[0])
-        # p(mode) ~ exp(-(score - best) / 2) / (routes of that lane)
-        weight = np.exp(-0.5 * (score - best[cand_agent]))[rq] / routes_per_cand[rq]
-        rows = np.flatnonzero(keep)
-        agent, mode, weight = agent[rows], mode[rows], weight[rows]
-        cand = rq[rows]
-        total = np.bincount(agent, weights=weight, minlength=n)
-        seg_off = lane_segment_offsets(lm)
-        return LanePlan(
-            agent=agent,
-            mode=mode,
-            prob=weight / total[agent],
-            lane=lane_c[cand],
-            hint=assoc.seg[cand_agent, cand_col][cand] - seg_off[lane_c[cand]],
-            d0=assoc.d[cand_agent, cand_col][cand],
-            dh0=assoc.heading_diff[cand_agent, cand_col][cand],
-            route_index=row_route[rows],
-            routes=routes,
-            num_modes=int(mode.max()) + 1 if mode.size else 1,
-        )
+    def plan(self, scene: Scene, horizon_s: float, index: MapIndex | None = None) -> LanePlan:
+        """Associate lanes, apply the heading threshold and build routes (no rollout):
+        `make_plan` with `plan_params` and `index` (default: `map_index(scene.lanes)`)."""
+        if index is None and scene.lanes is not None:
+            index = self.map_index(scene.lanes)
+        return make_plan(scene, horizon_s, self.plan_params, index)
 
     def _start_prediction(
-        self, scene: Scene, horizon_s: float, dt: float, model: str
+        self, scene: Scene, horizon_s: float, dt: float, model: str,
+        plan: LanePlan | None = None,
     ) -> tuple[Prediction, LanePlan, np.ndarray]:
         """`(pred, plan, state [N, 4])`: the plan's `M` modes, and mode 0 of every valid agent
-        without a lane row already holding its CV fallback (lane -1, prob 1)."""
+        without a lane row already holding its CV fallback (lane -1, prob 1). `plan`: this
+        model's plan of `scene` at `horizon_s` when the caller made it (`predict_together`)."""
         times = time_grid(horizon_s, dt)
         steps = times.shape[0]
         n = scene.num_agents
         state = scene_state(scene)
-        plan = self.plan(scene, horizon_s)
+        if plan is None:
+            plan = self.plan(scene, horizon_s)
         m = plan.num_modes
         pred = empty_prediction(scene, times, m, model)
         lane_agent = np.zeros(n, bool)
@@ -258,8 +188,13 @@ class LaneFollowingPredictor(Predictor):
             pred.valid[fallback, 0] = True
         return pred, plan, state
 
-    def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
-        pred, plan, state = self._start_prediction(scene, horizon_s, dt, self.name or self.blend)
+    def predict(
+        self, scene: Scene, horizon_s: float, dt: float, *, plan: LanePlan | None = None
+    ) -> Prediction:
+        """Predict `scene` over `horizon_s` at `dt` (s); `plan` = `self.plan(scene,
+        horizon_s)` when given (`predict_together` shares one between models)."""
+        pred, plan, state = self._start_prediction(scene, horizon_s, dt,
+                                                   self.name or self.blend, plan)
         agent = plan.agent
         if agent.size:
             n, m, steps = scene.num_agents, plan.num_modes, pred.times.shape[0]
@@ -271,25 +206,21 @@ class LaneFollowingPredictor(Predictor):
             flat_cov = pred.cov.transpose(2, 0, 1, 3, 4).reshape(*steps_n_m, 4, 4)
             direct = m == 1 and r == n  # every agent follows a lane: write in place
             out_rows = None if direct else agent * m + mode
-            done = self.share_plan and self._shared_rollout(
-                scene, state, plan, horizon_s, dt, steps, flat_mean, flat_cov, out_rows
+            gain, noise = self._row_gains(plan)
+            blend_rollout(
+                state[agent],
+                plan.route_batch(),
+                dt,
+                steps,
+                gain,
+                noise,
+                plan.hint,
+                self.window,
+                out_mean=flat_mean.transpose(1, 0, 2),
+                out_cov=flat_cov.transpose(1, 0, 2, 3),
+                route_index=plan.route_index,
+                out_rows=out_rows,
             )
-            if not done:
-                gain, noise = self._row_gains(plan)
-                blend_rollout(
-                    state[agent],
-                    plan.route_batch(),
-                    dt,
-                    steps,
-                    gain,
-                    noise,
-                    plan.hint,
-                    self.window,
-                    out_mean=flat_mean.transpose(1, 0, 2),
-                    out_cov=flat_cov.transpose(1, 0, 2, 3),
-                    route_index=plan.route_index,
-                    out_rows=out_rows,
-                )
             mark_lane_rows(pred, plan)
         return pred
 
@@ -308,80 +239,6 @@ class LaneFollowingPredictor(Predictor):
                 ls2 = ls2 * grow[:, None]
             return glk_gain(self.sigma_cv2, ls2, r)
         return np.ones((r, 4)), np.broadcast_to(self.sigma_ls2, (r, 4))
-
-    def _blend_key(self) -> tuple[object, ...]:
-        """Everything `_row_gains` and the rollout depend on besides the plan."""
-        scales = (self.remark1_lateral_scale, self.remark1_heading_scale) if self.remark1 else ()
-        return (self.blend, self.sigma_cv2.tobytes(), self.sigma_ls2.tobytes(), scales)
-
-    def _shared_rollout(
-        self,
-        scene: Scene,
-        state: np.ndarray,
-        plan: LanePlan,
-        horizon_s: float,
-        dt: float,
-        steps: int,
-        flat_mean: np.ndarray,
-        flat_cov: np.ndarray,
-        out_rows: np.ndarray | None,
-    ) -> bool:
-        """Few rows: roll out together with the lane-following models that predicted the
-        previous scene on the same plan (one step loop instead of one per model; each
-        row's numbers do not depend on the others), or take this model's rows from such a
-        joint rollout. False when this model must roll out alone."""
-        memo = _MEMO.bind(scene)
-        rkey = (self._plan_key(horizon_s), float(dt), steps, self.window)
-        mine = self._blend_key()
-        hit = memo.rollouts.pop((rkey, mine), None)
-        if rkey not in _PEERS and len(_PEERS) >= 64:
-            _PEERS.clear()  # many horizons / steps in turn: start over
-        peers = _PEERS.setdefault(rkey, {})
-        peers[mine] = (memo.serial, weakref.ref(self))
-        if hit is None:
-            r = plan.agent.shape[0]
-            others = []
-            for key, (serial, ref) in list(peers.items()):
-                other = ref()
-                if other is None or serial < memo.serial - 1:
-                    del peers[key]
-                elif key != mine and serial == memo.serial - 1 and other.window == self.window:
-                    others.append((key, other))  # predicted the previous scene, not this one
-            if not others or (1 + len(others)) * r >= _SOA_MIN_ROWS:
-                return False
-            gains = [self._row_gains(plan), *(o._row_gains(plan) for _, o in others)]
-            gain = np.concatenate([g for g, _ in gains])
-            if not np.all(gain == gain[:, :1]):
-                return False  # per-component gains: no shared P, Q form, roll out alone
-            noise = np.concatenate([np.broadcast_to(q, (r, 4)) for _, q in gains])
-            copies = 1 + len(others)
-            mean, cov = blend_rollout(
-                np.tile(state[plan.agent], (copies, 1)),
-                plan.route_batch(),
-                dt,
-                steps,
-                gain,
-                noise,
-                np.tile(plan.hint, copies),
-                self.window,
-                route_index=np.tile(plan.route_index, copies),
-            )
-            mean_t, cov_t = mean.transpose(1, 0, 2), cov.transpose(1, 0, 2, 3)  # [T, R, ...]
-            for i, (key, _) in enumerate(others, start=1):
-                memo.rollouts[(rkey, key)] = (mean_t[:, i * r : (i + 1) * r],
-                                              cov_t[:, i * r : (i + 1) * r])
-            hit = (mean_t[:, :r], cov_t[:, :r])
-        if out_rows is None:
-            flat_mean[:] = hit[0]
-            flat_cov[:] = hit[1]
-        else:
-            flat_mean[:, out_rows] = hit[0]
-            flat_cov[:, out_rows] = hit[1]
-        return True
-
-
-# rollout key -> {blend key: (scene serial of its last prediction, the model)}
-_PEERS: dict[tuple[object, ...], dict[tuple[object, ...], tuple[int, weakref.ref]]] = {}
 
 
 class GaussianLaneKeeping(LaneFollowingPredictor):

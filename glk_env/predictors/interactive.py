@@ -48,7 +48,8 @@ from collections.abc import Callable
 import numpy as np
 
 from glk_env.geometry.projection import lane_segment_offsets
-from glk_env.geometry.routes import DEFAULT_WINDOW, RouteBatch, build_routes, project_on_routes
+from glk_env.geometry.route_store import build_routes
+from glk_env.geometry.routes import DEFAULT_WINDOW, RouteBatch, project_on_routes
 from glk_env.predictors.base import Prediction, Predictor, register
 from glk_env.predictors.blend import (
     _deferred_covariances,
@@ -292,9 +293,8 @@ class InteractivePredictor(LaneFollowingPredictor):
         if lm is None or lm.num_segments == 0 or n < 2:
             return leader, gap
         # the same association as `plan` (max_candidates 4 when single-mode): shared
-        assoc = scene_association(
-            scene, self.max_lateral, self.max_heading, 4, self.share_plan
-        )
+        index = self.map_index(lm)
+        assoc = scene_association(scene, self.max_lateral, self.max_heading, 4, index=index)
         usable = (
             assoc.valid
             & (np.abs(assoc.heading_diff) <= self.heading_threshold)
@@ -307,7 +307,7 @@ class InteractivePredictor(LaneFollowingPredictor):
         lane = assoc.lane[agent, col]
         s = assoc.s[agent, col]
         need = np.maximum(s, 0.0) + self.lookahead + self.lateral_tol + self.route_margin
-        routes, rq, _ = build_routes(lm, lane, need, 1)
+        routes, rq, _ = build_routes(lm, lane, need, 1, store=index.routes)
         hint = assoc.seg[agent, col] - lane_segment_offsets(lm)[lane]
         found = find_leaders(
             routes, agent[rq], s[rq], state[:, 0:2], scene.heading,
@@ -347,9 +347,11 @@ class InteractivePredictor(LaneFollowingPredictor):
 
     # ------------------------------------------------------------------ predicting
 
-    def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
+    def predict(
+        self, scene: Scene, horizon_s: float, dt: float, *, plan: LanePlan | None = None
+    ) -> Prediction:
         model = self.name or f"{self.blend}-idm"
-        pred, plan, state = self._start_prediction(scene, horizon_s, dt, model)
+        pred, plan, state = self._start_prediction(scene, horizon_s, dt, model, plan)
         agent = plan.agent
         if agent.size == 0:
             return pred

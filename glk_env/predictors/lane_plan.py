@@ -1,24 +1,35 @@
-"""Which agent follows which route: `LanePlan`, and the per-scene association memo.
+"""Which agent follows which route: `LanePlan`, a pure function of (parameters, scene, index).
 
-The wrapper and the replay env predict one scene with several lane-following models per
-step; the association and plans of the last scene are memoised (`_SceneMemo`) and shared by
-every model with the same plan parameters. Results are identical without the memo
-(`share_plan=False` on the predictors).
+    scene --associate--> candidate lanes --heading threshold--> usable lanes
+          --routes (MapIndex.routes)--> (agent, mode) rows with probabilities   = LanePlan
+
+`make_plan(scene, horizon_s, params, index)` computes it; the lane-following predictors call
+it with their `PlanParams`, and `glk_env.predictors.joint.predict_together` calls it once for
+every group of models sharing one `PlanParams`. The row building is compiled
+(`_plan_candidates`, `_plan_rows`); the association and route lookups are those of
+`glk_env.geometry` (`associate_gated`, `RouteStore.table_rows`).
 """
 
 from __future__ import annotations
 
-import weakref
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from glk_env.geometry.association import Association, associate
+from glk_env.geometry.association import (
+    DEFAULT_HEADING_SCALE,
+    DEFAULT_LATERAL_SCALE,
+    Association,
+    _empty,
+    associate_gated,
+)
+from glk_env.geometry.map_index import MapIndex
 from glk_env.geometry.routes import RouteBatch
-from glk_env.predictors.cv import scene_state
 from glk_env.scene import Scene
 
-__all__ = ["LanePlan", "scene_association"]
+__all__ = ["LanePlan", "PlanParams", "make_plan", "scene_association"]
 
 
 @dataclass(frozen=True)
@@ -33,7 +44,8 @@ class LanePlan:
         route_index: `[R]` row of `routes` (routes are shared between agents).
         routes: the distinct routes.
         num_modes: M, the largest mode count of any agent (>= 1).
-    Agents of the scene without a row (no usable lane) are CV fallbacks.
+    Agents of the scene without a row (no usable lane) are CV fallbacks. The arrays are
+    read-only: one plan may serve several models (`predict_together`).
     """
 
     agent: np.ndarray
@@ -60,55 +72,27 @@ class LanePlan:
         return self.routes
 
 
-class _SceneMemo:
-    """Association and plans of the most recent scene, shared by every lane-following
-    predictor that sees it (the wrapper predicts one scene with several models per step).
+@dataclass(frozen=True)
+class PlanParams:
+    """Everything a `LanePlan` depends on besides the scene, its horizon and the map.
 
-    An entry is used only for the very same `Scene` object (a weak reference, so ids are
-    never confused) whose inputs are unchanged (positions, headings, validity compared with
-    copies taken when the entry was made) and the same `LaneMap` object; keys hold every
-    parameter the result depends on. Cached arrays are read-only.
+    Models with equal `PlanParams` share one plan (`predict_together`).
+
+    Attributes:
+        max_lateral: m, association gate (None = half of each lane's width).
+        max_heading: rad, association heading gate.
+        heading_threshold: rad, beyond it lane keeping is invalid (CV fallback).
+        max_modes: modes per agent (1 = unimodal: the best usable lane's straightest route).
+        max_routes_per_lane: routes per lane when multi-modal (forks branch).
+        route_margin: m of route beyond `s + |v| horizon`.
     """
 
-    def __init__(self) -> None:
-        self.ref: weakref.ref[Scene] | None = None
-        self.lanes: object = None
-        self.inputs: tuple[np.ndarray, ...] = ()
-        self.assoc: dict[tuple[object, ...], Association] = {}
-        self.plans: dict[tuple[object, ...], LanePlan] = {}
-        self.rollouts: dict[tuple[object, ...], tuple[np.ndarray, np.ndarray]] = {}
-        self.serial = 0  # scenes seen
-
-    def _inputs(self, scene: Scene) -> tuple[np.ndarray, ...]:
-        return (scene.position, scene.velocity, scene.heading, scene.valid)
-
-    def bind(self, scene: Scene) -> _SceneMemo:
-        """The memo for `scene`, emptied first when it holds another scene."""
-        same = self.ref is not None and self.ref() is scene and self.lanes is scene.lanes
-        if same:
-            for old, new in zip(self.inputs, self._inputs(scene), strict=True):
-                if old.shape != new.shape or not np.array_equal(
-                    old, new, equal_nan=old.dtype.kind == "f"
-                ):
-                    same = False
-                    break
-        if not same:
-            self.ref = weakref.ref(scene)
-            self.lanes = scene.lanes
-            self.inputs = tuple(np.array(a, copy=True) for a in self._inputs(scene))
-            self.assoc = {}
-            self.plans = {}
-            self.rollouts = {}
-            self.serial += 1
-        return self
-
-
-_MEMO = _SceneMemo()
-
-
-def _freeze(*arrays: np.ndarray) -> None:
-    for a in arrays:
-        a.flags.writeable = False
+    max_lateral: float | None
+    max_heading: float
+    heading_threshold: float
+    max_modes: int
+    max_routes_per_lane: int
+    route_margin: float
 
 
 def scene_association(
@@ -116,34 +100,162 @@ def scene_association(
     max_lateral: float | None,
     max_heading: float,
     max_candidates: int,
-    share: bool = True,
+    *,
+    index: MapIndex | None = None,
 ) -> Association:
     """`associate` of the scene's agents (`[N, C]` fields; invalid agents at the origin with
-    heading 0, as `scene_state`), memoised for the last scene when `share` (`_SceneMemo`).
+    heading 0, as `scene_state`), with `index` (this map's `MapIndex`; built without).
 
     Needs `scene.lanes` (ValueError without); thresholds as `associate` (m, rad).
     """
     lanes = scene.lanes
     if lanes is None:
         raise ValueError("scene_association: the scene has no lane map (scene.lanes is None)")
+    index = MapIndex.of(lanes, index)
+    return _associate_scene(scene, index, max_lateral, max_heading, max_candidates)
 
-    def compute() -> Association:
-        return associate(
-            lanes,
-            scene_state(scene)[:, 0:2],
-            np.where(scene.valid, np.nan_to_num(scene.heading), 0.0),
-            max_lateral=max_lateral,
-            max_heading=max_heading,
-            max_candidates=max_candidates,
-        )
 
-    if not share:
-        return compute()
-    memo = _MEMO.bind(scene)
-    key = (max_lateral, max_heading, max_candidates)
-    hit = memo.assoc.get(key)
-    if hit is None:
-        hit = compute()
-        _freeze(*(getattr(hit, f) for f in hit.__dataclass_fields__))
-        memo.assoc[key] = hit
-    return hit
+def _associate_scene(
+    scene: Scene, index: MapIndex, max_lateral: float | None, max_heading: float,
+    max_candidates: int,
+) -> Association:
+    n = scene.num_agents
+    if n == 0 or index.lane_map.num_segments == 0:
+        return _empty(n, int(max_candidates))
+    # as `scene_state`: valid agents are finite (`Scene` checks), invalid ones may hold NaN
+    valid = scene.valid
+    position = np.where(valid[:, None], scene.position, 0.0)
+    heading = np.where(valid, scene.heading, 0.0)
+    return associate_gated(index.gate(max_lateral), position, heading, max_heading,
+                           max(int(max_candidates), 1), DEFAULT_LATERAL_SCALE,
+                           DEFAULT_HEADING_SCALE)
+
+
+def _freeze(*arrays: np.ndarray) -> None:
+    for a in arrays:
+        a.flags.writeable = False
+
+
+def make_plan(
+    scene: Scene, horizon_s: float, params: PlanParams, index: MapIndex | None = None
+) -> LanePlan:
+    """Associate lanes, apply the heading threshold and build routes (no rollout).
+
+    `index` is the `MapIndex` of `scene.lanes` (built for this call when None). A pure
+    function: equal inputs give equal plans, whatever the index has seen before.
+    """
+    n = scene.num_agents
+    lm = scene.lanes
+    if lm is None or lm.num_segments == 0 or n == 0:
+        return LanePlan.empty()
+    index = MapIndex.of(lm, index)
+    multimodal = params.max_modes > 1
+    assoc = _associate_scene(scene, index, params.max_lateral, params.max_heading,
+                             max(params.max_modes, 4))
+    cand_agent, cand_col, lane_c, need = _plan_candidates(
+        assoc.valid, assoc.heading_diff, assoc.lane, assoc.s, scene.valid, scene.velocity,
+        params.heading_threshold, multimodal, float(horizon_s), params.route_margin)
+    if cand_agent.size == 0:
+        return LanePlan.empty()
+    routes, rq, _, row_route = index.routes.table_rows(
+        lane_c, need, params.max_routes_per_lane if multimodal else 1)
+    agent, mode, prob, lane, hint, d0, dh0, route_index = _plan_rows(
+        cand_agent, cand_col, lane_c, assoc.score, assoc.seg, assoc.d, assoc.heading_diff,
+        index.seg_offsets, rq, row_route, n, params.max_modes)
+    _freeze(agent, mode, prob, lane, hint, d0, dh0, route_index)
+    return LanePlan(
+        agent=agent, mode=mode, prob=prob, lane=lane, hint=hint, d0=d0, dh0=dh0,
+        route_index=route_index, routes=routes,
+        num_modes=int(mode.max()) + 1 if mode.size else 1,
+    )
+
+
+@njit(cache=True, nogil=True)
+def _plan_candidates(
+    valid: np.ndarray, heading_diff: np.ndarray, lane: np.ndarray, s: np.ndarray,
+    agent_valid: np.ndarray, velocity: np.ndarray, heading_threshold: float, multimodal: bool,
+    horizon_s: float, route_margin: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The (agent, association column) candidates, agent-major: every usable column when
+    multimodal, else the first (best) usable one; usable = valid, |dtheta| <= threshold and
+    a valid agent (`velocity [N, 2]` m/s is read for those only). Returns `(agent, col,
+    lane, need)`, need = the route length (m) `max(s, 0) + |v| horizon + margin`."""
+    n, c = valid.shape
+    usable = np.zeros((n, c), np.bool_)
+    count = 0
+    for i in range(n):
+        if not agent_valid[i]:
+            continue
+        for j in range(c):
+            if valid[i, j] and abs(heading_diff[i, j]) <= heading_threshold:
+                usable[i, j] = True
+                count += 1
+                if not multimodal:
+                    break
+    agent = np.empty(count, np.int64)
+    col = np.empty(count, np.int64)
+    lane_c = np.empty(count, np.int64)
+    need = np.empty(count)
+    k = 0
+    for i in range(n):
+        if not agent_valid[i]:
+            continue
+        speed = math.hypot(velocity[i, 0], velocity[i, 1])
+        for j in range(c):
+            if usable[i, j]:
+                agent[k], col[k], lane_c[k] = i, j, lane[i, j]
+                need[k] = max(s[i, j], 0.0) + speed * horizon_s + route_margin
+                k += 1
+    return agent, col, lane_c, need
+
+
+@njit(cache=True, nogil=True)
+def _plan_rows(
+    cand_agent: np.ndarray, cand_col: np.ndarray, lane_c: np.ndarray, score: np.ndarray,
+    seg: np.ndarray, d: np.ndarray, heading_diff: np.ndarray, seg_offsets: np.ndarray,
+    row_query: np.ndarray, row_route: np.ndarray, n: int, max_modes: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+           np.ndarray, np.ndarray]:
+    """The plan's rows from the candidates' (query-grouped) route rows.
+
+    Mode = rank of the row among its agent's rows, kept below `max_modes`. Probability
+    `p(mode) ~ exp(-(score - best) / 2) / (routes of that lane)`, normalised over the
+    agent's kept rows. Returns `(agent, mode, prob, lane, hint, d0, dh0, route_index)`."""
+    q = cand_agent.shape[0]
+    best = np.full(n, np.inf)
+    for k in range(q):
+        best[cand_agent[k]] = min(best[cand_agent[k]], score[cand_agent[k], cand_col[k]])
+    routes_of = np.zeros(q, np.int64)
+    for r in range(row_query.shape[0]):
+        routes_of[row_query[r]] += 1
+    seen = np.zeros(n, np.int64)  # rows met per agent so far
+    keep = np.zeros(row_query.shape[0], np.bool_)
+    kept = 0
+    for r in range(row_query.shape[0]):
+        a = cand_agent[row_query[r]]
+        keep[r] = seen[a] < max_modes
+        seen[a] += 1
+        kept += keep[r]
+    agent, mode = np.empty(kept, np.int64), np.empty(kept, np.int64)
+    prob, lane = np.empty(kept), np.empty(kept, np.int64)
+    hint, d0 = np.empty(kept, np.int64), np.empty(kept)
+    dh0, route_index = np.empty(kept), np.empty(kept, np.int64)
+    total = np.zeros(n)
+    seen[:] = 0
+    k = 0
+    for r in range(row_query.shape[0]):
+        c = row_query[r]
+        a, j = cand_agent[c], cand_col[c]
+        m = seen[a]
+        seen[a] += 1
+        if not keep[r]:
+            continue
+        w = math.exp(-0.5 * (score[a, j] - best[a])) / routes_of[c]
+        agent[k], mode[k], prob[k], lane[k] = a, m, w, lane_c[c]
+        hint[k] = seg[a, j] - seg_offsets[lane_c[c]]
+        d0[k], dh0[k], route_index[k] = d[a, j], heading_diff[a, j], row_route[r]
+        total[a] += w
+        k += 1
+    for k in range(kept):
+        prob[k] = prob[k] / total[agent[k]]
+    return agent, mode, prob, lane, hint, d0, dh0, route_index

@@ -54,7 +54,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from glk_env.predictors import Prediction, Predictor, available, make
+from glk_env.geometry.map_index import MapIndex
+from glk_env.predictors import Prediction, Predictor, available, make, predict_together
 from glk_env.scene import Scene
 from glk_env.wrappers.scoring import OnlineScorer, interpolate_track
 
@@ -321,6 +322,7 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         for name in (predictor, *score):
             if name not in self._models:
                 self._models[name] = make(name, **dict(params.get(name, {})))
+        self._index: MapIndex | None = None  # of the last scene's lane map (`_update`)
         self.predictor_name = predictor
         self.score_names = score
         if include_std is None:
@@ -629,15 +631,24 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 model.reset()
             model.observe(scene)
         issue = self._scorer is not None and (first or self._scorer.issues_next)
-        predictions: dict[str, Prediction] = {}
-        for name, model in self._models.items():
+        horizons: dict[str, float] = {}
+        for name in self._models:
             horizon = 0.0
             if name == self.predictor_name:
                 horizon = self._feature_horizon
             if issue and name in self.score_names:
                 horizon = max(horizon, self._score_horizon)
             if horizon > 0:
-                predictions[name] = model.predict(scene, horizon, self.dt)
+                horizons[name] = horizon
+        if scene.lanes is not None:
+            self._index = MapIndex.reuse(self._index, scene.lanes)
+        predictions: dict[str, Prediction] = {}
+        for horizon in dict.fromkeys(horizons.values()):  # one joint call per horizon
+            names = [name for name, h in horizons.items() if h == horizon]
+            made = predict_together([self._models[name] for name in names], scene, horizon,
+                                    self.dt, index=self._index)
+            predictions.update(zip(names, made, strict=True))
+        predictions = {name: predictions[name] for name in horizons}  # the models' order
         self._scene = scene
         self._prediction = predictions[self.predictor_name]
         self._slots = self._observed_slots(scene, base_obs)

@@ -49,8 +49,10 @@ from typing import Any
 import numpy as np
 from scipy.special import logsumexp
 
+from glk_env.geometry.map_index import MapIndex
 from glk_env.metrics.probabilistic import COV_FLOOR_M2, gaussian_nll
 from glk_env.predictors.base import Prediction, Predictor
+from glk_env.predictors.joint import predict_together
 from glk_env.scene import Scene
 
 __all__ = ["OnlineScorer", "interpolate_track"]
@@ -251,6 +253,7 @@ class OnlineScorer:
         self._columns: dict[tuple[int, ...], _Columns] = {}  # by the models' mode counts
         self._totals: dict[str, _Totals] = {}
         self._steps = 0
+        self._index: MapIndex | None = None  # of the last scene's lane map
         self.reset()
 
     @property
@@ -298,10 +301,16 @@ class OnlineScorer:
         # (model name, prediction) grouped by the kept time grid (normally one group: every
         # model predicts on the scorer's dt)
         grids: dict[tuple[float, ...], list[tuple[str, Prediction]]] = {}
-        for name, predictor in self.predictors.items():
-            p = None if predictions is None else predictions.get(name)
-            if p is None:
-                p = predictor.predict(scene, self.horizon_s, self.dt)
+        given = dict(predictions or {})
+        missing = [name for name in self.predictors if given.get(name) is None]
+        if missing:  # one joint call: models of equal plan parameters share their plan
+            if scene.lanes is not None:
+                self._index = MapIndex.reuse(self._index, scene.lanes)
+            made = predict_together([self.predictors[name] for name in missing], scene,
+                                    self.horizon_s, self.dt, index=self._index)
+            given.update(zip(missing, made, strict=True))
+        for name in self.predictors:
+            p = given[name]
             t_keep = int(np.count_nonzero(p.times <= self.horizon_s + _EPS_T))  # a prefix
             if t_keep == 0 or p.times[t_keep - 1] < self.horizon_s - _EPS_T:
                 raise ValueError(

@@ -1,0 +1,123 @@
+"""The compiled association (`glk_env.geometry.association`) equals a plain per-agent loop.
+
+The reference below is written from the module docstring: for each agent and lane, the
+lane's nearest segment by clamped distance (ties: nearest piece midpoint, then lower
+segment index), the gates, the score, and the C best lanes by (score, lane index).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from glk_env.geometry import LaneMap, MapIndex, associate
+from glk_env.geometry.association import DEFAULT_MAX_LATERAL_FRACTION
+
+PIECE_M = 8.0
+
+
+def reference_associate(lm: LaneMap, pos, heading, max_lateral, max_heading, c):
+    n = pos.shape[0]
+    out = {k: np.zeros((n, c)) for k in ("s", "d", "dh", "dist")}
+    out["score"] = np.full((n, c), np.inf)
+    lane_out = np.full((n, c), -1)
+    has_succ = [len(x) > 0 for x in lm.successors]
+    has_pred = [any(j in x for x in lm.successors) for j in range(lm.num_lanes)]
+    for i in range(n):
+        px, py = pos[i]
+        kept = []
+        for lane in range(lm.num_lanes):
+            lim = max_lateral if max_lateral is not None else (
+                DEFAULT_MAX_LATERAL_FRACTION * lm.widths[lane])
+            best = None
+            for g in np.flatnonzero(lm.seg_lane == lane):
+                a, b = lm.seg_start[g], lm.seg_end[g]
+                length = lm.seg_length[g]
+                u = (b - a) / length
+                rx, ry = px - a[0], py - a[1]
+                along = rx * u[0] + ry * u[1]
+                t = min(max(along, 0.0), length)
+                ex, ey = rx - t * u[0], ry - t * u[1]
+                d2 = ex * ex + ey * ey
+                if not d2 <= lim * lim * (1 + 1e-9):
+                    continue
+                pieces = max(math.ceil(length / PIECE_M), 1)
+                mids = [a + (k + 0.5) / pieces * (b - a) for k in range(pieces)]
+                mid2 = min((px - m[0]) ** 2 + (py - m[1]) ** 2 for m in mids)
+                key = (math.sqrt(d2), mid2, g)
+                if best is None or key < best[0]:
+                    best = (key, g, rx, ry, along, u)
+            if best is None:
+                continue
+            (dist, _, g), _, rx, ry, along, u = best
+            lo = -np.inf if lm.seg_first[g] else 0.0
+            hi = np.inf if lm.seg_last[g] else lm.seg_length[g]
+            s = min(max(along, lo), hi) + lm.seg_s0[g]
+            d = u[0] * ry - u[1] * rx
+            dh = ((heading[i] - lm.seg_heading[g]) + np.pi) % (2 * np.pi) - np.pi
+            s_min = -1e-6 if has_pred[lane] else -np.inf
+            s_max = lm.lengths[lane] + 1e-6 if has_succ[lane] else np.inf
+            if abs(dh) <= max_heading and dist <= lim and s_min <= s <= s_max:
+                score = (d / 1.0) ** 2 + (dh / 0.25) ** 2
+                kept.append((score, lane, s, d, dh, dist))
+        for r, (score, lane, s, d, dh, dist) in enumerate(sorted(kept)[:c]):
+            lane_out[i, r] = lane
+            out["s"][i, r], out["d"][i, r], out["dh"][i, r] = s, d, dh
+            out["dist"][i, r], out["score"][i, r] = dist, score
+    return lane_out, out
+
+
+def random_map(kind: str, rng: np.random.Generator) -> LaneMap:
+    if kind == "grid":  # integer grid: many exact distance ties between lanes and segments
+        lines = [np.c_[np.arange(11.0), np.full(11, float(k))] for k in range(4)]
+        lines += [np.c_[np.full(11, float(k)), np.arange(11.0)] for k in range(0, 11, 5)]
+        return LaneMap.from_polylines(lines)
+    if kind == "fork":  # linked lanes: the link gates apply; a closed ring continues itself
+        th = np.linspace(0, 2 * np.pi, 37)
+        return LaneMap.from_polylines(
+            [[[0, 0], [20, 0]], [[20, 0], [40, 0]], [[20, 0], [35, 10]],
+             np.c_[10 * np.cos(th), 30 + 10 * np.sin(th)]],
+            successors=[[1, 2], [], [], [3]], widths=[3.5, 3.0, 4.0, 3.5])
+    t = np.linspace(0, np.pi, int(rng.integers(3, 40)))
+    lines = [np.c_[r * np.cos(t), r * np.sin(t)] for r in (20.0, 23.5, 27.0)]
+    lines.append([[-30.0, -5.0], [30.0, -5.0]])  # one long segment: cut into pieces
+    return LaneMap.from_polylines(lines)
+
+
+@given(st.integers(0, 10_000), st.sampled_from(["curved", "grid", "fork"]),
+       st.integers(0, 30), st.sampled_from([None, 0.5, 2.0]), st.sampled_from([0.0, 1e6]))
+@settings(max_examples=40, deadline=None)
+def test_compiled_association_equals_the_reference_loop(seed, kind, n, max_lateral, offset):
+    rng = np.random.default_rng(seed)
+    lm0 = random_map(kind, rng)
+    lo, hi = lm0.vertices.min(axis=0) - 5, lm0.vertices.max(axis=0) + 5
+    pos = rng.uniform(lo, hi, size=(n, 2))
+    if kind == "grid":
+        pos = np.round(pos * 2) / 2  # on the grid's lines and vertices
+    pos[: n // 4] = lm0.vertices[rng.integers(0, lm0.vertices.shape[0], n // 4)]
+    heading = rng.uniform(-np.pi, np.pi, n)
+    if offset:  # the same scene 1e6 m away
+        lm = LaneMap.from_polylines([lm0.centerline(k) + offset for k in range(lm0.num_lanes)],
+                                    successors=lm0.successors, widths=lm0.widths)
+        pos = pos + offset
+    else:
+        lm = lm0
+    got = associate(lm, pos, heading, max_lateral=max_lateral, max_heading=np.pi / 3,
+                    max_candidates=3, index=MapIndex.build(lm))
+    lane, want = reference_associate(lm, pos, heading, max_lateral, np.pi / 3, 3)
+    np.testing.assert_array_equal(got.lane, lane)
+    np.testing.assert_array_equal(got.valid, lane >= 0)
+    for name, field in (("s", "s"), ("d", "d"), ("dh", "heading_diff"), ("dist", "distance"),
+                        ("score", "score")):
+        np.testing.assert_array_equal(getattr(got, field), want[name], err_msg=field)
+
+
+def test_far_off_agents_have_no_lane_and_stay_finite():
+    lm = random_map("fork", np.random.default_rng(0))
+    pos = np.array([[1e300, 0.0], [-1e12, 5.0], [0.0, -1e9]])
+    a = associate(lm, pos, np.zeros(3), index=MapIndex.build(lm))
+    assert not a.valid.any()
+    assert np.isfinite(a.s).all() and np.isinf(a.score).all()
