@@ -46,6 +46,7 @@ __all__ = [
     "TIE_TOLERANCE_M2",
     "clamped_sq_distance",
     "locate",
+    "locate_points",
     "place",
     "project_point",
     "project_points",
@@ -200,3 +201,19 @@ def project_points(
         out_d[q] = d
         out_f[q] = f
         out_dist[q] = dist
+
+
+@njit(cache=True, nogil=True)
+def locate_points(
+    s: np.ndarray,
+    s0: np.ndarray,
+    ln: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    hint: np.ndarray,
+    max_walk: int,
+    out_f: np.ndarray,
+) -> None:
+    """`locate` for Q arc lengths `s [Q]` m with ranges `lo, hi [Q]` and flat hints `[Q]`."""
+    for q in range(s.shape[0]):
+        out_f[q] = locate(s[q], s0, ln, lo[q], hi[q], hint[q], max_walk)

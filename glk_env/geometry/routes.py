@@ -17,9 +17,12 @@ from __future__ import annotations
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
+from glk_env.geometry import kernels
+from glk_env.geometry.kernels import TIE_TOLERANCE_M2
 from glk_env.geometry.lane_map import LaneMap
 from glk_env.geometry.projection import lane_segment_offsets
 
@@ -27,9 +30,9 @@ __all__ = [
     "DEFAULT_WINDOW",
     "RouteBatch",
     "RouteProjection",
+    "SegmentPack",
     "build_route_templates",
     "build_routes",
-    "clamped_sq_distance",
     "enumerate_routes",
     "frenet_to_cartesian",
     "locate_on_routes",
@@ -38,7 +41,6 @@ __all__ = [
 ]
 
 DEFAULT_WINDOW = 2  # segments searched from the hint on (one behind it is searched too)
-TIE_TOLERANCE_M2 = 1e-9  # squared distances this close count as a tie (the later segment wins)
 _MAX_ROUTE_LANES = 64  # a route never chains more lanes (guards zero-length lane cycles)
 
 
@@ -133,6 +135,11 @@ class RouteBatch:
     seg_curvature: np.ndarray
     seg_length: np.ndarray
     seg_dir: np.ndarray
+
+    @cached_property
+    def packed(self) -> SegmentPack:
+        """The flat segment arrays the projection kernels read (built once per batch)."""
+        return SegmentPack.of(self)
 
     @property
     def num_routes(self) -> int:
@@ -259,218 +266,56 @@ def _rows(routes: RouteBatch, n: int, route_index: np.ndarray | None) -> np.ndar
     return rows
 
 
-class _Flat:
-    """Segment-aligned flat copies of a RouteBatch (1-D takes are the fastest gathers).
+@dataclass(frozen=True)
+class SegmentPack:
+    """A RouteBatch's segments as the flat arrays `glk_env.geometry.kernels` reads.
 
-    Segment j of route row r sits at `r * (K - 1) + j`.
+    Segment j of route row r sits at flat index `r * K' + j` (K' = padded segments per row);
+    row r owns the flat range `lo[r] .. hi[r]` (its real segments). Attributes:
+    `ax, ay` segment starts (m), `ux, uy` unit tangents, `ln` lengths (m), `s0` arc length
+    of the start (m), `heading` (rad), `curvature` (1/m), all `[R * K']`; `lo, hi [R]` int.
     """
 
-    def __init__(self, routes: RouteBatch) -> None:
+    ax: np.ndarray
+    ay: np.ndarray
+    ux: np.ndarray
+    uy: np.ndarray
+    ln: np.ndarray
+    s0: np.ndarray
+    heading: np.ndarray
+    curvature: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @staticmethod
+    def of(routes: RouteBatch) -> SegmentPack:
         kseg = routes.seg_length.shape[1]
-        self.kseg = kseg
-        self.ax = np.ascontiguousarray(routes.vertices[:, :kseg, 0]).reshape(-1)
-        self.ay = np.ascontiguousarray(routes.vertices[:, :kseg, 1]).reshape(-1)
-        self.ux = np.ascontiguousarray(routes.seg_dir[..., 0]).reshape(-1)
-        self.uy = np.ascontiguousarray(routes.seg_dir[..., 1]).reshape(-1)
-        self.ln = np.ascontiguousarray(routes.seg_length).reshape(-1)
-        self.s0 = np.ascontiguousarray(routes.s[:, :kseg]).reshape(-1)
-        self.s1 = self.s0 + self.ln
-        self.last = np.maximum(routes.num_segments - 1, 0)
-        self._packs: tuple[np.ndarray, np.ndarray] | None = None
-        self._planes: tuple[np.ndarray, np.ndarray] | None = None
 
-    def packs(self) -> tuple[np.ndarray, np.ndarray]:
-        """Row-packed copies for the rollout kernel (one gather fetches a segment's data).
+        def flat(a: np.ndarray) -> np.ndarray:
+            out = np.ascontiguousarray(a, dtype=np.float64).reshape(-1)
+            out.flags.writeable = False
+            return out
 
-        `cand [F, 5]`: ax, ay, ux, uy, length (the clamped-distance test of a candidate).
-        `sel [F, 9]`: ax, ay, ux, uy, s0, lo, hi, s1x, s0x for the chosen segment, where
-        the foot parameter is clipped to `[lo, hi]` (`-inf` on a route's first segment,
-        `+inf` on its last: the ends extrapolate) and `s0x <= s < s1x` is the arc-length
-        range owned by the segment (open-ended at the route's first / last segment).
-        """
-        if self._packs is None:
-            kseg = self.kseg
-            seg = np.tile(np.arange(kseg), self.last.shape[0])
-            last = np.repeat(self.last, kseg)
-            first_seg, last_seg = seg == 0, seg >= last
-            cand = np.stack([self.ax, self.ay, self.ux, self.uy, self.ln], axis=1)
-            sel = np.stack(
-                [
-                    self.ax,
-                    self.ay,
-                    self.ux,
-                    self.uy,
-                    self.s0,
-                    np.where(first_seg, -np.inf, 0.0),
-                    np.where(last_seg, np.inf, self.ln),
-                    np.where(last_seg, np.inf, self.s1),
-                    np.where(first_seg, -np.inf, self.s0),
-                ],
-                axis=1,
-            )
-            self._packs = (cand, sel)
-        return self._packs
-
-    def planes(self) -> tuple[np.ndarray, np.ndarray]:
-        """`packs` transposed to contiguous `[5, F]` and `[9, F]` planes (for large batches)."""
-        if self._planes is None:
-            cand, sel = self.packs()
-            self._planes = (np.ascontiguousarray(cand.T), np.ascontiguousarray(sel.T))
-        return self._planes
+        lo = np.arange(routes.num_routes, dtype=np.int64) * kseg
+        return SegmentPack(
+            ax=flat(routes.vertices[:, :kseg, 0]),
+            ay=flat(routes.vertices[:, :kseg, 1]),
+            ux=flat(routes.seg_dir[..., 0]),
+            uy=flat(routes.seg_dir[..., 1]),
+            ln=flat(routes.seg_length),
+            s0=flat(routes.s[:, :kseg]),
+            heading=flat(routes.seg_heading),
+            curvature=flat(routes.seg_curvature),
+            lo=lo,
+            hi=lo + np.maximum(routes.num_segments - 1, 0),
+        )
 
 
-_FLAT: weakref.WeakKeyDictionary[RouteBatch, _Flat] = weakref.WeakKeyDictionary()
-
-
-def _flat(routes: RouteBatch) -> _Flat:
-    hit = _FLAT.get(routes)
-    if hit is None:
-        hit = _Flat(routes)
-        _FLAT[routes] = hit
-    return hit
-
-
-def clamped_sq_distance(
-    px: np.ndarray,
-    py: np.ndarray,
-    ax: np.ndarray,
-    ay: np.ndarray,
-    ux: np.ndarray,
-    uy: np.ndarray,
-    ln: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Points `(px, py)` (m) against candidate segments (start `a`, unit tangent `u`,
-    length `ln`), in any layout that broadcasts: e.g. points `[R, 1]` against `[R, W]`
-    candidates, or points `[R]` against `[W, R]` planes.
-
-    Returns `(rx, ry, along, d2)` in the candidates' shape: the offset from each segment start
-    (m), the unclamped along-track coordinate (m) and the squared distance to the clamped foot
-    point (m^2). In-place ufuncs: this is the hot loop of every rollout step.
-    """
-    rx = px - ax
-    ry = py - ay
-    along = rx * ux
-    along += ry * uy
-    tc = np.maximum(along, 0.0)
-    np.minimum(tc, ln, out=tc)
-    ex = rx - tc * ux
-    ey = ry - tc * uy
-    ex *= ex
-    ey *= ey
-    ex += ey
-    return rx, ry, along, ex
-
-
-def _project_window(
-    fl: _Flat,
-    base: np.ndarray,
-    last: np.ndarray,
-    p: np.ndarray,
-    hint: np.ndarray,
-    window: int,
-) -> tuple[np.ndarray, ...]:
-    """Windowed projection kernel: candidates hint-1 .. hint+window-1, clamped to the route.
-
-    Returns s, d, flat segment index, route segment index, ux, uy (tangent of the segment).
-    Clamping only duplicates candidates, which cannot change the argmin.
-    """
-    q = p.shape[0]
-    cand = hint[:, None] + np.arange(-1, window)
-    np.maximum(cand, 0, out=cand)
-    np.minimum(cand, last[:, None], out=cand)
-    cand += base[:, None]
-    ax, ay = fl.ax.take(cand), fl.ay.take(cand)
-    ux, uy = fl.ux.take(cand), fl.uy.take(cand)
-    ln = fl.ln.take(cand)
-    rx, ry, along, ex = clamped_sq_distance(p[:, 0:1], p[:, 1:2], ax, ay, ux, uy, ln)
-    # A tie with the next candidate (the outer wedge of a vertex, where both neighbours clamp
-    # to it) goes to the later segment, so the lane heading does not depend on rounding.
-    # Only the adjacent candidate is considered: a route may pass the same place twice.
-    w = cand.shape[1]
-    sel = np.arange(0, q * w, w) + np.argmin(ex, axis=1)
-    flat_d2 = ex.reshape(-1)
-    nxt = np.minimum(sel + 1, np.arange(w - 1, q * w, w))
-    sel += flat_d2.take(nxt) <= flat_d2.take(sel) + TIE_TOLERANCE_M2
-    sel = np.minimum(sel, nxt)
-    f = cand.reshape(-1).take(sel)
-    seg = f - base
-    al = along.reshape(-1).take(sel)
-    cx, cy = ux.reshape(-1).take(sel), uy.reshape(-1).take(sel)
-    rxs, rys = rx.reshape(-1).take(sel), ry.reshape(-1).take(sel)
-    # Clamp the foot to the segment, except before the first / past the last (extrapolate).
-    t = np.where(seg == 0, al, np.maximum(al, 0.0))
-    t = np.where(seg >= last, t, np.minimum(t, fl.ln.take(f)))
-    d = cx * rys - cy * rxs  # d = cross(u, p - a), left positive
-    return fl.s0.take(f) + t, d, f, seg, cx, cy
-
-
-def _locate_walk(
-    fl: _Flat,
-    base: np.ndarray,
-    last: np.ndarray,
-    s: np.ndarray,
-    hint: np.ndarray,
-    max_steps: int,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Segment holding s by walking from the hint; unresolved rows get `-1` in `seg`."""
-    seg = np.minimum(np.maximum(hint, 0), last)
-    f = base + seg
-    fwd = (s >= fl.s1.take(f)) & (seg < last)
-    back = (s < fl.s0.take(f)) & (seg > 0)
-    move = fwd | back
-    if not move.any():
-        return seg, f
-    seg = seg + fwd - back
-    todo = np.flatnonzero(move)
-    for _ in range(max(max_steps, 1) - 1):
-        sg, b, sv = seg[todo], base[todo], s[todo]
-        ff = b + sg
-        fw = (sv >= fl.s1.take(ff)) & (sg < last[todo])
-        bk = (sv < fl.s0.take(ff)) & (sg > 0)
-        mv = fw | bk
-        if not mv.any():
-            return seg, base + seg
-        seg[todo] = sg + fw - bk
-        todo = todo[mv]
-    sg, b, sv = seg[todo], base[todo], s[todo]
-    ff = b + sg
-    bad = ((sv >= fl.s1.take(ff)) & (sg < last[todo])) | ((sv < fl.s0.take(ff)) & (sg > 0))
-    seg[todo[bad]] = -1
-    return seg, base + seg
-
-
-def _locate_full(routes: RouteBatch, rows: np.ndarray, s: np.ndarray) -> np.ndarray:
-    kseg = routes.seg_length.shape[1]
-    last = np.maximum(routes.num_segments[rows] - 1, 0)
-    # Number of interior segment starts (1..nseg-1) at or below s.
-    starts = routes.s[rows, 1:kseg]
-    inner = np.arange(1, kseg)[None, :] <= last[:, None]
-    return np.minimum(((starts <= s[:, None]) & inner).sum(1), last).astype(np.int64)
-
-
-def _locate(
-    routes: RouteBatch,
-    fl: _Flat,
-    rows: np.ndarray,
-    base: np.ndarray,
-    last: np.ndarray,
-    s: np.ndarray,
-    hint: np.ndarray,
-    window: int,
-) -> tuple[np.ndarray, np.ndarray]:
-    seg, f = _locate_walk(fl, base, last, s, hint, window)
-    redo = np.flatnonzero(seg < 0)
-    if redo.size:
-        seg[redo] = _locate_full(routes, rows[redo], s[redo])
-        f[redo] = base[redo] + seg[redo]
-    return seg, f
-
-
-def _place(fl: _Flat, f: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Point at arc length s on flat segment f (extended as a line) and its unit tangent."""
-    ux, uy = fl.ux.take(f), fl.uy.take(f)
-    ds = s - fl.s0.take(f)
-    return fl.ax.take(f) + ds * ux, fl.ay.take(f) + ds * uy, ux, uy
+def _hints(pack: SegmentPack, rows: np.ndarray, seg_hint: np.ndarray | None) -> np.ndarray:
+    """`[Q]` flat hint of each query (the row's first segment without a hint)."""
+    if seg_hint is None:
+        return pack.lo[rows].copy()
+    return pack.lo[rows] + np.asarray(seg_hint, dtype=np.int64).reshape(rows.shape[0])
 
 
 def project_on_routes(
@@ -485,7 +330,7 @@ def project_on_routes(
     With `seg_hint [R]` only segments `hint-1 .. hint+window-1` are searched (O(window));
     without, all segments (O(K)). `route_index [Q]` (optional) maps Q query points to route
     rows (then `points` is `[Q, 2]`), so many agents can share one route without copies.
-    Routes without segments give finite zeros.
+    Routes without segments give finite zeros. The kernel: `kernels.project_point`.
     """
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 2:
@@ -498,23 +343,25 @@ def project_on_routes(
     if q == 0 or kseg == 0:
         z = np.zeros(q)
         return RouteProjection(z, z.copy(), z.copy(), z.copy(), np.zeros(q, np.int64), p.copy())
-    fl = _flat(routes)
-    base = rows * kseg
-    last = fl.last[rows]
-    if seg_hint is None:
-        hint, win = np.zeros(q, np.int64), kseg  # the whole route
-    else:
-        hint, win = np.asarray(seg_hint, dtype=np.int64).reshape(q), int(window)
-    s, d, f, seg, ux, uy = _project_window(fl, base, last, p, hint, win)
-    t = s - fl.s0.take(f)
+    pk = routes.packed
+    lo, hi = pk.lo[rows], pk.hi[rows]
+    s, d, dist = np.empty(q), np.empty(q), np.empty(q)
+    f = np.empty(q, np.int64)
+    win = -1 if seg_hint is None else int(window)
+    px, py = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
+    kernels.project_points(
+        px, py, pk.ax, pk.ay, pk.ux, pk.uy, pk.ln, pk.s0, lo, hi, _hints(pk, rows, seg_hint),
+        win, TIE_TOLERANCE_M2, s, d, f, dist,
+    )
+    t = s - pk.s0.take(f)
+    foot = np.stack([pk.ax.take(f) + t * pk.ux.take(f), pk.ay.take(f) + t * pk.uy.take(f)], 1)
     has = routes.num_segments[rows] > 0
-    foot = np.stack([fl.ax.take(f) + t * ux, fl.ay.take(f) + t * uy], axis=1)
     return RouteProjection(
         s=np.where(has, s, 0.0),
         d=np.where(has, d, 0.0),
-        heading=routes.seg_heading.reshape(-1).take(f),
-        curvature=routes.seg_curvature.reshape(-1).take(f),
-        seg=seg,
+        heading=pk.heading.take(f),
+        curvature=pk.curvature.take(f),
+        seg=f - lo,
         foot=np.where(has[:, None], foot, p),
     )
 
@@ -530,19 +377,19 @@ def locate_on_routes(
 
     With `seg_hint`, walks from the hint (at most `window` segments, usually 0 or 1), then
     falls back to a full search for rows still unresolved; the result is exact either way.
+    The kernel: `kernels.locate`.
     """
-    s = np.asarray(s, dtype=np.float64).reshape(-1)
+    s = np.ascontiguousarray(s, dtype=np.float64).reshape(-1)
     q = s.shape[0]
     rows = _rows(routes, q, route_index)
-    kseg = routes.seg_length.shape[1]
-    if kseg == 0 or q == 0:
+    if routes.seg_length.shape[1] == 0 or q == 0:
         return np.zeros(q, np.int64)
-    if seg_hint is None:
-        return _locate_full(routes, rows, s)
-    fl = _flat(routes)
-    hint = np.asarray(seg_hint, dtype=np.int64).reshape(q)
-    seg, _ = _locate(routes, fl, rows, rows * kseg, fl.last[rows], s, hint, int(window))
-    return seg
+    pk = routes.packed
+    lo = pk.lo[rows]
+    f = np.empty(q, np.int64)
+    walk = 0 if seg_hint is None else int(window)  # no hint: the full search at once
+    kernels.locate_points(s, pk.s0, pk.ln, lo, pk.hi[rows], _hints(pk, rows, seg_hint), walk, f)
+    return f - lo
 
 
 def frenet_to_cartesian(
@@ -562,16 +409,18 @@ def frenet_to_cartesian(
     q = s.shape[0]
     rows = _rows(routes, q, route_index)
     seg = locate_on_routes(routes, s, seg_hint, window, rows)
-    kseg = routes.seg_length.shape[1]
-    if kseg == 0:
+    if routes.seg_length.shape[1] == 0:
         return np.zeros((q, 2)), np.zeros(q), seg
-    f = rows * kseg + seg
-    x, y, ux, uy = _place(_flat(routes), f, s)
+    pk = routes.packed
+    f = pk.lo[rows] + seg
+    ux, uy = pk.ux.take(f), pk.uy.take(f)
+    ds = s - pk.s0.take(f)  # xy = a + (s - s0) u  (`kernels.place`)
+    x, y = pk.ax.take(f) + ds * ux, pk.ay.take(f) + ds * uy
     if d is not None:
         dd = np.asarray(d, dtype=np.float64).reshape(q)
         x = x - dd * uy  # + d n, n = (-u_y, u_x) the left normal
         y = y + dd * ux
-    return np.stack([x, y], axis=1), routes.seg_heading.reshape(-1).take(f), seg
+    return np.stack([x, y], axis=1), pk.heading.take(f), seg
 
 
 def point_on_routes(
@@ -598,7 +447,7 @@ class _MapRoutes:
     - `batches[seqs]`: the `RouteBatch` of a tuple of lane sequences (LRU).
     - `store`: one `RouteBatch` of every route asked for with `shared=True` (append-only,
       rebuilt when a new route appears), so consecutive scenes share one batch and its
-      per-batch caches (`_flat`); `store_row[seq]` is a route's row in it.
+      per-batch packed segments (`RouteBatch.packed`); `store_row[seq]` is a route's row in it.
     """
 
     _FOUND_PER_KEY = 32
@@ -831,7 +680,7 @@ def _stored(
         for q in new:
             memo.store_row[q] = len(memo.store_row)
         lines = [memo.polyline(lane_map, q) for q in new]
-        # append-only: a new batch object (its `_flat` caches start afresh), old rows kept
+        # append-only: a new batch object (its packed segments are built afresh), old rows kept
         grown = (
             RouteBatch.from_polylines(lines, new)
             if memo.store is None

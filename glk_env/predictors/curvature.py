@@ -22,12 +22,21 @@ from glk_env.predictors.cv import (
     as_variances,
     empty_prediction,
     finish_unimodal,
+    output_rows,
     scene_state,
 )
-from glk_env.predictors.params import check_number
+from glk_env.predictors.params import BACKENDS, check_choice, check_number
+from glk_env.predictors.rollout_kernels import turn_rows
 from glk_env.scene import Scene, wrap_angle
 
-__all__ = ["DEFAULT_DECAY", "DEFAULT_YAW_EPS", "ConstantVelocityTurn", "turn_moments", "yaw_step"]
+__all__ = [
+    "DEFAULT_DECAY",
+    "DEFAULT_YAW_EPS",
+    "ConstantVelocityTurn",
+    "turn_moments",
+    "turn_rollout",
+    "yaw_step",
+]
 
 DEFAULT_DECAY = 0.9  # per prediction step
 DEFAULT_YAW_EPS = 1e-3  # rad per prediction step
@@ -78,32 +87,55 @@ def turn_moments(
     return mean, cov
 
 
+def turn_rollout(
+    state: np.ndarray,
+    dtheta: np.ndarray,
+    dt: float,
+    steps: int,
+    decay: float,
+    sigma_cv2: float | np.ndarray,
+    out_mean: np.ndarray,
+    out_cov: np.ndarray,
+    out_rows: np.ndarray,
+    backend: str = "numba",
+) -> None:
+    """The decaying turn of rows `state [R, 4]` into rows `out_rows [R]` of
+    `out_mean [Q, T, 4]`, `out_cov [Q, T, 4, 4]`: the compiled `rollout_kernels.turn_rows`
+    or, with `backend="numpy"`, the reference `turn_moments`."""
+    x = np.ascontiguousarray(state, dtype=np.float64)
+    r = x.shape[0]
+    rows = np.ascontiguousarray(out_rows, dtype=np.int64).reshape(r)
+    dth = np.ascontiguousarray(dtheta, dtype=np.float64).reshape(r)
+    if backend == "numpy":
+        out_mean[rows], out_cov[rows] = turn_moments(x, dth, dt, steps, decay, sigma_cv2)
+        return
+    q = np.ascontiguousarray(as_variances(sigma_cv2, r, "sigma_cv2"))
+    turn_rows(x, dth, float(decay), float(dt), int(steps), q, out_mean, out_cov, rows)
+
+
 class ConstantVelocityTurn(Predictor):
-    """`cv-turn`. Args: decay d in [0, 1], eps rad, sigma_cv2 per-step variance."""
+    """`cv-turn`. Args: decay d in [0, 1], eps rad, sigma_cv2 per-step variance, backend
+    "numba" (compiled, default) or "numpy" (the reference, for debugging)."""
 
     def __init__(
         self,
         decay: float = DEFAULT_DECAY,
         eps: float = DEFAULT_YAW_EPS,
         sigma_cv2: float | np.ndarray = DEFAULT_SIGMA_CV2,
+        backend: str = "numba",
     ) -> None:
         self.decay = check_number("decay", decay, 0.0, 1.0, closed_lo=True)
         self.eps = check_number("eps", eps, 0.0, closed_lo=True)
         self.sigma_cv2 = as_variances(sigma_cv2, 1, "sigma_cv2")[0].copy()
+        self.backend = check_choice("backend", backend, BACKENDS)
 
     def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
         times = time_grid(horizon_s, dt)
         pred = empty_prediction(scene, times, 1, self.name or "cv-turn")
-        turn_moments(
-            scene_state(scene),
-            yaw_step(scene, dt, self.eps),
-            dt,
-            times.shape[0],
-            self.decay,
-            self.sigma_cv2,
-            out_mean=pred.mean[:, 0],
-            out_cov=pred.cov[:, 0],
-        )
+        mean, cov = output_rows(pred)
+        turn_rollout(scene_state(scene), yaw_step(scene, dt, self.eps), dt, times.shape[0],
+                     self.decay, self.sigma_cv2, mean, cov, np.arange(scene.num_agents),
+                     self.backend)
         return finish_unimodal(pred, scene)
 
 

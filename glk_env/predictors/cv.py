@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 
 from glk_env.predictors.base import Prediction, Predictor, register, time_grid
+from glk_env.predictors.params import BACKENDS, check_choice
+from glk_env.predictors.rollout_kernels import cv_rows
 from glk_env.scene import Scene
 
 __all__ = [
@@ -25,9 +27,11 @@ __all__ = [
     "ConstantVelocity",
     "as_variances",
     "cv_moments",
+    "cv_rollout",
     "cv_transition",
     "empty_prediction",
     "finish_unimodal",
+    "output_rows",
     "scene_state",
 ]
 
@@ -105,17 +109,15 @@ def scene_state(scene: Scene) -> np.ndarray:
 def empty_prediction(scene: Scene, times: np.ndarray, modes: int, model: str) -> Prediction:
     """A zero-filled `Prediction` for the scene's agents, `modes` modes, no valid mode.
 
-    `mean [N, M, T, 4]` and `cov [N, M, T, 4, 4]` are time-major in memory (transposed views
-    of `[T, N, M, ...]` buffers): a step-wise rollout then writes one contiguous block per
-    step instead of N scattered rows (about 1 ms per step at N = 10000). Shapes and values
-    are as documented; use `np.ascontiguousarray` where agent-major memory is needed.
+    `mean [N, M, T, 4]` and `cov [N, M, T, 4, 4]` are C-contiguous, so `output_rows` views
+    them as `[N M, T, ...]` rows that the compiled rollouts write into directly.
     """
     n, t = scene.num_agents, times.shape[0]
     return Prediction(
         ids=scene.ids.copy(),
         times=times,
-        mean=np.zeros((t, n, modes, 4)).transpose(1, 2, 0, 3),
-        cov=np.zeros((t, n, modes, 4, 4)).transpose(1, 2, 0, 3, 4),
+        mean=np.zeros((n, modes, t, 4)),
+        cov=np.zeros((n, modes, t, 4, 4)),
         prob=np.zeros((n, modes)),
         valid=np.zeros((n, modes), bool),
         lane=np.full((n, modes), -1, np.int64),
@@ -123,27 +125,59 @@ def empty_prediction(scene: Scene, times: np.ndarray, modes: int, model: str) ->
     )
 
 
+def output_rows(pred: Prediction) -> tuple[np.ndarray, np.ndarray]:
+    """`(mean [N M, T, 4], cov [N M, T, 4, 4])` views of a prediction's outputs: row
+    `agent * M + mode`. ValueError if the outputs are not C-contiguous (no view exists)."""
+    n, m, t = pred.mean.shape[:3]
+    if not (pred.mean.flags.c_contiguous and pred.cov.flags.c_contiguous):
+        raise ValueError("output_rows: the prediction's mean / cov are not C-contiguous")
+    return pred.mean.reshape(n * m, t, 4), pred.cov.reshape(n * m, t, 4, 4)
+
+
+def cv_rollout(
+    state: np.ndarray,
+    dt: float,
+    steps: int,
+    sigma_cv2: float | np.ndarray,
+    out_mean: np.ndarray,
+    out_cov: np.ndarray,
+    out_rows: np.ndarray,
+    backend: str = "numba",
+) -> None:
+    """CV of rows `state [R, 4]` into rows `out_rows [R]` of `out_mean [Q, T, 4]`,
+    `out_cov [Q, T, 4, 4]`: the compiled `rollout_kernels.cv_rows` or, with
+    `backend="numpy"`, the reference `cv_moments`."""
+    x = np.ascontiguousarray(state, dtype=np.float64)
+    r = x.shape[0]
+    rows = np.ascontiguousarray(out_rows, dtype=np.int64).reshape(r)
+    if backend == "numpy":
+        out_mean[rows], out_cov[rows] = cv_moments(x, dt, steps, sigma_cv2)
+        return
+    q = np.ascontiguousarray(as_variances(sigma_cv2, r, "sigma_cv2"))
+    cv_rows(x, float(dt), int(steps), q, out_mean, out_cov, rows)
+
+
 class ConstantVelocity(Predictor):
     """`cv`: constant velocity with Gaussian noise; M = 1, lane = -1 for every agent.
 
     Args:
         sigma_cv2: per-step variance, scalar or `[4]` (px, py, vx, vy), m^2 / (m/s)^2.
+        backend: "numba" (compiled, default) or "numpy" (the reference, for debugging).
     """
 
-    def __init__(self, sigma_cv2: float | np.ndarray = DEFAULT_SIGMA_CV2) -> None:
+    def __init__(
+        self, sigma_cv2: float | np.ndarray = DEFAULT_SIGMA_CV2, backend: str = "numba"
+    ) -> None:
         self.sigma_cv2 = as_variances(sigma_cv2, 1, "sigma_cv2")[0].copy()
+        self.backend = check_choice("backend", backend, BACKENDS)
 
     def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
         times = time_grid(horizon_s, dt)
         pred = empty_prediction(scene, times, 1, self.name or "cv")
-        cv_moments(
-            scene_state(scene),
-            dt,
-            times.shape[0],
-            self.sigma_cv2,
-            out_mean=pred.mean[:, 0],
-            out_cov=pred.cov[:, 0],
-        )
+        mean, cov = output_rows(pred)
+        n = scene.num_agents
+        cv_rollout(scene_state(scene), dt, times.shape[0], self.sigma_cv2, mean, cov,
+                   np.arange(n), self.backend)
         return finish_unimodal(pred, scene)
 
 

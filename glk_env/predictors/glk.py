@@ -8,10 +8,10 @@ lane is usable.
 
 Caches (results identical with `share_plan=False`): the association and `LanePlan` of the
 last scene are memoised and shared by every lane-following model with the same plan
-parameters (`lane_plan._SceneMemo`); few-row models that predicted the previous scene on the
-same plan are rolled out together, one step loop for all (`_shared_rollout`); route
-enumerations, polylines and a route store are kept per `LaneMap`
-(`glk_env.geometry.routes._MapRoutes`).
+parameters (`lane_plan._SceneMemo`); route enumerations, polylines and a route store are
+kept per `LaneMap` (`glk_env.geometry.routes._MapRoutes`). The rollout is the compiled blend
+(`rollout_kernels.blend_rows`, writing straight into the Prediction's rows; `backend="numpy"`
+runs the numpy reference instead).
 
 Defaults (per prediction step; the paper gives no values): sigma_cv2 = 0.2, sigma_ls2 = 1.8, so
 K = 0.1 per step (at dt = 0.1 s the lateral offset to the lane decays like 0.9^t: ~35 % left
@@ -20,8 +20,6 @@ after 1 s, ~4 % after 3 s) and Sigma = 0.18 per step.
 
 from __future__ import annotations
 
-import weakref
-
 import numpy as np
 
 from glk_env.geometry.association import DEFAULT_MAX_HEADING
@@ -29,7 +27,6 @@ from glk_env.geometry.projection import lane_segment_offsets
 from glk_env.geometry.routes import DEFAULT_WINDOW, build_route_templates
 from glk_env.predictors.base import Prediction, Predictor, register, time_grid
 from glk_env.predictors.blend import (
-    _SOA_MIN_ROWS,
     DEFAULT_SIGMA_LS2,
     STANDSTILL_SPEED,
     blend_rollout,
@@ -42,12 +39,19 @@ from glk_env.predictors.blend import (
 from glk_env.predictors.cv import (
     DEFAULT_SIGMA_CV2,
     as_variances,
-    cv_moments,
+    cv_rollout,
     empty_prediction,
+    output_rows,
     scene_state,
 )
 from glk_env.predictors.lane_plan import _MEMO, LanePlan, _freeze, scene_association
-from glk_env.predictors.params import check_flag, check_integer, check_number
+from glk_env.predictors.params import (
+    BACKENDS,
+    check_choice,
+    check_flag,
+    check_integer,
+    check_number,
+)
 from glk_env.scene import Scene
 
 __all__ = [
@@ -119,6 +123,7 @@ class LaneFollowingPredictor(Predictor):
         route_margin: float = DEFAULT_ROUTE_MARGIN,
         window: int = DEFAULT_WINDOW,
         share_plan: bool = True,
+        backend: str = "numba",
     ) -> None:
         if blend not in ("glk", "ls"):
             raise ValueError(f"blend must be 'glk' or 'ls', got {blend!r}")
@@ -137,6 +142,7 @@ class LaneFollowingPredictor(Predictor):
         self.route_margin = _check("route_margin", route_margin)
         self.window = int(window)
         self.share_plan = check_flag("share_plan", share_plan)
+        self.backend = check_choice("backend", backend, BACKENDS)
 
     def _plan_key(self, horizon_s: float) -> tuple[object, ...]:
         return (
@@ -248,48 +254,24 @@ class LaneFollowingPredictor(Predictor):
         lane_agent[plan.agent] = True
         fallback = np.flatnonzero(scene.valid & ~lane_agent)
         if fallback.size:
-            if fallback.size == n and m == 1:
-                cv_moments(state, dt, steps, self.sigma_cv2, pred.mean[:, 0], pred.cov[:, 0])
-            else:
-                mean_f, cov_f = cv_moments(state[fallback], dt, steps, self.sigma_cv2)
-                pred.mean[fallback, 0] = mean_f
-                pred.cov[fallback, 0] = cov_f
+            mean, cov = output_rows(pred)  # mode 0 of each fallback agent
+            cv_rollout(state[fallback], dt, steps, self.sigma_cv2, mean, cov, fallback * m,
+                       self.backend)
             pred.prob[fallback, 0] = 1.0
             pred.valid[fallback, 0] = True
         return pred, plan, state
 
     def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
         pred, plan, state = self._start_prediction(scene, horizon_s, dt, self.name or self.blend)
-        agent = plan.agent
-        if agent.size:
-            n, m, steps = scene.num_agents, plan.num_modes, pred.times.shape[0]
-            mode = plan.mode
-            r = agent.shape[0]
-            # Rows land at (agent, mode) of the time-major output buffers: [T, N*M, ...] views.
-            steps_n_m = (steps, n * m)
-            flat_mean = pred.mean.transpose(2, 0, 1, 3).reshape(*steps_n_m, 4)
-            flat_cov = pred.cov.transpose(2, 0, 1, 3, 4).reshape(*steps_n_m, 4, 4)
-            direct = m == 1 and r == n  # every agent follows a lane: write in place
-            out_rows = None if direct else agent * m + mode
-            done = self.share_plan and self._shared_rollout(
-                scene, state, plan, horizon_s, dt, steps, flat_mean, flat_cov, out_rows
+        if plan.agent.size:
+            gain, noise = self._row_gains(plan)
+            mean, cov = output_rows(pred)  # row agent * M + mode of the [N, M, T, ...] outputs
+            blend_rollout(
+                state[plan.agent], plan.route_batch(), dt, pred.times.shape[0], gain, noise,
+                plan.hint, self.window, out_mean=mean, out_cov=cov,
+                route_index=plan.route_index, out_rows=plan.agent * plan.num_modes + plan.mode,
+                backend=self.backend,
             )
-            if not done:
-                gain, noise = self._row_gains(plan)
-                blend_rollout(
-                    state[agent],
-                    plan.route_batch(),
-                    dt,
-                    steps,
-                    gain,
-                    noise,
-                    plan.hint,
-                    self.window,
-                    out_mean=flat_mean.transpose(1, 0, 2),
-                    out_cov=flat_cov.transpose(1, 0, 2, 3),
-                    route_index=plan.route_index,
-                    out_rows=out_rows,
-                )
             mark_lane_rows(pred, plan)
         return pred
 
@@ -308,80 +290,6 @@ class LaneFollowingPredictor(Predictor):
                 ls2 = ls2 * grow[:, None]
             return glk_gain(self.sigma_cv2, ls2, r)
         return np.ones((r, 4)), np.broadcast_to(self.sigma_ls2, (r, 4))
-
-    def _blend_key(self) -> tuple[object, ...]:
-        """Everything `_row_gains` and the rollout depend on besides the plan."""
-        scales = (self.remark1_lateral_scale, self.remark1_heading_scale) if self.remark1 else ()
-        return (self.blend, self.sigma_cv2.tobytes(), self.sigma_ls2.tobytes(), scales)
-
-    def _shared_rollout(
-        self,
-        scene: Scene,
-        state: np.ndarray,
-        plan: LanePlan,
-        horizon_s: float,
-        dt: float,
-        steps: int,
-        flat_mean: np.ndarray,
-        flat_cov: np.ndarray,
-        out_rows: np.ndarray | None,
-    ) -> bool:
-        """Few rows: roll out together with the lane-following models that predicted the
-        previous scene on the same plan (one step loop instead of one per model; each
-        row's numbers do not depend on the others), or take this model's rows from such a
-        joint rollout. False when this model must roll out alone."""
-        memo = _MEMO.bind(scene)
-        rkey = (self._plan_key(horizon_s), float(dt), steps, self.window)
-        mine = self._blend_key()
-        hit = memo.rollouts.pop((rkey, mine), None)
-        if rkey not in _PEERS and len(_PEERS) >= 64:
-            _PEERS.clear()  # many horizons / steps in turn: start over
-        peers = _PEERS.setdefault(rkey, {})
-        peers[mine] = (memo.serial, weakref.ref(self))
-        if hit is None:
-            r = plan.agent.shape[0]
-            others = []
-            for key, (serial, ref) in list(peers.items()):
-                other = ref()
-                if other is None or serial < memo.serial - 1:
-                    del peers[key]
-                elif key != mine and serial == memo.serial - 1 and other.window == self.window:
-                    others.append((key, other))  # predicted the previous scene, not this one
-            if not others or (1 + len(others)) * r >= _SOA_MIN_ROWS:
-                return False
-            gains = [self._row_gains(plan), *(o._row_gains(plan) for _, o in others)]
-            gain = np.concatenate([g for g, _ in gains])
-            if not np.all(gain == gain[:, :1]):
-                return False  # per-component gains: no shared P, Q form, roll out alone
-            noise = np.concatenate([np.broadcast_to(q, (r, 4)) for _, q in gains])
-            copies = 1 + len(others)
-            mean, cov = blend_rollout(
-                np.tile(state[plan.agent], (copies, 1)),
-                plan.route_batch(),
-                dt,
-                steps,
-                gain,
-                noise,
-                np.tile(plan.hint, copies),
-                self.window,
-                route_index=np.tile(plan.route_index, copies),
-            )
-            mean_t, cov_t = mean.transpose(1, 0, 2), cov.transpose(1, 0, 2, 3)  # [T, R, ...]
-            for i, (key, _) in enumerate(others, start=1):
-                memo.rollouts[(rkey, key)] = (mean_t[:, i * r : (i + 1) * r],
-                                              cov_t[:, i * r : (i + 1) * r])
-            hit = (mean_t[:, :r], cov_t[:, :r])
-        if out_rows is None:
-            flat_mean[:] = hit[0]
-            flat_cov[:] = hit[1]
-        else:
-            flat_mean[:, out_rows] = hit[0]
-            flat_cov[:, out_rows] = hit[1]
-        return True
-
-
-# rollout key -> {blend key: (scene serial of its last prediction, the model)}
-_PEERS: dict[tuple[object, ...], dict[tuple[object, ...], tuple[int, weakref.ref]]] = {}
 
 
 class GaussianLaneKeeping(LaneFollowingPredictor):

@@ -50,17 +50,8 @@ import numpy as np
 from glk_env.geometry.projection import lane_segment_offsets
 from glk_env.geometry.routes import DEFAULT_WINDOW, RouteBatch, build_routes, project_on_routes
 from glk_env.predictors.base import Prediction, Predictor, register
-from glk_env.predictors.blend import (
-    _deferred_covariances,
-    _Lean,
-    _lean_finish,
-    _lean_project,
-    _wide_finish,
-    _wide_project,
-    glk_jacobian,
-    lane_snap_step,
-)
-from glk_env.predictors.cv import cv_transition, scene_state
+from glk_env.predictors.blend import _packed_rows, blend_step
+from glk_env.predictors.cv import scene_state
 from glk_env.predictors.glk import LaneFollowingPredictor, mark_lane_rows
 from glk_env.predictors.idm import MAX_DECEL, MIN_GAP, IDMParams, idm_acceleration
 from glk_env.predictors.lane_plan import LanePlan, scene_association
@@ -76,6 +67,7 @@ from glk_env.predictors.leaders import (
 from glk_env.predictors.multimodal import DEFAULT_MAX_MODES
 from glk_env.predictors.params import check_integer, check_number
 from glk_env.predictors.particle_filter import IDMParticleFilter, IDMPrior
+from glk_env.predictors.rollout_kernels import STANDSTILL_SPEED, idm_rows
 from glk_env.scene import Scene
 
 __all__ = [
@@ -83,38 +75,65 @@ __all__ = [
     "InteractivePredictor",
     "blend_step",
     "idm_rollout",
+    "idm_rollout_reference",
 ]
 
 DEFAULT_MIN_OBSERVATIONS = 20  # informative filter updates (2 s at 0.1 s) before IDM is used
-_STOPPED = 1e-6  # m/s, below it the velocity direction is taken from the route
+_STOPPED = STANDSTILL_SPEED  # m/s, below it the velocity direction is taken from the route
 
 
-def blend_step(
-    mu: np.ndarray,
-    sigma: np.ndarray,
-    routes: RouteBatch,
-    dt: float,
-    gain: np.ndarray,
-    noise: np.ndarray,
-    seg_hint: np.ndarray | None = None,
-    window: int = DEFAULT_WINDOW,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One step of the GLK blend with diagonal gain `K [R, 4]` and noise `Sigma [R, 4]`.
+def _idm_speeds(
+    mu: np.ndarray, use_idm: np.ndarray, progress: np.ndarray, direction: np.ndarray,
+    gap0: np.ndarray, lead_row: np.ndarray, lead_speed: np.ndarray, params: IDMParams,
+    t: int, dt: float, min_gap: float, max_decel: float,
+) -> np.ndarray:
+    """`mu [R, 4]` with the IDM rows' velocity rescaled to v_{t+1} (module docstring, step 2)."""
+    has_row = lead_row >= 0
+    lr = np.where(has_row, lead_row, 0)
+    v = np.hypot(mu[:, 2], mu[:, 3])
+    # gap(t) = gap_0 + p_l(t) - p_r(t); v_l(t) from the leader's own rollout
+    lead_progress = np.where(has_row, progress[lr], lead_speed * (t * dt))
+    v_lead = np.where(has_row, v[lr], lead_speed)
+    gap = gap0 + lead_progress - progress
+    a = idm_acceleration(v, gap, v_lead, params, has_leader=use_idm, min_gap=min_gap,
+                         max_decel=max_decel)
+    v_next = np.maximum(v + a * dt, 0.0)  # v_{t+1} = v_t + a dt, no reversing
+    moving = v > _STOPPED
+    scale = np.where(moving, v_next / np.where(moving, v, 1.0), 0.0)
+    rescaled = np.where(moving[:, None], mu[:, 2:4] * scale[:, None],
+                        direction * v_next[:, None])  # stopped: along the route
+    out = mu.copy()
+    out[:, 2:4] = np.where(use_idm[:, None], rescaled, mu[:, 2:4])
+    return out
 
-    K = 1 is LS (mu_t = g(mu)), K from `glk_gain` is GLK (Theorem 1). `mu [R, 4]` m, m/s;
-    `sigma [R, 4, 4]`. Returns `(mu_t [R, 4], Sigma_t [R, 4, 4], seg [R])`.
-    """
-    g, theta_l, seg = lane_snap_step(mu, routes, dt, seg_hint, window)
-    a = cv_transition(dt)
-    cv = mu @ a.T  # A mu
-    # mu_t = (I - K) A mu + K g(mu)
-    mu_t = cv + gain * (g - cv)
-    # M = (I - K) A + K grad_g(mu)   (K diagonal: it scales rows)
-    m = gain[:, :, None] * glk_jacobian(theta_l, mu[:, 2:4], dt) + (1.0 - gain)[:, :, None] * a
-    # Sigma_t = M Sigma_{t-1} M^T + Sigma
-    sigma_t = m @ sigma @ m.transpose(0, 2, 1)
-    sigma_t[:, np.arange(4), np.arange(4)] += noise
-    return mu_t, sigma_t, seg
+
+def idm_rollout_reference(
+    mu0: np.ndarray, routes: RouteBatch, dt: float, steps: int, gain: np.ndarray,
+    noise: np.ndarray, params: IDMParams, use_idm: np.ndarray, gap0: np.ndarray,
+    lead_row: np.ndarray, lead_speed: np.ndarray, seg_hint: np.ndarray | None = None,
+    window: int = DEFAULT_WINDOW, *, min_gap: float = MIN_GAP, max_decel: float = MAX_DECEL,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`idm_rollout` in numpy, step by step (the spec of `rollout_kernels.idm_rows`)."""
+    mu = np.asarray(mu0, dtype=np.float64)
+    r = mu.shape[0]
+    mean, cov = np.empty((r, steps, 4)), np.empty((r, steps, 4, 4))
+    if r == 0 or steps == 0:
+        return mean, cov
+    start = project_on_routes(routes, mu[:, 0:2], seg_hint, window)  # s_r(0)
+    seg = start.seg
+    direction = np.stack([np.cos(start.heading), np.sin(start.heading)], axis=1)
+    progress = np.zeros(r)
+    sigma = np.zeros((r, 4, 4))  # Sigma_0 = 0
+    for t in range(steps):
+        now = project_on_routes(routes, mu[:, 0:2], seg, window)
+        if t > 0:
+            progress = now.s - start.s  # p_r(t) = s_r(t) - s_r(0)
+            direction = np.stack([np.cos(now.heading), np.sin(now.heading)], axis=1)
+        mu = _idm_speeds(mu, use_idm, progress, direction, gap0, lead_row, lead_speed, params,
+                         t, dt, min_gap, max_decel)
+        mu, sigma, seg = blend_step(mu, sigma, routes, dt, gain, noise, seg, window)
+        mean[:, t], cov[:, t] = mu, sigma
+    return mean, cov
 
 
 def idm_rollout(
@@ -134,6 +153,10 @@ def idm_rollout(
     *,
     min_gap: float = MIN_GAP,
     max_decel: float = MAX_DECEL,
+    out_mean: np.ndarray | None = None,
+    out_cov: np.ndarray | None = None,
+    out_rows: np.ndarray | None = None,
+    backend: str = "numba",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Joint rollout of R rows with IDM speeds (see the module docstring, step 2).
 
@@ -148,73 +171,38 @@ def idm_rollout(
             leader without a row (it keeps `lead_speed`) or no leader.
         lead_speed: `[R]` m/s the constant speed of a row-less leader.
         seg_hint: `[R]` route segment near mu0.
+        out_mean, out_cov, out_rows: as `blend_rollout` (`[Q, T, ...]` outputs, row i to
+            `out_rows[i]`).
+        backend: "numba" (`rollout_kernels.idm_rows`) or "numpy" (`idm_rollout_reference`).
 
     Returns:
-        mean `[R, T, 4]`, cov `[R, T, 4, 4]` (Sigma_0 = 0).
+        mean `[R, T, 4]`, cov `[R, T, 4, 4]` (Sigma_0 = 0), or the `out_*` arrays.
     """
-    mu = np.asarray(mu0, dtype=np.float64).copy()
+    mu = np.ascontiguousarray(mu0, dtype=np.float64)
     r = mu.shape[0]
-    if r == 0 or steps == 0:
-        return np.empty((r, steps, 4)), np.empty((r, steps, 4, 4))
-    gain = np.ascontiguousarray(np.broadcast_to(gain, (r, 4)))
-    noise = np.broadcast_to(noise, (r, 4))
-    use_idm = np.asarray(use_idm, dtype=bool).reshape(r)
-    any_idm = bool(np.any(use_idm))
-    lead_row = np.asarray(lead_row, dtype=np.int64).reshape(r)
-    has_row = lead_row >= 0
-    lr = np.where(has_row, lead_row, 0)
+    gain = np.ascontiguousarray(np.broadcast_to(gain, (r, 4)), dtype=np.float64)
+    noise = np.ascontiguousarray(np.broadcast_to(noise, (r, 4)), dtype=np.float64)
+    use_idm = np.ascontiguousarray(use_idm, dtype=bool).reshape(r)
+    lead_row = np.ascontiguousarray(lead_row, dtype=np.int64).reshape(r)
     lead_speed = np.where(use_idm, np.asarray(lead_speed, dtype=np.float64).reshape(r), 0.0)
     gap0 = np.where(use_idm, np.asarray(gap0, dtype=np.float64).reshape(r), 1e3)
-    proj = project_on_routes(routes, mu[:, 0:2], seg_hint, window)
-    s0 = proj.s
-    # The blend of `glk_env.predictors.blend.blend_rollout`, split at its projection: the
-    # projection of step t gives both the follower's progress p_r(t) = s_r(t) - s_r(0) and
-    # the lane direction, then the speed is rescaled and the step finishes (same numbers
-    # as projecting once for the progress and once more inside the step).
-    lean = _Lean(routes, r, None, window, dt, gain, noise)
-    wide = lean.wide
-    mean = np.empty((steps, r, 4))
-    cov = np.empty((steps, r, 4, 4))
-    if wide and lean.work.k_scalar is not None:
-        lean.work.soa = np.zeros((10, r))  # Sigma_0 = 0
-    if not wide:
-        lean.lane_dir = np.empty((steps, r, 2))
-        lean.velocity = np.empty((steps, r, 2))
-    fhint = lean.track.base + proj.seg
-    sigma = np.zeros((r, 4, 4))
-    progress = np.zeros(r)
-    direction = np.stack([np.cos(proj.heading), np.sin(proj.heading)], axis=1)
-    for t in range(steps):
-        project = _wide_project if wide else _lean_project
-        f, chosen, s_proj = project(lean, mu, fhint, False)
-        if t > 0:
-            progress = s_proj - s0
-            direction = chosen[2:4].T
-        if any_idm:
-            mu = mu.copy() if t > 0 else mu  # never the stored mean of the previous step
-            v = np.hypot(mu[:, 2], mu[:, 3])
-            # gap(t) = gap_0 + p_l(t) - p_r(t); v_l(t) from the leader's own rollout
-            lead_progress = np.where(has_row, progress[lr], lead_speed * (t * dt))
-            v_lead = np.where(has_row, v[lr], lead_speed)
-            gap = gap0 + lead_progress - progress
-            a = idm_acceleration(
-                v, gap, v_lead, params, has_leader=use_idm, min_gap=min_gap, max_decel=max_decel
-            )
-            v_next = np.maximum(v + a * dt, 0.0)  # v_{t+1} = v_t + a dt, no reversing
-            moving = v > _STOPPED
-            scale = np.where(moving, v_next / np.where(moving, v, 1.0), 0.0)
-            along = direction * v_next[:, None]
-            rescaled = np.where(moving[:, None], mu[:, 2:4] * scale[:, None], along)
-            mu[:, 2:4] = np.where(use_idm[:, None], rescaled, mu[:, 2:4])
-        if wide:
-            fhint = _wide_finish(lean, mu, sigma, f, chosen, s_proj, mean[t], cov[t])
-            sigma = cov[t]
-        else:
-            fhint = _lean_finish(lean, t, mu, f, chosen, s_proj, mean[t])
-        mu = mean[t]
-    if not wide:
-        _deferred_covariances(lean, steps, cov)
-    return mean.transpose(1, 0, 2), cov.transpose(1, 0, 2, 3)
+    rows_out = np.arange(r) if out_rows is None else np.asarray(out_rows, np.int64).reshape(r)
+    mean = np.empty((r, steps, 4)) if out_mean is None else out_mean
+    cov = np.empty((r, steps, 4, 4)) if out_cov is None else out_cov
+    if r == 0 or steps == 0:
+        return mean, cov
+    if backend == "numpy":
+        m, c = idm_rollout_reference(mu, routes, dt, steps, gain, noise, params, use_idm, gap0,
+                                     lead_row, lead_speed, seg_hint, window, min_gap=min_gap,
+                                     max_decel=max_decel)
+        mean[rows_out], cov[rows_out] = m, c
+        return mean, cov
+    theta = np.ascontiguousarray(np.broadcast_to(params.as_array(), (r, 6)))
+    geo, lo, hi, hint = _packed_rows(routes, r, None, seg_hint)
+    idm_rows(mu, geo, lo, hi, hint, -1 if seg_hint is None else int(window), int(window),
+             float(dt), int(steps), gain, noise, theta, use_idm, gap0, lead_row, lead_speed,
+             float(min_gap), float(max_decel), mean, cov, rows_out)
+    return mean, cov
 
 
 def _row_routes(plan: LanePlan) -> RouteBatch:
@@ -375,12 +363,14 @@ class InteractivePredictor(LaneFollowingPredictor):
         first_row[agent[mode == 0]] = np.flatnonzero(mode == 0)
         lead = np.maximum(found.leader, 0)
         lead_row = np.where(found.has_leader, first_row[lead], -1)
-        mean_r, cov_r = idm_rollout(
+        m = pred.num_modes
+        idm_rollout(
             mu0, routes, dt, steps, gain, noise, IDMParams.from_array(theta[agent]), use,
             found.gap, lead_row, speed[lead], hint, self.window,
+            out_mean=pred.mean.reshape(n * m, steps, 4),
+            out_cov=pred.cov.reshape(n * m, steps, 4, 4),
+            out_rows=agent * m + mode, backend=self.backend,
         )
-        pred.mean[agent, mode] = mean_r
-        pred.cov[agent, mode] = cov_r
         mark_lane_rows(pred, plan)
         return pred
 

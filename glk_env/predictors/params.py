@@ -10,7 +10,9 @@ import numbers
 
 import numpy as np
 
-__all__ = ["check_flag", "check_integer", "check_number"]
+__all__ = ["BACKENDS", "check_choice", "check_flag", "check_integer", "check_number"]
+
+BACKENDS = ("numba", "numpy")  # compiled rollouts (default) or the numpy references (debugging)
 
 
 def check_number(
@@ -41,3 +43,10 @@ def check_flag(name: str, value: object) -> bool:
     if not isinstance(value, (bool, np.bool_)):
         raise ValueError(f"{name} must be True or False, got {value!r}")
     return bool(value)
+
+
+def check_choice(name: str, value: object, choices: tuple[str, ...]) -> str:
+    """`value` if it is one of the strings `choices`; ValueError naming it otherwise."""
+    if not isinstance(value, str) or value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(map(repr, choices))}, got {value!r}")
+    return value
