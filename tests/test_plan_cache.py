@@ -4,7 +4,7 @@
   one memo per map object;
 - per-scene plan / association memo (`glk_env.predictors.lane_plan._SceneMemo`): shared between
   predictors, invalidated by a new scene, changed inputs or another map;
-- the fused rollout steps (`_lean_step` for few rows, `_wide_step` for many) against the
+- the compiled rollout (serial and parallel over rows, any output layout) against the
   step-by-step `glk_step`;
 - association's dense-lane path (more KD candidates than the first query asks for).
 """
@@ -20,7 +20,12 @@ from glk_env.geometry import LaneMap, RouteBatch, associate, build_route_templat
 from glk_env.geometry.association import DEFAULT_MAX_LATERAL_FRACTION
 from glk_env.geometry.routes import _enumerate_bounded, _map_routes, enumerate_routes
 from glk_env.predictors import make
-from glk_env.predictors.blend import _SOA_MIN_ROWS, blend_rollout, glk_gain, glk_step
+from glk_env.predictors.blend import (
+    PARALLEL_MIN_ROW_STEPS,
+    blend_rollout,
+    glk_gain,
+    glk_step,
+)
 from glk_env.scene import Scene
 
 DT = 0.1
@@ -168,7 +173,7 @@ def iterated_steps(mu0, routes, steps, cv2, ls2, hint, idx):
     return np.stack(means, 1), np.stack(covs, 1)
 
 
-@pytest.mark.parametrize("rows", [1, 7, _SOA_MIN_ROWS - 1, _SOA_MIN_ROWS + 5])
+@pytest.mark.parametrize("rows", [1, 7, 160, PARALLEL_MIN_ROW_STEPS // 15 + 5])
 @pytest.mark.parametrize("per_row", [False, True])
 @pytest.mark.parametrize("hinted", [False, True])
 def test_fused_rollout_matches_iterated_glk_steps(rows, per_row, hinted):

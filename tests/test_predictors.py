@@ -471,12 +471,10 @@ def test_lane_plan_rows():
     assert make("glk-cv").plan(Scene.empty(lanes=FORK), 6.0).agent.size == 0
 
 
-def test_structured_covariance_path_matches_matmul_steps():
-    """Rollouts of >= _SOA_MIN_ROWS rows with a scalar gain use M = A blockdiag(P, Q)."""
-    from glk_env.predictors.blend import _SOA_MIN_ROWS
-
+def test_block_covariance_kernel_matches_matmul_steps():
+    """The compiled rollout's 2x2-block covariance update equals M Sigma M^T + Sigma."""
     rng = np.random.default_rng(7)
-    r = _SOA_MIN_ROWS + 16
+    r = 166
     rb = RouteBatch.from_polylines([circle(30.0, 120, sweep=np.pi)])
     ang = rng.uniform(0.3, 1.5, r)
     rad = 30.0 + rng.normal(0, 0.5, r)

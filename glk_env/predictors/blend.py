@@ -250,6 +250,22 @@ def blend_rollout_reference(
     return mean, cov
 
 
+def kernel_array(value: np.ndarray, shape: tuple[int, ...], dtype: type = np.float64) -> np.ndarray:
+    """A fresh writable C-contiguous copy of `value` broadcast to `shape` (the one array type
+    the compiled kernels are built for: readonly or strided inputs would compile again)."""
+    return np.array(np.broadcast_to(np.asarray(value, dtype=dtype), shape), order="C")
+
+
+def kernel_outputs(
+    mean: np.ndarray, cov: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """`(mean, cov, copied)`: the outputs themselves when C-contiguous, else zeroed contiguous
+    stand-ins that the caller copies back (`copied`)."""
+    if mean.flags.c_contiguous and cov.flags.c_contiguous:
+        return mean, cov, False
+    return np.zeros(mean.shape), np.zeros(cov.shape), True
+
+
 def _packed_rows(
     routes: RouteBatch, r: int, route_index: np.ndarray | None, seg_hint: np.ndarray | None
 ) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray, np.ndarray]:
@@ -259,7 +275,7 @@ def _packed_rows(
     rows = _rows(routes, r, route_index)
     pk = routes.packed
     lo = pk.lo[rows]
-    hint = lo.copy() if seg_hint is None else lo + np.asarray(seg_hint, np.int64).reshape(r)
+    hint = lo.copy() if seg_hint is None else lo + kernel_array(seg_hint, (r,), np.int64)
     return (pk.ax, pk.ay, pk.ux, pk.uy, pk.ln, pk.s0), lo, pk.hi[rows], hint
 
 
@@ -286,11 +302,10 @@ def blend_rollout(
     (`[Q, T, ...]`) and rollout row i is written to row `out_rows[i]`.
     `backend`: "numba" (the compiled kernel) or "numpy" (`blend_rollout_reference`).
     """
-    mu = np.ascontiguousarray(mu0, dtype=np.float64)
+    mu = kernel_array(mu0, np.shape(mu0))
     r = mu.shape[0]
-    gain = np.ascontiguousarray(np.broadcast_to(gain, (r, 4)), dtype=np.float64)
-    noise = np.ascontiguousarray(np.broadcast_to(noise, (r, 4)), dtype=np.float64)
-    rows_out = np.arange(r) if out_rows is None else np.asarray(out_rows, np.int64).reshape(r)
+    gain, noise = kernel_array(gain, (r, 4)), kernel_array(noise, (r, 4))
+    rows_out = kernel_array(np.arange(r) if out_rows is None else out_rows, (r,), np.int64)
     mean = np.empty((r, steps, 4)) if out_mean is None else out_mean
     cov = np.empty((r, steps, 4, 4)) if out_cov is None else out_cov
     if r == 0 or steps == 0:
@@ -301,9 +316,12 @@ def blend_rollout(
         mean[rows_out], cov[rows_out] = m, c
         return mean, cov
     geo, lo, hi, hint = _packed_rows(routes, r, route_index, seg_hint)
+    km, kc, copied = kernel_outputs(mean, cov)
     blend_rows(mu, geo, lo, hi, hint, -1 if seg_hint is None else int(window), int(window),
-               float(dt), int(steps), gain, noise, mean, cov, rows_out,
+               float(dt), int(steps), gain, noise, km, kc, rows_out,
                r * steps >= PARALLEL_MIN_ROW_STEPS)
+    if copied:
+        mean[rows_out], cov[rows_out] = km[rows_out], kc[rows_out]
     return mean, cov
 
 

@@ -102,14 +102,14 @@ def turn_rollout(
     """The decaying turn of rows `state [R, 4]` into rows `out_rows [R]` of
     `out_mean [Q, T, 4]`, `out_cov [Q, T, 4, 4]`: the compiled `rollout_kernels.turn_rows`
     or, with `backend="numpy"`, the reference `turn_moments`."""
-    x = np.ascontiguousarray(state, dtype=np.float64)
+    x = np.array(state, dtype=np.float64, order="C")  # fresh: one kernel type
     r = x.shape[0]
-    rows = np.ascontiguousarray(out_rows, dtype=np.int64).reshape(r)
-    dth = np.ascontiguousarray(dtheta, dtype=np.float64).reshape(r)
+    rows = np.array(np.asarray(out_rows).reshape(r), dtype=np.int64)
+    dth = np.array(np.asarray(dtheta).reshape(r), dtype=np.float64)
     if backend == "numpy":
         out_mean[rows], out_cov[rows] = turn_moments(x, dth, dt, steps, decay, sigma_cv2)
         return
-    q = np.ascontiguousarray(as_variances(sigma_cv2, r, "sigma_cv2"))
+    q = np.array(as_variances(sigma_cv2, r, "sigma_cv2"), order="C")
     turn_rows(x, dth, float(decay), float(dt), int(steps), q, out_mean, out_cov, rows)
 
 

@@ -147,13 +147,13 @@ def cv_rollout(
     """CV of rows `state [R, 4]` into rows `out_rows [R]` of `out_mean [Q, T, 4]`,
     `out_cov [Q, T, 4, 4]`: the compiled `rollout_kernels.cv_rows` or, with
     `backend="numpy"`, the reference `cv_moments`."""
-    x = np.ascontiguousarray(state, dtype=np.float64)
+    x = np.array(state, dtype=np.float64, order="C")  # fresh: one kernel type
     r = x.shape[0]
-    rows = np.ascontiguousarray(out_rows, dtype=np.int64).reshape(r)
+    rows = np.array(np.asarray(out_rows).reshape(r), dtype=np.int64)
     if backend == "numpy":
         out_mean[rows], out_cov[rows] = cv_moments(x, dt, steps, sigma_cv2)
         return
-    q = np.ascontiguousarray(as_variances(sigma_cv2, r, "sigma_cv2"))
+    q = np.array(as_variances(sigma_cv2, r, "sigma_cv2"), order="C")
     cv_rows(x, float(dt), int(steps), q, out_mean, out_cov, rows)
 
 

@@ -50,7 +50,7 @@ import numpy as np
 from glk_env.geometry.projection import lane_segment_offsets
 from glk_env.geometry.routes import DEFAULT_WINDOW, RouteBatch, build_routes, project_on_routes
 from glk_env.predictors.base import Prediction, Predictor, register
-from glk_env.predictors.blend import _packed_rows, blend_step
+from glk_env.predictors.blend import _packed_rows, blend_step, kernel_array, kernel_outputs
 from glk_env.predictors.cv import scene_state
 from glk_env.predictors.glk import LaneFollowingPredictor, mark_lane_rows
 from glk_env.predictors.idm import MAX_DECEL, MIN_GAP, IDMParams, idm_acceleration
@@ -178,15 +178,14 @@ def idm_rollout(
     Returns:
         mean `[R, T, 4]`, cov `[R, T, 4, 4]` (Sigma_0 = 0), or the `out_*` arrays.
     """
-    mu = np.ascontiguousarray(mu0, dtype=np.float64)
+    mu = kernel_array(mu0, np.shape(mu0))
     r = mu.shape[0]
-    gain = np.ascontiguousarray(np.broadcast_to(gain, (r, 4)), dtype=np.float64)
-    noise = np.ascontiguousarray(np.broadcast_to(noise, (r, 4)), dtype=np.float64)
-    use_idm = np.ascontiguousarray(use_idm, dtype=bool).reshape(r)
-    lead_row = np.ascontiguousarray(lead_row, dtype=np.int64).reshape(r)
+    gain, noise = kernel_array(gain, (r, 4)), kernel_array(noise, (r, 4))
+    use_idm = kernel_array(np.asarray(use_idm).reshape(r), (r,), np.bool_)
+    lead_row = kernel_array(np.asarray(lead_row).reshape(r), (r,), np.int64)
     lead_speed = np.where(use_idm, np.asarray(lead_speed, dtype=np.float64).reshape(r), 0.0)
     gap0 = np.where(use_idm, np.asarray(gap0, dtype=np.float64).reshape(r), 1e3)
-    rows_out = np.arange(r) if out_rows is None else np.asarray(out_rows, np.int64).reshape(r)
+    rows_out = kernel_array(np.arange(r) if out_rows is None else out_rows, (r,), np.int64)
     mean = np.empty((r, steps, 4)) if out_mean is None else out_mean
     cov = np.empty((r, steps, 4, 4)) if out_cov is None else out_cov
     if r == 0 or steps == 0:
@@ -197,11 +196,14 @@ def idm_rollout(
                                      max_decel=max_decel)
         mean[rows_out], cov[rows_out] = m, c
         return mean, cov
-    theta = np.ascontiguousarray(np.broadcast_to(params.as_array(), (r, 6)))
+    theta = kernel_array(params.as_array(), (r, 6))
     geo, lo, hi, hint = _packed_rows(routes, r, None, seg_hint)
+    km, kc, copied = kernel_outputs(mean, cov)
     idm_rows(mu, geo, lo, hi, hint, -1 if seg_hint is None else int(window), int(window),
              float(dt), int(steps), gain, noise, theta, use_idm, gap0, lead_row, lead_speed,
-             float(min_gap), float(max_decel), mean, cov, rows_out)
+             float(min_gap), float(max_decel), km, kc, rows_out)
+    if copied:
+        mean[rows_out], cov[rows_out] = km[rows_out], kc[rows_out]
     return mean, cov
 
 
