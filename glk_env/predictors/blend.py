@@ -152,13 +152,14 @@ def lane_snap_step(
     proj = project_on_routes(routes, mu[:, 0:2], seg_hint, window, route_index)  # (s, d)
     speed = np.sqrt(mu[:, 2] * mu[:, 2] + mu[:, 3] * mu[:, 3])  # |v|
     s_next = proj.s + speed * dt  # s' = s + |v| dt
-    xy, heading, seg = frenet_to_cartesian(  # T_(s,d)->(x,y)(s', 0)
+    xy, _, seg = frenet_to_cartesian(  # T_(s,d)->(x,y)(s', 0)
         routes, s_next, None, proj.seg, LOCATE_WALK, route_index
     )
+    rows = np.arange(mu.shape[0]) if route_index is None else np.asarray(route_index)
+    tangent = routes.seg_dir[rows, seg]  # (cos, sin) theta(s')
     g = np.empty_like(mu)
     g[:, 0:2] = xy
-    g[:, 2] = speed * np.cos(heading)  # |v| along the tangent at s'
-    g[:, 3] = speed * np.sin(heading)
+    g[:, 2:4] = speed[:, None] * tangent  # |v| along the tangent at s'
     return g, proj.heading, seg
 
 
