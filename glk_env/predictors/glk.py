@@ -11,6 +11,8 @@ A prediction is a pure function of (parameters, scene, map index): the predictor
 and `plan` is `lane_plan.make_plan` with the predictor's `PlanParams`. Several models on one
 scene share their plans only through the explicit call
 `glk_env.predictors.joint.predict_together`.
+The rollout is the compiled blend (`rollout_kernels.blend_rows`, writing straight into
+the Prediction's rows; `backend="numpy"` runs the numpy reference instead).
 
 Defaults (per prediction step; the paper gives no values): sigma_cv2 = 0.2, sigma_ls2 = 1.8, so
 K = 0.1 per step (at dt = 0.1 s the lateral offset to the lane decays like 0.9^t: ~35 % left
@@ -39,12 +41,19 @@ from glk_env.predictors.blend import (
 from glk_env.predictors.cv import (
     DEFAULT_SIGMA_CV2,
     as_variances,
-    cv_moments,
+    cv_rollout,
     empty_prediction,
+    output_rows,
     scene_state,
 )
 from glk_env.predictors.lane_plan import LanePlan, PlanParams, make_plan, scene_association
-from glk_env.predictors.params import check_flag, check_integer, check_number
+from glk_env.predictors.params import (
+    BACKENDS,
+    check_choice,
+    check_flag,
+    check_integer,
+    check_number,
+)
 from glk_env.scene import Scene
 
 __all__ = [
@@ -116,6 +125,7 @@ class LaneFollowingPredictor(Predictor):
         remark1_heading_scale: float = 0.2,
         route_margin: float = DEFAULT_ROUTE_MARGIN,
         window: int = DEFAULT_WINDOW,
+        backend: str = "numba",
     ) -> None:
         if blend not in ("glk", "ls"):
             raise ValueError(f"blend must be 'glk' or 'ls', got {blend!r}")
@@ -134,6 +144,7 @@ class LaneFollowingPredictor(Predictor):
         self.route_margin = _check("route_margin", route_margin)
         self.window = int(window)
         self._index: MapIndex | None = None
+        self.backend = check_choice("backend", backend, BACKENDS)
 
     @property
     def plan_params(self) -> PlanParams:
@@ -178,12 +189,9 @@ class LaneFollowingPredictor(Predictor):
         lane_agent[plan.agent] = True
         fallback = np.flatnonzero(scene.valid & ~lane_agent)
         if fallback.size:
-            if fallback.size == n and m == 1:
-                cv_moments(state, dt, steps, self.sigma_cv2, pred.mean[:, 0], pred.cov[:, 0])
-            else:
-                mean_f, cov_f = cv_moments(state[fallback], dt, steps, self.sigma_cv2)
-                pred.mean[fallback, 0] = mean_f
-                pred.cov[fallback, 0] = cov_f
+            mean, cov = output_rows(pred)  # mode 0 of each fallback agent
+            cv_rollout(state[fallback], dt, steps, self.sigma_cv2, mean, cov, fallback * m,
+                       self.backend)
             pred.prob[fallback, 0] = 1.0
             pred.valid[fallback, 0] = True
         return pred, plan, state
@@ -195,31 +203,14 @@ class LaneFollowingPredictor(Predictor):
         horizon_s)` when given (`predict_together` shares one between models)."""
         pred, plan, state = self._start_prediction(scene, horizon_s, dt,
                                                    self.name or self.blend, plan)
-        agent = plan.agent
-        if agent.size:
-            n, m, steps = scene.num_agents, plan.num_modes, pred.times.shape[0]
-            mode = plan.mode
-            r = agent.shape[0]
-            # Rows land at (agent, mode) of the time-major output buffers: [T, N*M, ...] views.
-            steps_n_m = (steps, n * m)
-            flat_mean = pred.mean.transpose(2, 0, 1, 3).reshape(*steps_n_m, 4)
-            flat_cov = pred.cov.transpose(2, 0, 1, 3, 4).reshape(*steps_n_m, 4, 4)
-            direct = m == 1 and r == n  # every agent follows a lane: write in place
-            out_rows = None if direct else agent * m + mode
+        if plan.agent.size:
             gain, noise = self._row_gains(plan)
+            mean, cov = output_rows(pred)  # row agent * M + mode of the [N, M, T, ...] outputs
             blend_rollout(
-                state[agent],
-                plan.route_batch(),
-                dt,
-                steps,
-                gain,
-                noise,
-                plan.hint,
-                self.window,
-                out_mean=flat_mean.transpose(1, 0, 2),
-                out_cov=flat_cov.transpose(1, 0, 2, 3),
-                route_index=plan.route_index,
-                out_rows=out_rows,
+                state[plan.agent], plan.route_batch(), dt, pred.times.shape[0], gain, noise,
+                plan.hint, self.window, out_mean=mean, out_cov=cov,
+                route_index=plan.route_index, out_rows=plan.agent * plan.num_modes + plan.mode,
+                backend=self.backend,
             )
             mark_lane_rows(pred, plan)
         return pred
