@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from reference_geometry import clamped_segment_distance
 
 from glk_env.geometry import (
     LaneMap,
@@ -27,7 +28,7 @@ from glk_env.geometry import (
     project_onto_map,
 )
 from glk_env.geometry.association import DEFAULT_MAX_LATERAL_FRACTION
-from glk_env.geometry.projection import clamped_segment_distance, nearest_segments
+from glk_env.geometry.projection import nearest_segments
 from glk_env.scene import wrap_angle
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from reference_geometry import clamped_segment_distance
 
 from glk_env.geometry import (
     LaneMap,
@@ -15,7 +16,6 @@ from glk_env.geometry import (
     lane_segment_offsets,
     project_onto_lanes,
 )
-from glk_env.geometry.projection import clamped_segment_distance
 from glk_env.scene import wrap_angle
 
 

@@ -3,6 +3,7 @@
 The lane map is immutable; the queries on it (association, nearest segment, routes) need
 search structures that cost far more to build than to use. A `MapIndex` holds them:
 
+- `segments`: the packed segment arrays every projection kernel reads;
 - `segment_tree`: a KD tree over segment midpoints and half the longest segment (m), for
   the nearest-segment search of `project_onto_map`;
 - `gate(max_lateral)`: the association grid and packed segment tables of `associate`,
@@ -22,7 +23,7 @@ from scipy.spatial import cKDTree
 
 from glk_env.geometry.association import AssociationGate, build_gate
 from glk_env.geometry.lane_map import LaneMap
-from glk_env.geometry.projection import lane_segment_offsets, segment_tree
+from glk_env.geometry.projection import SegmentPack, lane_segment_offsets, segment_tree
 from glk_env.geometry.route_store import RouteStore
 
 __all__ = ["MapIndex"]
@@ -36,6 +37,7 @@ class MapIndex:
     Attributes:
         lane_map: the map (the very object: `index.lane_map is scene.lanes`).
         seg_offsets: `[L + 1]` int, lane `i` owns segments `seg_offsets[i]:seg_offsets[i+1]`.
+        segments: the map's segments packed for `glk_env.geometry.kernels` (`SegmentPack`).
         routes: the map's `RouteStore`.
     """
 
@@ -46,6 +48,7 @@ class MapIndex:
         self.seg_offsets = lane_segment_offsets(lane_map)
         self.seg_offsets.flags.writeable = False
         self.routes = RouteStore(lane_map)
+        self.segments = SegmentPack.of(lane_map)
         self._tree: tuple[cKDTree, float] | None = None
         self._gates: dict[float | None, AssociationGate] = {}
 

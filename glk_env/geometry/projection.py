@@ -20,12 +20,15 @@ Conventions (used by every query in `glk_env.geometry`):
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
+from glk_env.geometry import kernels
 from glk_env.geometry.lane_map import LaneMap
 
 if TYPE_CHECKING:
@@ -34,6 +37,7 @@ if TYPE_CHECKING:
 __all__ = [
     "LanePoint",
     "Projection",
+    "SegmentPack",
     "cartesian_velocity_to_frenet",
     "frenet_velocity_to_cartesian",
     "lane_frenet_to_cartesian",
@@ -43,7 +47,6 @@ __all__ = [
     "project_onto_segments",
 ]
 
-_CHUNK = 1 << 21  # max (points x candidate segments) entries evaluated at once
 
 
 @dataclass(frozen=True)
@@ -96,125 +99,123 @@ def _segment_frame(lane_map: LaneMap) -> tuple[np.ndarray, np.ndarray]:
     return u, length
 
 
-def clamped_segment_distance(
-    points: np.ndarray,
-    start: np.ndarray,
-    u: np.ndarray,
-    length: np.ndarray,
-) -> np.ndarray:
-    """Clamped distance (m) from points `[..., 2]` to segments (broadcasting `[..., 2]`)."""
-    rx = points[..., 0] - start[..., 0]
-    ry = points[..., 1] - start[..., 1]
-    t = np.clip(rx * u[..., 0] + ry * u[..., 1], 0.0, length)
-    dx = rx - t * u[..., 0]
-    dy = ry - t * u[..., 1]
-    return np.hypot(dx, dy)
-
-
-def _project_chosen(
-    points: np.ndarray,
-    start: np.ndarray,
-    u: np.ndarray,
-    length: np.ndarray,
-    s0: np.ndarray,
-    first: np.ndarray,
-    last: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Project points onto their chosen segments, extrapolating at lane ends.
-
-    All arrays broadcast over leading dims. Returns s, d, foot `[..., 2]`, clamped distance.
+@dataclass(frozen=True, eq=False)
+class SegmentPack:
+    """The map's segments as the packed arrays of `glk_env.geometry.kernels` (lane i owns
+    flat segments `lo[i] .. hi[i]`, its first / last extrapolate). All `[S]` float64 m
+    except the unit tangent `ux, uy`; `lo, hi [L]` int (hi < lo for a lane without segment).
     """
-    rx = points[..., 0] - start[..., 0]
-    ry = points[..., 1] - start[..., 1]
-    along = rx * u[..., 0] + ry * u[..., 1]
-    lo = np.where(first, -np.inf, 0.0)
-    hi = np.where(last, np.inf, length)
-    t = np.clip(along, lo, hi)
-    # d = cross(u, p - a): left of the driving direction is positive.
-    d = u[..., 0] * ry - u[..., 1] * rx
-    foot = start + t[..., None] * u
-    tc = np.clip(along, 0.0, length)
-    dist = np.hypot(rx - tc * u[..., 0], ry - tc * u[..., 1])
-    return s0 + t, d, foot, dist
 
+    ax: np.ndarray
+    ay: np.ndarray
+    ux: np.ndarray
+    uy: np.ndarray
+    ln: np.ndarray
+    s0: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
 
-def project_onto_segments(lane_map: LaneMap, points: np.ndarray, seg: np.ndarray) -> Projection:
-    """Project points `[N, 2]` (m) onto given segments `[N]` (indices into `seg_*`).
+    @staticmethod
+    def of(lane_map: LaneMap) -> SegmentPack:
+        u, length = _segment_frame(lane_map)
+        off = lane_segment_offsets(lane_map)
 
-    Rows with `seg < 0` are invalid (finite zeros).
-    """
-    p = _as_points(points)
-    seg = np.asarray(seg, dtype=np.int64).reshape(p.shape[0])
-    valid = seg >= 0
-    if lane_map.num_segments == 0:
-        valid = np.zeros(p.shape[0], dtype=bool)
-    k = np.where(valid, seg, 0)
-    n = p.shape[0]
-    if lane_map.num_segments == 0 or n == 0:
-        z = np.zeros(n)
-        return Projection(
-            lane=np.full(n, -1, np.int64),
-            seg=np.full(n, -1, np.int64),
-            s=z,
-            d=z.copy(),
-            heading=z.copy(),
-            curvature=z.copy(),
-            foot=np.zeros((n, 2)),
-            distance=z.copy(),
-            valid=valid,
+        def flat(a: np.ndarray) -> np.ndarray:
+            return np.ascontiguousarray(a, dtype=np.float64)
+
+        return SegmentPack(
+            ax=flat(lane_map.seg_start[:, 0]), ay=flat(lane_map.seg_start[:, 1]),
+            ux=flat(u[:, 0]), uy=flat(u[:, 1]), ln=flat(length), s0=flat(lane_map.seg_s0),
+            lo=off[:-1].copy(), hi=off[1:] - 1,
         )
-    if np.any(seg >= lane_map.num_segments):
-        raise ValueError(f"segment index {int(seg.max())} >= num_segments {lane_map.num_segments}")
-    u, length = _segment_frame(lane_map)
-    s, d, foot, dist = _project_chosen(
-        p,
-        lane_map.seg_start[k],
-        u[k],
-        length[k],
-        lane_map.seg_s0[k],
-        lane_map.seg_first[k],
-        lane_map.seg_last[k],
-    )
+
+
+def _pack(lane_map: LaneMap, index: MapIndex | None) -> SegmentPack:
+    if index is None:
+        return SegmentPack.of(lane_map)
+    index.check(lane_map)
+    return index.segments
+
+
+def _project_rows(
+    lane_map: LaneMap, pack: SegmentPack, p: np.ndarray, lanes: np.ndarray,
+    hint: np.ndarray, window: int,
+) -> Projection:
+    """`kernels.project_points` of the rows with a lane (`lanes >= 0`, lane with segments;
+    the others invalid finite zeros), as a `Projection`. Exact ties go to the lower index."""
+    n = p.shape[0]
+    if pack.lo.shape[0] == 0:  # no lane: every row is -1
+        lanes = np.full(n, -1, np.int64)
+        pack = dataclasses.replace(pack, lo=np.zeros(1, np.int64), hi=np.full(1, -1))
+    l0 = np.maximum(lanes, 0)
+    valid = (lanes >= 0) & (pack.hi[l0] >= pack.lo[l0])
+    rows = np.flatnonzero(valid)
+    q = rows.shape[0]
+    s, d, dist = np.zeros(n), np.zeros(n), np.zeros(n)
+    seg = np.full(n, -1, np.int64)
+    out_s, out_d, out_dist = np.empty(q), np.empty(q), np.empty(q)
+    out_f = np.empty(q, np.int64)
+    kernels.project_points(
+        np.ascontiguousarray(p[rows, 0]), np.ascontiguousarray(p[rows, 1]), pack.ax, pack.ay,
+        pack.ux, pack.uy, pack.ln, pack.s0, pack.lo[l0[rows]], pack.hi[l0[rows]],
+        np.ascontiguousarray(hint[rows]), window, kernels.LOWER_INDEX_TIES,
+        out_s, out_d, out_f, out_dist)
+    s[rows], d[rows], seg[rows], dist[rows] = out_s, out_d, out_f, out_dist
+    k = np.maximum(seg, 0)
+    foot = np.zeros((n, 2))
+    # foot = a + (s - s0) u, the kernels' `place`
+    ds = s[rows] - pack.s0[k[rows]]
+    foot[rows, 0] = pack.ax[k[rows]] + ds * pack.ux[k[rows]]
+    foot[rows, 1] = pack.ay[k[rows]] + ds * pack.uy[k[rows]]
     zero = ~valid
     return Projection(
-        lane=np.where(valid, lane_map.seg_lane[k], -1),
-        seg=np.where(valid, k, -1),
-        s=np.where(zero, 0.0, s),
-        d=np.where(zero, 0.0, d),
-        heading=np.where(zero, 0.0, lane_map.seg_heading[k]),
-        curvature=np.where(zero, 0.0, lane_map.seg_curvature[k]),
-        foot=np.where(zero[:, None], 0.0, foot),
-        distance=np.where(zero, 0.0, dist),
+        lane=np.where(valid, lanes, -1),
+        seg=seg,
+        s=s,
+        d=d,
+        heading=np.where(zero, 0.0, lane_map.seg_heading[k]) if q else np.zeros(n),
+        curvature=np.where(zero, 0.0, lane_map.seg_curvature[k]) if q else np.zeros(n),
+        foot=foot,
+        distance=dist,
         valid=valid,
     )
 
 
-def _nearest_among(
-    lane_map: LaneMap, p: np.ndarray, cand: np.ndarray, cand_ok: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """For each row, the candidate segment `[n, k]` with the smallest clamped distance."""
-    n, k = cand.shape
-    best = np.full(n, -1, np.int64)
-    best_dist = np.full(n, np.inf)
-    if n == 0 or k == 0:
-        return best, best_dist
-    u, length = _segment_frame(lane_map)
-    rows = max(1, _CHUNK // max(k, 1))
-    for i in range(0, n, rows):
-        c = cand[i : i + rows]
-        ok = cand_ok[i : i + rows]
-        cc = np.where(ok, c, 0)
-        dist = clamped_segment_distance(
-            p[i : i + rows, None, :], lane_map.seg_start[cc], u[cc], length[cc]
-        )
-        dist = np.where(ok, dist, np.inf)
-        j = np.argmin(dist, axis=1)
-        bd = np.take_along_axis(dist, j[:, None], axis=1)[:, 0]
-        best[i : i + rows] = np.where(
-            np.isfinite(bd), np.take_along_axis(cc, j[:, None], 1)[:, 0], -1
-        )
-        best_dist[i : i + rows] = bd
-    return best, best_dist
+def project_onto_segments(
+    lane_map: LaneMap, points: np.ndarray, seg: np.ndarray, *, index: MapIndex | None = None
+) -> Projection:
+    """Project points `[N, 2]` (m) onto given segments `[N]` (indices into `seg_*`).
+
+    Rows with `seg < 0` are invalid (finite zeros). `index`: this map's `MapIndex`.
+    """
+    p = _as_points(points)
+    seg = np.asarray(seg, dtype=np.int64).reshape(p.shape[0])
+    if lane_map.num_segments == 0 or p.shape[0] == 0:
+        seg = np.full(p.shape[0], -1, np.int64)
+    elif np.any(seg >= lane_map.num_segments):
+        raise ValueError(f"segment index {int(seg.max())} >= num_segments {lane_map.num_segments}")
+    lanes = np.full(seg.shape[0], -1, np.int64)
+    lanes[seg >= 0] = lane_map.seg_lane[seg[seg >= 0]]
+    # the kernel's window 0 with hint seg + 1 searches exactly segment `seg`
+    return _project_rows(lane_map, _pack(lane_map, index), p, lanes, seg + 1, 0)
+
+
+@njit(cache=True, nogil=True)
+def _nearest_of(
+    px: np.ndarray, py: np.ndarray, cand: np.ndarray, ax: np.ndarray, ay: np.ndarray,
+    ux: np.ndarray, uy: np.ndarray, ln: np.ndarray, best: np.ndarray, best_dist: np.ndarray,
+) -> None:
+    """Per row, the candidate segment `cand [n, k]` of smallest clamped distance (the first
+    listed on a tie; `cand < 0` = all segments in index order) into `best`, `best_dist`."""
+    for i in range(px.shape[0]):
+        b, bd2 = -1, np.inf
+        count = cand.shape[1] if cand[i, 0] >= 0 else ax.shape[0]
+        for j in range(count):
+            g = cand[i, j] if cand[i, 0] >= 0 else j
+            d2 = kernels.clamped_sq_distance(px[i], py[i], ax[g], ay[g], ux[g], uy[g], ln[g])[3]
+            if d2 < bd2:
+                b, bd2 = g, d2
+        best[i], best_dist[i] = b, np.sqrt(bd2)
 
 
 def segment_tree(lane_map: LaneMap) -> tuple[cKDTree, float]:
@@ -232,7 +233,7 @@ def nearest_segments(
     A KD-tree over segment midpoints (`index.segment_tree`, built here without an index)
     proposes the k nearest; the answer is provably exact when the best clamped distance D
     satisfies `D <= r_k - L_max / 2` (r_k: k-th midpoint distance), and rows failing that
-    check fall back to a brute-force scan of all segments.
+    check fall back to a scan of all segments. Distances from `kernels.clamped_sq_distance`.
     """
     p = _as_points(points)
     n, s_count = p.shape[0], lane_map.num_segments
@@ -243,18 +244,26 @@ def nearest_segments(
     else:
         index.check(lane_map)
         tree, half = index.segment_tree
+    pack = _pack(lane_map, index)
     k = min(k, s_count)
     r, idx = tree.query(p, k=k)
     r = r.reshape(n, k)
-    idx = idx.reshape(n, k).astype(np.int64)
-    best, dist = _nearest_among(lane_map, p, idx, np.ones_like(idx, dtype=bool))
+    idx = np.ascontiguousarray(idx.reshape(n, k).astype(np.int64))
+    best, dist = _nearest(p, idx, pack)
     if k < s_count:
+        # rows the k midpoints cannot settle scan every segment (-1: all, in index order)
         unsure = np.flatnonzero(dist > r[:, -1] - half)
         if unsure.size:
-            allseg = np.broadcast_to(np.arange(s_count), (unsure.size, s_count))
-            b2, d2 = _nearest_among(lane_map, p[unsure], allseg, np.ones(allseg.shape, bool))
-            best[unsure] = b2
-            dist[unsure] = d2
+            best[unsure], dist[unsure] = _nearest(p[unsure], np.full((unsure.size, 1), -1),
+                                                  pack)
+    return best, dist
+
+
+def _nearest(p: np.ndarray, cand: np.ndarray, pack: SegmentPack) -> tuple[np.ndarray, np.ndarray]:
+    best = np.empty(p.shape[0], np.int64)
+    dist = np.empty(p.shape[0])
+    _nearest_of(np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]), cand, pack.ax,
+                pack.ay, pack.ux, pack.uy, pack.ln, best, dist)
     return best, dist
 
 
@@ -269,13 +278,17 @@ def project_onto_map(
     """
     p = _as_points(points)
     seg, _ = nearest_segments(lane_map, p, index=index)
-    return project_onto_segments(lane_map, p, seg)
+    return project_onto_segments(lane_map, p, seg, index=index)
 
 
-def project_onto_lanes(lane_map: LaneMap, points: np.ndarray, lanes: np.ndarray) -> Projection:
+def project_onto_lanes(
+    lane_map: LaneMap, points: np.ndarray, lanes: np.ndarray, *, index: MapIndex | None = None
+) -> Projection:
     """Project points `[N, 2]` (m) onto given lanes `[N]` (lane indices; -1 = none).
 
-    Rows whose lane is -1 or has no segment are invalid (finite zeros).
+    Rows whose lane is -1 or has no segment are invalid (finite zeros). The full search of
+    `kernels.project_point` over the lane's segments; exact ties go to the lower index.
+    `index`: this map's `MapIndex` (its packed segments are reused).
 
     Raises:
         ValueError: naming the entry when a lane index is not an integer or out of range, or
@@ -286,18 +299,8 @@ def project_onto_lanes(lane_map: LaneMap, points: np.ndarray, lanes: np.ndarray)
     if lanes.shape[0] != p.shape[0]:
         raise ValueError(f"lanes must have one entry per point ({p.shape[0]}), got "
                          f"{lanes.shape[0]}")
-    off = lane_segment_offsets(lane_map)
-    lo = np.where(lanes >= 0, off[np.maximum(lanes, 0)], 0)
-    hi = np.where(lanes >= 0, off[np.maximum(lanes, 0) + 1], 0)
-    count = hi - lo
-    width = int(count.max(initial=0))
-    if width == 0:
-        return project_onto_segments(lane_map, p, np.full(p.shape[0], -1))
-    ar = np.arange(width)
-    cand = lo[:, None] + ar
-    ok = ar < count[:, None]
-    seg, _ = _nearest_among(lane_map, p, cand, ok)
-    return project_onto_segments(lane_map, p, seg)
+    return _project_rows(lane_map, _pack(lane_map, index), p, lanes,
+                         np.zeros(p.shape[0], np.int64), -1)
 
 
 def cartesian_velocity_to_frenet(
