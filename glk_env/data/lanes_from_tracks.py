@@ -75,12 +75,14 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+from numba import njit
 from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.signal import savgol_filter
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 from scipy.spatial.distance import squareform
 
 from glk_env.data.recording import Recording
+from glk_env.geometry import kernels
 from glk_env.geometry.lane_map import LaneMap
 
 __all__ = ["lanes_from_tracks", "resample_by_arc_length", "track_paths"]
@@ -167,14 +169,38 @@ def _contains(longer: tuple[int, ...], part: tuple[int, ...]) -> bool:
     return len(longer) > n and any(longer[i : i + n] == part for i in range(len(longer) - n + 1))
 
 
+def _segment_pack(lines: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Polylines `lines [..., K, 2]` as the projection kernels' segment arrays
+    `(ax, ay, ux, uy, ln)`, each `[..., K - 1]` (a zero-length segment gets a zero tangent,
+    so its distance is the distance to its start)."""
+    a = lines[..., :-1, :]
+    ab = lines[..., 1:, :] - a
+    ln = np.hypot(ab[..., 0], ab[..., 1])
+    u = ab / np.where(ln > 0, ln, 1.0)[..., None]
+    parts = (a[..., 0], a[..., 1], u[..., 0], u[..., 1], ln)
+    return tuple(np.ascontiguousarray(x, dtype=np.float64) for x in parts)
+
+
+@njit(cache=True, nogil=True)
+def _min_distance(
+    px: np.ndarray, py: np.ndarray, ax: np.ndarray, ay: np.ndarray, ux: np.ndarray,
+    uy: np.ndarray, ln: np.ndarray,
+) -> np.ndarray:
+    """`[P]` m, the smallest clamped distance of each point to the segments `[S]`."""
+    out = np.empty(px.shape[0])
+    for i in range(px.shape[0]):
+        best = np.inf
+        for g in range(ax.shape[0]):
+            best = min(best, kernels.clamped_sq_distance(px[i], py[i], ax[g], ay[g], ux[g],
+                                                         uy[g], ln[g])[3])
+        out[i] = np.sqrt(best)
+    return out
+
+
 def _polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:
     """`[P]` m, distance of `points [P, 2]` to the polyline `line [K, 2]` (K >= 2)."""
-    a, b = line[:-1], line[1:]
-    ab = b - a
-    den = np.maximum(np.sum(ab * ab, axis=1), 1e-12)
-    t = np.clip(np.einsum("pkc,kc->pk", points[:, None] - a[None], ab) / den, 0.0, 1.0)
-    foot = a[None] + t[..., None] * ab[None]
-    return np.linalg.norm(points[:, None] - foot, axis=2).min(axis=1)
+    return _min_distance(np.ascontiguousarray(points[:, 0]), np.ascontiguousarray(points[:, 1]),
+                         *_segment_pack(np.asarray(line, dtype=np.float64)))
 
 
 def _arc_length(xy: np.ndarray) -> float:
@@ -182,30 +208,38 @@ def _arc_length(xy: np.ndarray) -> float:
     return float(np.sum(np.hypot(*np.diff(xy, axis=0).T))) if xy.shape[0] > 1 else 0.0
 
 
+@njit(cache=True, nogil=True)
+def _near_vertex_distances(
+    px: np.ndarray, py: np.ndarray, lines: np.ndarray, ax: np.ndarray, ay: np.ndarray,
+    ux: np.ndarray, uy: np.ndarray, ln: np.ndarray,
+) -> np.ndarray:
+    """`[N, P]` m: per line and point, the clamped distance to the two segments at the
+    point's nearest vertex (`_distances_to_lines`)."""
+    n, k = lines.shape[0], lines.shape[1]
+    out = np.empty((n, px.shape[0]))
+    for li in range(n):
+        for i in range(px.shape[0]):
+            j, best = 0, np.inf
+            for v in range(k):
+                dx, dy = px[i] - lines[li, v, 0], py[i] - lines[li, v, 1]
+                d2 = dx * dx + dy * dy
+                if d2 < best:
+                    j, best = v, d2
+            for g in (max(j - 1, 0), min(j, k - 2)):  # the segments before / after it
+                best = min(best, kernels.clamped_sq_distance(
+                    px[i], py[i], ax[li, g], ay[li, g], ux[li, g], uy[li, g], ln[li, g])[3])
+            out[li, i] = np.sqrt(best)
+    return out
+
+
 def _distances_to_lines(points: np.ndarray, lines: np.ndarray) -> np.ndarray:
     """`[N, P]` m, distance of `points [P, 2]` to each polyline of `lines [N, K, 2]` (K >= 2):
     to the two segments at the nearest vertex (exact for the evenly resampled, gently curved
     tracks used here, never below the true distance)."""
-    chunk = max(1, 4_000_000 // max(1, points.shape[0] * lines.shape[1]))
-    if lines.shape[0] > chunk:  # bound the [N, P, K] temporaries
-        return np.concatenate([_distances_to_lines(points, lines[i : i + chunk])
-                               for i in range(0, lines.shape[0], chunk)])
-    n, k = lines.shape[:2]
-    d2 = (np.sum(points * points, axis=1)[None, :, None]
-          + np.sum(lines * lines, axis=2)[:, None, :]
-          - 2.0 * (lines.reshape(n * k, 2) @ points.T).reshape(n, k, -1).transpose(0, 2, 1))
-    j = np.argmin(d2, axis=2)  # [N, P] nearest vertex
-    rows = np.arange(n)[:, None]
-    best = np.sqrt(np.maximum(np.take_along_axis(d2, j[..., None], axis=2)[..., 0], 0.0))
-    for lo in (np.maximum(j - 1, 0), np.minimum(j, k - 2)):  # the segments before / after
-        a, b = lines[rows, lo], lines[rows, lo + 1]  # [N, P, 2]
-        ab = b - a
-        t = np.clip(np.sum((points[None] - a) * ab, axis=2)
-                    / np.maximum(np.sum(ab * ab, axis=2), 1e-12), 0.0, 1.0)
-        foot = a + t[..., None] * ab
-        best = np.minimum(best, np.hypot(*(points[None] - foot).transpose(2, 0, 1)))
-    out: np.ndarray = best
-    return out
+    lines = np.ascontiguousarray(lines, dtype=np.float64)
+    return _near_vertex_distances(np.ascontiguousarray(points[:, 0], dtype=np.float64),
+                                  np.ascontiguousarray(points[:, 1], dtype=np.float64),
+                                  lines, *_segment_pack(lines))
 
 
 _OPPOSITE_M = 1.0e6  # m, the "distance" of tracks driven in opposite directions

@@ -25,8 +25,10 @@ from typing import Any, ClassVar
 import numpy as np
 from gymnasium import spaces
 
+from glk_env.geometry import kernels
 from glk_env.geometry.lane_map import LaneMap
-from glk_env.geometry.projection import lane_segment_offsets, project_onto_lanes
+from glk_env.geometry.map_index import MapIndex
+from glk_env.geometry.projection import project_onto_lanes
 from glk_env.scene import wrap_angle
 
 __all__ = [
@@ -240,19 +242,21 @@ def make_action_type(config: Any) -> LogReplayAction | ContinuousAction | Discre
 
 
 def side_lanes(
-    lanes: LaneMap, position: np.ndarray, lane: int, max_widths: float = 1.5
+    lanes: LaneMap, position: np.ndarray, lane: int, max_widths: float = 1.5,
+    *, index: MapIndex | None = None,
 ) -> tuple[int, int, int]:
     """Lanes beside `lane` at `position` `[2]` m: `(left, right, count)`.
 
     left / right: the nearest same-direction lane (heading within pi/6) whose centre lies
     0.5..`max_widths` lane widths to the left / right (-1 if none). count: 1 + the number of
     same-direction lanes within 10 widths on either side (for the observation's y range).
+    `index`: the map's `MapIndex` (its packed segments are reused).
     """
     n = lanes.num_lanes
     if n == 0 or lane < 0:
         return -1, -1, 1
     pts = np.broadcast_to(np.asarray(position, dtype=np.float64).reshape(1, 2), (n, 2))
-    proj = project_onto_lanes(lanes, np.ascontiguousarray(pts), np.arange(n))
+    proj = project_onto_lanes(lanes, np.ascontiguousarray(pts), np.arange(n), index=index)
     w = float(lanes.widths[lane])
     # lane j's centre lies sep = d_lane - d_j to the left of `lane`'s centre
     sep = proj.d[lane] - proj.d
@@ -293,9 +297,8 @@ class LaneFollower:
             raise ValueError("DiscreteMetaAction needs a LaneMap with lanes (config['lanes'])")
         self.lanes = lanes
         self.length = float(length)
-        self._seg_off = lane_segment_offsets(lanes)
-        d = lanes.seg_end - lanes.seg_start
-        self._u = d / lanes.seg_length[:, None]
+        self._index = MapIndex.build(lanes)
+        self._seg_off = self._index.seg_offsets
         self.target_speeds = np.asarray(target_speeds, dtype=np.float64)
         self.target_lane = self.closest_lane(position, heading)
         self.speed_index = int(np.argmin(np.abs(self.target_speeds - speed)))
@@ -308,7 +311,7 @@ class LaneFollower:
         """Index of the nearest lane with heading within pi/4 (else the nearest lane)."""
         n = self.lanes.num_lanes
         pts = np.repeat(np.asarray(position, float).reshape(1, 2), n, axis=0)
-        proj = project_onto_lanes(self.lanes, pts, np.arange(n))
+        proj = project_onto_lanes(self.lanes, pts, np.arange(n), index=self._index)
         dist = np.where(proj.valid, proj.distance, np.inf)
         aligned = np.abs(wrap_angle(proj.heading - heading)) < np.pi / 4
         score = np.where(aligned, dist, dist + 1e6)
@@ -331,27 +334,20 @@ class LaneFollower:
             step = 1 if label == "FASTER" else -1
             self.speed_index = min(max(closest + step, 0), self.target_speeds.size - 1)
         elif label in ("LANE_LEFT", "LANE_RIGHT"):
-            left, right, _ = side_lanes(self.lanes, position, self.target_lane)
+            left, right, _ = side_lanes(self.lanes, position, self.target_lane,
+                                        index=self._index)
             new = left if label == "LANE_LEFT" else right
             if new >= 0:
                 self.target_lane = new
 
     def _project(self, position: np.ndarray, lane: int) -> tuple[float, float]:
-        """(s, d) m of `position [2]` on `lane` (nearest segment; ends extrapolate)."""
-        lo, hi = int(self._seg_off[lane]), int(self._seg_off[lane + 1])
-        a = self.lanes.seg_start[lo:hi]
-        u = self._u[lo:hi]
-        length = self.lanes.seg_length[lo:hi]
-        rx, ry = position[0] - a[:, 0], position[1] - a[:, 1]
-        t = rx * u[:, 0] + ry * u[:, 1]
-        tc = np.clip(t, 0.0, length)
-        dist2 = (rx - tc * u[:, 0]) ** 2 + (ry - tc * u[:, 1]) ** 2
-        i = int(np.argmin(dist2))
-        ti = float(t[i])
-        if not (i == 0 and ti < 0.0) and not (i == hi - lo - 1 and ti > length[i]):
-            ti = min(max(ti, 0.0), float(length[i]))
-        d = float(u[i, 0] * ry[i] - u[i, 1] * rx[i])
-        return float(self.lanes.seg_s0[lo + i]) + ti, d
+        """(s, d) m of `position [2]` on `lane` (nearest segment, exact ties to the lower
+        one; ends extrapolate): the projection kernel's full search of the lane."""
+        pk = self._index.segments
+        s, d, _, _ = kernels.project_point(
+            float(position[0]), float(position[1]), pk.ax, pk.ay, pk.ux, pk.uy, pk.ln, pk.s0,
+            int(pk.lo[lane]), int(pk.hi[lane]), 0, -1, kernels.LOWER_INDEX_TIES)
+        return float(s), float(d)
 
     def control(self, position: np.ndarray, heading: float, speed: float) -> tuple[float, float]:
         """(acceleration m/s^2, steering rad) toward the target lane and speed."""

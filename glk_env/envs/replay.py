@@ -65,6 +65,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from numba import njit
 
 from glk_env.data.recording import Recording
 from glk_env.envs.actions import (
@@ -79,8 +80,10 @@ from glk_env.envs.actions import (
 from glk_env.envs.collision import boxes_overlap, fill_sizes
 from glk_env.envs.observation import KinematicsObservation
 from glk_env.envs.reactive import ReactiveTraffic
+from glk_env.geometry import kernels
 from glk_env.geometry.lane_map import LaneMap
-from glk_env.geometry.projection import project_onto_map
+from glk_env.geometry.map_index import MapIndex
+from glk_env.geometry.projection import SegmentPack, project_onto_map
 from glk_env.predictors.params import check_flag
 from glk_env.scene import AgentHistory, Scene
 
@@ -143,32 +146,73 @@ def _load_lanes(lanes: Any) -> LaneMap | None:
     )
 
 
-def _project_polyline(
-    poly: np.ndarray, cum: np.ndarray, p: np.ndarray, near: int, heading: float
-) -> tuple[float, float, int]:
-    """Project point `p [2]` on polyline `poly [K, 2]` (cumulative length `cum [K]` m).
+def _route_pack(poly: np.ndarray, cum: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The ego's logged route `poly [K, 2]` (cumulative length `cum [K]` m) packed for the
+    projection kernels: `(ax, ay, ux, uy, ln, s0)`, `[K - 1]` each (zero-length segments
+    get a zero tangent, so their distance is the distance to their start)."""
+    d = np.diff(poly, axis=0)
+    ln = np.hypot(d[:, 0], d[:, 1])
+    u = np.where(ln[:, None] > 0, d / np.where(ln > 0, ln, 1.0)[:, None], 0.0)
+    flat = [poly[:-1, 0], poly[:-1, 1], u[:, 0], u[:, 1], ln, cum[:-1]]
+    return tuple(np.ascontiguousarray(a, dtype=np.float64) for a in flat)
 
-    Searches segments near index `near` first (the route is followed forwards) and the whole
-    line when the window's best is farther than 10 m. Returns (arc length m, segment heading
-    rad, segment index); `heading` is kept on zero-length segments.
+
+def _project_polyline(
+    poly: np.ndarray, pack: tuple[np.ndarray, ...], p: np.ndarray, near: int, heading: float
+) -> tuple[float, float, int]:
+    """Project point `p [2]` on the route `poly [K, 2]` (`pack = _route_pack(poly, cum)`).
+
+    Searches segments `near - 10 .. near + 59` first (the route is followed forwards) and the
+    whole line when the window's best is farther than 10 m (`kernels.project_point`, exact
+    ties to the lower index; the arc length is clamped to the chosen segment: no
+    extrapolation past the route's ends). Returns (arc length m, segment heading rad,
+    segment index); `heading` is kept on zero-length segments.
     """
     k = poly.shape[0] - 1
     if k < 1:
         return 0.0, heading, 0
-    for lo, hi in ((max(near - 10, 0), min(near + 60, k)), (0, k)):
-        a = poly[lo:hi]
-        d = poly[lo + 1 : hi + 1] - a
-        seg2 = d[:, 0] ** 2 + d[:, 1] ** 2
-        rx, ry = p[0] - a[:, 0], p[1] - a[:, 1]
-        t = np.clip((rx * d[:, 0] + ry * d[:, 1]) / np.where(seg2 > 0, seg2, 1.0), 0.0, 1.0)
-        dist2 = (rx - t * d[:, 0]) ** 2 + (ry - t * d[:, 1]) ** 2
-        i = int(np.argmin(dist2))
-        if dist2[i] <= 100.0 or (lo, hi) == (0, k):
-            break
-    s = float(cum[lo + i] + t[i] * np.sqrt(seg2[i]))
-    if seg2[i] > 0:
-        heading = float(np.arctan2(d[i, 1], d[i, 0]))
-    return s, heading, lo + i
+    ax, ay, ux, uy, ln, s0 = pack
+    px, py = float(p[0]), float(p[1])
+    lo, hi = max(near - 10, 0), min(near + 60, k) - 1  # the window's first / last segment
+    s, _, f, dist = kernels.project_point(px, py, ax, ay, ux, uy, ln, s0, 0, k - 1, lo + 1,
+                                          hi - lo, kernels.LOWER_INDEX_TIES)
+    if not dist <= 10.0:
+        s, _, f, dist = kernels.project_point(px, py, ax, ay, ux, uy, ln, s0, 0, k - 1, 0, -1,
+                                              kernels.LOWER_INDEX_TIES)
+    s = min(max(s, s0[f]), s0[f] + ln[f])
+    if ln[f] > 0:
+        heading = float(np.arctan2(poly[f + 1, 1] - poly[f, 1], poly[f + 1, 0] - poly[f, 0]))
+    return float(s), heading, int(f)
+
+
+@njit(cache=True, nogil=True)
+def _road_status(
+    px: float, py: float, ax: np.ndarray, ay: np.ndarray, ux: np.ndarray, uy: np.ndarray,
+    ln: np.ndarray, width: np.ndarray, open_end: np.ndarray,
+) -> int:
+    """0 on a lane (within its width of a centre line), 1 past an open lane end (within the
+    width of the line extended past the end), else 2 (`_RoadCheck`'s codes)."""
+    past = False
+    for g in range(ax.shape[0]):
+        rx, ry, along, d2 = kernels.clamped_sq_distance(px, py, ax[g], ay[g], ux[g], uy[g],
+                                                        ln[g])
+        if np.sqrt(d2) <= width[g]:
+            return 0
+        past = past or (open_end[g] and along > ln[g] and abs(ux[g] * ry - uy[g] * rx) <= width[g])
+    return 1 if past else 2
+
+
+@njit(cache=True, nogil=True)
+def _within(
+    px: float, py: float, ax: np.ndarray, ay: np.ndarray, ux: np.ndarray, uy: np.ndarray,
+    ln: np.ndarray, radius: float,
+) -> np.ndarray:
+    """`[S]` bool, segments closer than `radius` m (clamped distance)."""
+    keep = np.empty(ax.shape[0], np.bool_)
+    for g in range(ax.shape[0]):
+        d2 = kernels.clamped_sq_distance(px, py, ax[g], ay[g], ux[g], uy[g], ln[g])[3]
+        keep[g] = np.sqrt(d2) < radius
+    return keep
 
 
 class _RoadCheck:
@@ -177,7 +221,7 @@ class _RoadCheck:
 
     Segments within `radius` m of the last refresh point are kept; the cache is refreshed when
     the point moved more than `radius / 2` from it, so every segment that can be within a lane
-    width of the point (< radius / 2) is in the cache.
+    width of the point (< radius / 2) is in the cache. Distances from the projection kernel.
     """
 
     ON_ROAD, PAST_MAP_END, OFF_ROAD = 0, 1, 2
@@ -185,36 +229,20 @@ class _RoadCheck:
     def __init__(self, lanes: LaneMap, radius: float = 80.0):
         self.radius = float(max(radius, 4.0 * float(lanes.widths.max(initial=0.0))))
         no_succ = np.array([len(s) == 0 for s in lanes.successors], dtype=bool)
-        self._all = (
-            lanes.seg_start,
-            (lanes.seg_end - lanes.seg_start) / lanes.seg_length[:, None],
-            lanes.seg_length,
-            lanes.widths[lanes.seg_lane],
-            lanes.seg_last & no_succ[lanes.seg_lane],
-        )
+        pk = SegmentPack.of(lanes)
+        self._all = (pk.ax, pk.ay, pk.ux, pk.uy, pk.ln,
+                     np.ascontiguousarray(lanes.widths[lanes.seg_lane], dtype=np.float64),
+                     np.ascontiguousarray(lanes.seg_last & no_succ[lanes.seg_lane]))
         self._centre = np.full(2, np.inf)
         self._sub = tuple(x[:0] for x in self._all)
 
     def status(self, p: np.ndarray) -> int:
+        px, py = float(p[0]), float(p[1])
         if np.hypot(*(p - self._centre)) > 0.5 * self.radius:
-            a, u, length = self._all[:3]
-            rx, ry = p[0] - a[:, 0], p[1] - a[:, 1]
-            t = np.clip(rx * u[:, 0] + ry * u[:, 1], 0.0, length)
-            keep = np.hypot(rx - t * u[:, 0], ry - t * u[:, 1]) < self.radius
-            self._sub = tuple(x[keep] for x in self._all)
+            keep = _within(px, py, *self._all[:5], self.radius)
+            self._sub = tuple(np.ascontiguousarray(x[keep]) for x in self._all)
             self._centre = p.copy()
-        a, u, length, w, open_end = self._sub
-        if a.shape[0] == 0:
-            return self.OFF_ROAD
-        rx, ry = p[0] - a[:, 0], p[1] - a[:, 1]
-        t_raw = rx * u[:, 0] + ry * u[:, 1]
-        t = np.clip(t_raw, 0.0, length)
-        if np.any(np.hypot(rx - t * u[:, 0], ry - t * u[:, 1]) <= w):
-            return self.ON_ROAD
-        lateral = np.abs(u[:, 0] * ry - u[:, 1] * rx)
-        if np.any(open_end & (t_raw > length) & (lateral <= w)):
-            return self.PAST_MAP_END
-        return self.OFF_ROAD
+        return int(_road_status(px, py, *self._sub))
 
 
 class CitySimReplayEnv(gym.Env):
@@ -377,6 +405,8 @@ class CitySimReplayEnv(gym.Env):
         lanes = _load_lanes(cfg["lanes"]) if given else rec.lanes
         self.recording = rec
         self.lanes: LaneMap | None = lanes
+        # the env's map index (built once per map; the env owns it)
+        self.map_index: MapIndex | None = None if lanes is None else MapIndex.build(lanes)
         pf = float(cfg["policy_frequency"])
         ratio = rec.fps / pf
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
@@ -479,8 +509,9 @@ class CitySimReplayEnv(gym.Env):
         seg = np.hypot(*np.diff(route, axis=0).T) if route.shape[0] > 1 else np.zeros(0)
         self._route = route
         self._route_cum = np.concatenate([[0.0], np.cumsum(seg)])
+        self._route_pack = _route_pack(route, self._route_cum)
         self._route_s, self._route_heading, self._route_i = _project_polyline(
-            route, self._route_cum, self._ego_pos, k0, self._ego_heading)
+            route, self._route_pack, self._ego_pos, k0, self._ego_heading)
         self._follower = None
         if isinstance(self.action_type, DiscreteMetaAction):
             assert self.lanes is not None
@@ -502,8 +533,9 @@ class CitySimReplayEnv(gym.Env):
         self._push_history()
         count = 1
         if self.lanes is not None and self.lanes.num_segments:
-            lane = int(project_onto_map(self.lanes, self._ego_pos[None]).lane[0])
-            count = side_lanes(self.lanes, self._ego_pos, lane)[2]
+            lane = int(project_onto_map(self.lanes, self._ego_pos[None],
+                                        index=self.map_index).lane[0])
+            count = side_lanes(self.lanes, self._ego_pos, lane, index=self.map_index)[2]
         self.observation_type.reset(count)
         self._crashed = self._collides()
         self._on_road = self._check_on_road()
@@ -563,7 +595,7 @@ class CitySimReplayEnv(gym.Env):
         self._push_history()
         s_prev = self._route_s
         self._route_s, self._route_heading, self._route_i = _project_polyline(
-            self._route, self._route_cum, self._ego_pos, self._route_i, self._route_heading)
+            self._route, self._route_pack, self._ego_pos, self._route_i, self._route_heading)
         self._progress = self._route_s - s_prev
         # highway-env's crashes are sticky; in LogReplay an overlap is only the current frame's
         sticky = self._crashed and not isinstance(at, LogReplayAction)
