@@ -36,6 +36,7 @@ import numpy as np
 from gymnasium import spaces
 
 from glk_env.geometry.lane_map import LaneMap
+from glk_env.geometry.map_index import MapIndex
 from glk_env.geometry.projection import project_onto_map
 from glk_env.scene import Scene, wrap_angle
 
@@ -114,6 +115,7 @@ class KinematicsObservation:
         self.observed_ids = np.full(self.vehicles_count, -1, dtype=np.int64)
         self._cols = np.array([FEATURES.index(f) for f in self.features], dtype=np.int64)
         self._norm: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._index: MapIndex | None = None  # of the last map observed on
 
     @staticmethod
     def validate_config(config: Mapping[str, Any]) -> dict[str, Any]:
@@ -237,7 +239,8 @@ class KinematicsObservation:
         base[:, 6] = np.cos(head)
         base[:, 7] = np.sin(head)
         if self._need_lanes and lanes is not None and lanes.num_segments > 0:
-            proj = project_onto_map(lanes, scene.position[rows])
+            self._index = MapIndex.reuse(self._index, lanes)
+            proj = project_onto_map(lanes, scene.position[rows], index=self._index)
             base[:, 10] = np.where(proj.valid, proj.s, 0.0)
             base[:, 11] = np.where(proj.valid, proj.d, 0.0)
             base[:, 12] = np.where(proj.valid, wrap_angle(head - proj.heading), 0.0)
