@@ -388,6 +388,28 @@ def _lane_arg(lane_map: LaneMap, lanes: np.ndarray) -> np.ndarray:
     return out
 
 
+def _segment_holding(
+    lane_map: LaneMap, lanes: np.ndarray, s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """`(seg [N], valid [N])`: the segment of lane `lanes[i]` holding arc length `s[i]` m
+    (-1 where the lane is -1 or has no segment)."""
+    n = lanes.shape[0]
+    if lane_map.num_lanes:
+        off = lane_segment_offsets(lane_map)
+        lo, hi = off[np.maximum(lanes, 0)], off[np.maximum(lanes, 0) + 1]
+    else:  # every lane is -1
+        lo = hi = np.zeros(n, np.int64)
+    valid = (lanes >= 0) & (hi > lo)
+    # Segment holding s: the last one of the lane starting strictly before s (clipped to the
+    # lane's first / last). The segments are sorted by (lane, s0), so one search over all of
+    # them counts the segments before (lane, s); complex numbers order lexicographically (real
+    # part first) and both parts are exact (lane index, arc length), so unlike a per-lane
+    # floating offset added to s nothing rounds across a lane's boundaries.
+    keys = lane_map.seg_lane.astype(np.float64) + 1j * lane_map.seg_s0
+    before = np.searchsorted(keys, lanes.astype(np.float64) + 1j * s, side="left")
+    return np.where(valid, np.clip(before - 1, lo, hi - 1), -1), valid
+
+
 def lane_frenet_to_cartesian(
     lane_map: LaneMap,
     lanes: np.ndarray,
@@ -439,20 +461,7 @@ def lane_frenet_to_cartesian(
     if s_dot is not None and d_dot is not None:
         rates = (_frenet_arg(s_dot, "s_dot", n), _frenet_arg(d_dot, "d_dot", n))
 
-    if lane_map.num_lanes:
-        off = lane_segment_offsets(lane_map)
-        lo, hi = off[np.maximum(lanes, 0)], off[np.maximum(lanes, 0) + 1]
-    else:  # every lane is -1
-        lo = hi = np.zeros(n, np.int64)
-    valid = (lanes >= 0) & (hi > lo)
-    # Segment holding s: the last one of the lane starting strictly before s (clipped to the
-    # lane's first / last). The segments are sorted by (lane, s0), so one search over all of
-    # them counts the segments before (lane, s); complex numbers order lexicographically (real
-    # part first) and both parts are exact (lane index, arc length), so unlike a per-lane
-    # floating offset added to s nothing rounds across a lane's boundaries.
-    keys = lane_map.seg_lane.astype(np.float64) + 1j * lane_map.seg_s0
-    before = np.searchsorted(keys, lanes.astype(np.float64) + 1j * s, side="left")
-    seg = np.where(valid, np.clip(before - 1, lo, hi - 1), -1)
+    seg, valid = _segment_holding(lane_map, lanes, s)
     k = np.maximum(seg, 0)
 
     xy = np.zeros((n, 2))
