@@ -83,7 +83,7 @@ from glk_env.envs.reactive import ReactiveTraffic
 from glk_env.geometry import kernels
 from glk_env.geometry.lane_map import LaneMap
 from glk_env.geometry.map_index import MapIndex
-from glk_env.geometry.projection import SegmentPack, project_onto_map
+from glk_env.geometry.projection import lane_segment_pack, project_onto_map
 from glk_env.predictors.params import check_flag
 from glk_env.scene import AgentHistory, Scene
 
@@ -229,7 +229,7 @@ class _RoadCheck:
     def __init__(self, lanes: LaneMap, radius: float = 80.0):
         self.radius = float(max(radius, 4.0 * float(lanes.widths.max(initial=0.0))))
         no_succ = np.array([len(s) == 0 for s in lanes.successors], dtype=bool)
-        pk = SegmentPack.of(lanes)
+        pk = lane_segment_pack(lanes)
         self._all = (pk.ax, pk.ay, pk.ux, pk.uy, pk.ln,
                      np.ascontiguousarray(lanes.widths[lanes.seg_lane], dtype=np.float64),
                      np.ascontiguousarray(lanes.seg_last & no_succ[lanes.seg_lane]))

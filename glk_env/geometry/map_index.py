@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 
 from glk_env.geometry.association import AssociationGate, build_gate
 from glk_env.geometry.lane_map import LaneMap
-from glk_env.geometry.projection import SegmentPack, lane_segment_offsets, segment_tree
+from glk_env.geometry.projection import lane_segment_offsets, lane_segment_pack, segment_tree
 from glk_env.geometry.route_store import RouteStore
 
 __all__ = ["MapIndex"]
@@ -37,7 +37,7 @@ class MapIndex:
     Attributes:
         lane_map: the map (the very object: `index.lane_map is scene.lanes`).
         seg_offsets: `[L + 1]` int, lane `i` owns segments `seg_offsets[i]:seg_offsets[i+1]`.
-        segments: the map's segments packed for `glk_env.geometry.kernels` (`SegmentPack`).
+        segments: the map's segments packed for `glk_env.geometry.kernels` (`lane_segment_pack`).
         routes: the map's `RouteStore`.
     """
 
@@ -48,7 +48,7 @@ class MapIndex:
         self.seg_offsets = lane_segment_offsets(lane_map)
         self.seg_offsets.flags.writeable = False
         self.routes = RouteStore(lane_map)
-        self.segments = SegmentPack.of(lane_map)
+        self.segments = lane_segment_pack(lane_map)
         self._tree: tuple[cKDTree, float] | None = None
         self._gates: dict[float | None, AssociationGate] = {}
 

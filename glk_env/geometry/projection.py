@@ -30,6 +30,7 @@ from scipy.spatial import cKDTree
 
 from glk_env.geometry import kernels
 from glk_env.geometry.lane_map import LaneMap
+from glk_env.geometry.routes import SegmentPack
 
 if TYPE_CHECKING:
     from glk_env.geometry.map_index import MapIndex
@@ -99,40 +100,29 @@ def _segment_frame(lane_map: LaneMap) -> tuple[np.ndarray, np.ndarray]:
     return u, length
 
 
-@dataclass(frozen=True, eq=False)
-class SegmentPack:
-    """The map's segments as the packed arrays of `glk_env.geometry.kernels` (lane i owns
-    flat segments `lo[i] .. hi[i]`, its first / last extrapolate). All `[S]` float64 m
-    except the unit tangent `ux, uy`; `lo, hi [L]` int (hi < lo for a lane without segment).
-    """
+def lane_segment_pack(lane_map: LaneMap) -> SegmentPack:
+    """The map's segments as the kernels' flat arrays (`glk_env.geometry.routes.SegmentPack`):
+    flat index = map segment index, lane i owns `lo[i] .. hi[i]` (hi < lo: no segment), so
+    its first / last segment extrapolate. A `MapIndex` keeps it (`MapIndex.segments`)."""
+    u, length = _segment_frame(lane_map)
+    off = lane_segment_offsets(lane_map)
 
-    ax: np.ndarray
-    ay: np.ndarray
-    ux: np.ndarray
-    uy: np.ndarray
-    ln: np.ndarray
-    s0: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
+    def flat(a: np.ndarray) -> np.ndarray:
+        out = np.ascontiguousarray(a, dtype=np.float64)
+        out.flags.writeable = False
+        return out
 
-    @staticmethod
-    def of(lane_map: LaneMap) -> SegmentPack:
-        u, length = _segment_frame(lane_map)
-        off = lane_segment_offsets(lane_map)
-
-        def flat(a: np.ndarray) -> np.ndarray:
-            return np.ascontiguousarray(a, dtype=np.float64)
-
-        return SegmentPack(
-            ax=flat(lane_map.seg_start[:, 0]), ay=flat(lane_map.seg_start[:, 1]),
-            ux=flat(u[:, 0]), uy=flat(u[:, 1]), ln=flat(length), s0=flat(lane_map.seg_s0),
-            lo=off[:-1].copy(), hi=off[1:] - 1,
-        )
+    return SegmentPack(
+        ax=flat(lane_map.seg_start[:, 0]), ay=flat(lane_map.seg_start[:, 1]),
+        ux=flat(u[:, 0]), uy=flat(u[:, 1]), ln=flat(length), s0=flat(lane_map.seg_s0),
+        heading=flat(lane_map.seg_heading), curvature=flat(lane_map.seg_curvature),
+        lo=off[:-1].copy(), hi=off[1:] - 1,
+    )
 
 
 def _pack(lane_map: LaneMap, index: MapIndex | None) -> SegmentPack:
     if index is None:
-        return SegmentPack.of(lane_map)
+        return lane_segment_pack(lane_map)
     index.check(lane_map)
     return index.segments
 
@@ -173,8 +163,8 @@ def _project_rows(
         seg=seg,
         s=s,
         d=d,
-        heading=np.where(zero, 0.0, lane_map.seg_heading[k]) if q else np.zeros(n),
-        curvature=np.where(zero, 0.0, lane_map.seg_curvature[k]) if q else np.zeros(n),
+        heading=np.where(zero, 0.0, pack.heading[k]) if q else np.zeros(n),
+        curvature=np.where(zero, 0.0, pack.curvature[k]) if q else np.zeros(n),
         foot=foot,
         distance=dist,
         valid=valid,
