@@ -6,7 +6,11 @@ Set-up: 20 concentric circular lanes (radius 30..106 m, 72 vertices each, every 
 successor) and N agents near them (lateral noise 0.5 m, heading noise 0.1 rad, 5..30 m/s);
 horizon 6 s at dt = 0.1 s (60 steps). Figures per predictor and N:
 
-- `agent_steps_per_s`: N x 60 / wall time of `predict` (association, routes and rollout).
+- `seconds`: best wall time of `predict` on a fresh copy of the scene each repeat, so the
+  per-scene plan memo never serves it (association, routes and rollout).
+- `rollout_seconds`: the compiled rollout alone (the blend kernel on the prepared plan for the
+  lane models; the whole `predict` for cv / cv-turn), `plan_seconds` = `seconds` - that.
+- `agent_steps_per_s`: N x 60 / `seconds`.
 - `vs_reference_loop`: our rate / the rate of a plain per-agent Python loop of Algorithm 1
   written from the paper (numpy on the scalars of one agent, projection over one route).
 - `vs_highway_env`: our rate / the rate of `Vehicle.predict_trajectory_constant_speed` on the
@@ -16,21 +20,38 @@ horizon 6 s at dt = 0.1 s (60 steps). Figures per predictor and N:
 - `vs_write_bound`: our time / the time to allocate and fill arrays the size of the output
   (mean [N,M,T,4] + cov [N,M,T,4,4], float64), the memory-write bound.
 
+`jit`: `cold_s` is the wall time of a fresh subprocess (`NUMBA_CACHE_DIR` an empty temporary
+directory) that imports glk_env and predicts one scene with each of the five paper models,
+`warm_s` the same script again on the now-filled cache, `cold_compile_s` = cold - warm (the
+compile cost a fresh clone pays once; numba caches the machine code with `cache=True`).
+`threads`: numba's thread count (the blend splits rows over them from
+`blend.PARALLEL_MIN_ROW_STEPS` row-steps on, `parallel` per figure).
+`predictors.glk-idm.50`: `observe` + `predict` of 50 agents after 25 observed scenes
+(the filter converged; IDM active behind leaders).
+
 The two slow baselines are timed on a subset of agents within a time budget and reported per
 agent-step (their cost is linear in the number of agents they predict).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import os
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 
 from glk_env.geometry import LaneMap, associate, build_routes
 from glk_env.predictors import make
-from glk_env.predictors.cv import DEFAULT_SIGMA_CV2
-from glk_env.predictors.glk import DEFAULT_SIGMA_LS2
+from glk_env.predictors.blend import PARALLEL_MIN_ROW_STEPS, blend_rollout
+from glk_env.predictors.cv import DEFAULT_SIGMA_CV2, output_rows
+from glk_env.predictors.glk import DEFAULT_SIGMA_LS2, LaneFollowingPredictor
 from glk_env.scene import Scene
 
 __all__ = ["curved_map", "curved_scene", "reference_glk_loop", "run"]
@@ -126,17 +147,88 @@ def reference_glk_loop(
     return np.array(means), np.array(covs)
 
 
-def _time_predict(name: str, scene: Scene, repeats: int) -> tuple[float, int]:
+def _time_predict(name: str, scene: Scene, repeats: int) -> tuple[float, float, int]:
+    """`(seconds, rollout_seconds, modes)`, best of `repeats` each."""
     model = make(name)
-    best = np.inf
+    best, best_roll = np.inf, np.inf
     modes = 1
     for _ in range(repeats):
+        fresh = dataclasses.replace(scene)  # another Scene object: no plan memo hit
         t0 = time.perf_counter()
-        pred = model.predict(scene, HORIZON_S, DT)
+        pred = model.predict(fresh, HORIZON_S, DT)
         best = min(best, time.perf_counter() - t0)
         modes = pred.num_modes
+        if isinstance(model, LaneFollowingPredictor):
+            best_roll = min(best_roll, _time_rollout(model, fresh, pred))
         del pred
-    return best, modes
+    return best, (best if best_roll == np.inf else best_roll), modes
+
+
+def _time_rollout(model: LaneFollowingPredictor, scene: Scene, pred: Any) -> float:
+    """Wall time of the blend kernel alone on the (memoised) plan of `scene`."""
+    plan = model.plan(scene, HORIZON_S)
+    gain, noise = model._row_gains(plan)
+    state = np.c_[scene.position, scene.velocity][plan.agent]
+    mean, cov = output_rows(pred)
+    t0 = time.perf_counter()
+    blend_rollout(state, plan.route_batch(), DT, STEPS, gain, noise, plan.hint, model.window,
+                  out_mean=mean, out_cov=cov, route_index=plan.route_index,
+                  out_rows=plan.agent * plan.num_modes + plan.mode)
+    return time.perf_counter() - t0
+
+
+_COLD_SCRIPT = """
+import time
+t0 = time.perf_counter()
+import sys
+sys.path.insert(0, {bench!r})
+from bench_predictors import curved_map, curved_scene
+from glk_env.predictors import make
+scene = curved_scene(20, curved_map())
+for name in ("cv", "ls-cv", "glk-cv", "ls-idm", "glk-idm"):
+    model = make(name, **({{"min_observations": 0}} if "idm" in name else {{}}))
+    model.observe(scene)
+    model.predict(scene, 6.0, 0.1)
+print(time.perf_counter() - t0)
+"""
+
+
+def _jit_cost() -> dict[str, Any]:
+    """Cold (empty numba cache) and warm start of a fresh process predicting once per model."""
+    script = _COLD_SCRIPT.format(bench=str(Path(__file__).resolve().parent))
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        runs = []
+        for _ in range(2):  # cold, then warm on the filled cache
+            done = subprocess.run([sys.executable, "-c", script], env=env, check=True,
+                                  capture_output=True, text=True)
+            runs.append(float(done.stdout.strip().splitlines()[-1]))
+    return {"cold_s": runs[0], "warm_s": runs[1], "cold_compile_s": runs[0] - runs[1],
+            "threads": int(numba.get_num_threads())}
+
+
+def _idm_row(repeats: int) -> dict[str, Any]:
+    """glk-idm `observe` + `predict` at N = 50 after 25 observed scenes."""
+    lm = curved_map()
+    base = curved_scene(50, lm, seed=50)
+    model = make("glk-idm")
+    scenes = [
+        dataclasses.replace(base, position=base.position + k * 0.1 * base.velocity,
+                            time=0.1 * k)
+        for k in range(25 + repeats)
+    ]
+    for s in scenes[:25]:
+        model.observe(s)
+    best_obs, best_pred = np.inf, np.inf
+    for s in scenes[25:]:
+        t0 = time.perf_counter()
+        model.observe(s)
+        t1 = time.perf_counter()
+        model.predict(s, HORIZON_S, DT)
+        t2 = time.perf_counter()
+        best_obs, best_pred = min(best_obs, t1 - t0), min(best_pred, t2 - t1)
+    return {"seconds": best_obs + best_pred, "observe_seconds": best_obs,
+            "predict_seconds": best_pred}
 
 
 def _write_bound(n: int, modes: int, repeats: int) -> float:
@@ -209,7 +301,10 @@ def run(quick: bool = False) -> dict[str, Any]:
             "vertices_per_lane": VERTICES,
             "sizes": sizes,
             "repeats": repeats,
+            "numba_threads": int(numba.get_num_threads()),
+            "parallel_min_row_steps": PARALLEL_MIN_ROW_STEPS,
         },
+        "jit": _jit_cost(),
         "reference_loop": {},
         "highway_env": {},
         "write_bound_s": {},
@@ -227,12 +322,15 @@ def run(quick: bool = False) -> dict[str, Any]:
         }
         bounds: dict[int, float] = {}
         for name in PREDICTORS:
-            seconds, modes = _time_predict(name, scene, repeats)
+            seconds, rollout, modes = _time_predict(name, scene, repeats)
             if modes not in bounds:
                 bounds[modes] = _write_bound(n, modes, repeats)
             rate = n * STEPS / seconds
             out["predictors"][name][str(n)] = {
                 "seconds": seconds,
+                "rollout_seconds": rollout,
+                "plan_seconds": seconds - rollout,
+                "parallel": n * STEPS >= PARALLEL_MIN_ROW_STEPS,
                 "modes": modes,
                 "agent_steps_per_s": rate,
                 "vs_reference_loop": rate / ref_rate,
@@ -240,6 +338,7 @@ def run(quick: bool = False) -> dict[str, Any]:
                 "vs_write_bound": seconds / bounds[modes],
             }
         out["write_bound_s"][str(n)] = bounds.get(1, float("nan"))
+    out["predictors"]["glk-idm"] = {"50": _idm_row(repeats)}
     return out
 
 

@@ -56,7 +56,7 @@ TIE_TOLERANCE_M2 = 1e-9  # squared distances this close count as a tie (the late
 LOWER_INDEX_TIES = -np.inf  # tie_tol for "first minimum wins" (projection.py's convention)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def clamped_sq_distance(
     px: float, py: float, ax: float, ay: float, ux: float, uy: float, ln: float
 ) -> tuple[float, float, float, float]:
@@ -72,7 +72,7 @@ def clamped_sq_distance(
     return rx, ry, along, ex * ex + ey * ey
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def project_point(
     px: float,
     py: float,
@@ -124,7 +124,7 @@ def project_point(
     return s0[best_f] + t, d, best_f, np.sqrt(best_d2)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def locate(
     s: float,
     s0: np.ndarray,
@@ -155,7 +155,7 @@ def locate(
     return lo + count
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def place(
     s: float,
     f: int,

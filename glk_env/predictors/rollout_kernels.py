@@ -34,15 +34,12 @@ _V0_FLOOR = 0.1  # m/s, as glk_env.predictors.idm.V0_FLOOR
 _AB_FLOOR = 1e-6  # floor of a_max b, as glk_env.predictors.idm.desired_gap
 
 
-@njit(cache=True, nogil=True)
-def _cov_step(sig: np.ndarray, m: tuple, q: np.ndarray) -> None:  # type: ignore[type-arg]
-    """Sigma <- M Sigma M^T + diag(q) in place on the 10 unique entries `sig [10]`.
-
-    `m` = (P, R, Q) row-major 2x2 blocks of M = [[P, R], [0, Q]] (12 numbers)."""
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _cov_step(sig: tuple, m: tuple, q: tuple) -> tuple:  # type: ignore[type-arg]
+    """M Sigma M^T + diag(q) on the 10 unique entries `sig` of Sigma (a tuple: scalars stay
+    in registers). `m` = (P, R, Q) row-major 2x2 blocks of M = [[P, R], [0, Q]]."""
     p00, p01, p10, p11, r00, r01, r10, r11, q00, q01, q10, q11 = m
-    s00, s01, s02, s03, s11, s12, s13, s22, s23, s33 = (
-        sig[0], sig[1], sig[2], sig[3], sig[4], sig[5], sig[6], sig[7], sig[8], sig[9]
-    )
+    s00, s01, s02, s03, s11, s12, s13, s22, s23, s33 = sig
     # X = P S11 + R S12^T, Y = P S12 + R S22
     x00 = p00 * s00 + p01 * s01 + r00 * s02 + r01 * s03
     x01 = p00 * s01 + p01 * s11 + r00 * s12 + r01 * s13
@@ -57,40 +54,44 @@ def _cov_step(sig: np.ndarray, m: tuple, q: np.ndarray) -> None:  # type: ignore
     z01 = q00 * s23 + q01 * s33
     z10 = q10 * s22 + q11 * s23
     z11 = q10 * s23 + q11 * s33
-    sig[0] = x00 * p00 + x01 * p01 + y00 * r00 + y01 * r01 + q[0]  # X P^T + Y R^T
-    sig[1] = x00 * p10 + x01 * p11 + y00 * r10 + y01 * r11
-    sig[4] = x10 * p10 + x11 * p11 + y10 * r10 + y11 * r11 + q[1]
-    sig[2] = y00 * q00 + y01 * q01  # Y Q^T
-    sig[3] = y00 * q10 + y01 * q11
-    sig[5] = y10 * q00 + y11 * q01
-    sig[6] = y10 * q10 + y11 * q11
-    sig[7] = z00 * q00 + z01 * q01 + q[2]  # Q S22 Q^T
-    sig[8] = z00 * q10 + z01 * q11
-    sig[9] = z10 * q10 + z11 * q11 + q[3]
+    return (
+        x00 * p00 + x01 * p01 + y00 * r00 + y01 * r01 + q[0],  # X P^T + Y R^T
+        x00 * p10 + x01 * p11 + y00 * r10 + y01 * r11,
+        y00 * q00 + y01 * q01,  # Y Q^T
+        y00 * q10 + y01 * q11,
+        x10 * p10 + x11 * p11 + y10 * r10 + y11 * r11 + q[1],
+        y10 * q00 + y11 * q01,
+        y10 * q10 + y11 * q11,
+        z00 * q00 + z01 * q01 + q[2],  # Q S22 Q^T
+        z00 * q10 + z01 * q11,
+        z10 * q10 + z11 * q11 + q[3],
+    )
 
 
-@njit(cache=True, nogil=True)
+_ZERO_SIGMA = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _write(
     out_mean: np.ndarray, out_cov: np.ndarray, o: int, t: int,
-    x: float, y: float, vx: float, vy: float, sig: np.ndarray,
+    x: float, y: float, vx: float, vy: float, sig: tuple,  # type: ignore[type-arg]
 ) -> None:
     """Mean and the full symmetric 4x4 covariance of output row `o`, step `t`."""
+    s00, s01, s02, s03, s11, s12, s13, s22, s23, s33 = sig
     out_mean[o, t, 0] = x
     out_mean[o, t, 1] = y
     out_mean[o, t, 2] = vx
     out_mean[o, t, 3] = vy
-    c = out_cov[o, t]
-    k = 0
-    for a in range(4):
-        for b in range(a, 4):
-            c[a, b] = sig[k]
-            c[b, a] = sig[k]
-            k += 1
+    c = out_cov
+    c[o, t, 0, 0], c[o, t, 0, 1], c[o, t, 0, 2], c[o, t, 0, 3] = s00, s01, s02, s03
+    c[o, t, 1, 0], c[o, t, 1, 1], c[o, t, 1, 2], c[o, t, 1, 3] = s01, s11, s12, s13
+    c[o, t, 2, 0], c[o, t, 2, 1], c[o, t, 2, 2], c[o, t, 2, 3] = s02, s12, s22, s23
+    c[o, t, 3, 0], c[o, t, 3, 1], c[o, t, 3, 2], c[o, t, 3, 3] = s03, s13, s23, s33
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _blend_matrix(
-    c: float, s: float, vx: float, vy: float, speed: float, dt: float, k: np.ndarray
+    c: float, s: float, vx: float, vy: float, speed: float, dt: float, k: tuple  # type: ignore[type-arg]
 ) -> tuple:  # type: ignore[type-arg]
     """M = (I - K) A + K grad_g (eq. nabla) as its (P, R, Q) blocks, K = diag(k [4]).
 
@@ -110,15 +111,17 @@ def _blend_matrix(
     )
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _blend_finish(
     x: float, y: float, vx: float, vy: float, s: float, fp: int,
-    geo: tuple, lo: int, hi: int, dt: float,  # type: ignore[type-arg]
-    k: np.ndarray, q: np.ndarray, sig: np.ndarray,
-) -> tuple[float, float, float, float, int]:
-    """One blend step after the projection `(s, fp)` of `(x, y)`: `(mu_t, segment of s_t)`;
-    updates `sig` (Theorem 1)."""
-    ax, ay, ux, uy, ln, s0 = geo
+    ax: np.ndarray, ay: np.ndarray, ux: np.ndarray, uy: np.ndarray, ln: np.ndarray,
+    s0: np.ndarray, lo: int, hi: int, dt: float,
+    k: tuple, q: tuple, sig: tuple,  # type: ignore[type-arg]
+) -> tuple:  # type: ignore[type-arg]
+    """One blend step (Theorem 1) after the projection `(s, fp)` of `(x, y)`:
+    `(mu_t (4 numbers), segment of s_t, Sigma_t (10 numbers))`; gain `k`, noise `q` 4-tuples.
+    (The segment arrays come one by one: unpacking a tuple of arrays costs reference counts
+    in every step.)"""
     speed = np.sqrt(vx * vx + vy * vy)  # |v|
     st = s + speed * dt  # s_t = s_{t-1} + |v| dt
     fl = locate(st, s0, ln, lo, hi, fp, LOCATE_WALK)
@@ -131,21 +134,27 @@ def _blend_finish(
     nvx = vx + k[2] * (gvx - vx)
     nvy = vy + k[3] * (gvy - vy)
     # Sigma_t = M Sigma_{t-1} M^T + Sigma, theta_l at the projection point
-    _cov_step(sig, _blend_matrix(ux[fp], uy[fp], vx, vy, speed, dt, k), q)
-    return nx, ny, nvx, nvy, fl
+    sig = _cov_step(sig, _blend_matrix(ux[fp], uy[fp], vx, vy, speed, dt, k), q)
+    return nx, ny, nvx, nvy, fl, sig
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
+def _row4(a: np.ndarray, i: int) -> tuple[float, float, float, float]:
+    return a[i, 0], a[i, 1], a[i, 2], a[i, 3]
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _blend_row(
     i: int, mu0: np.ndarray, geo: tuple, lo: np.ndarray, hi: np.ndarray,  # type: ignore[type-arg]
     hint: np.ndarray, first_window: int, window: int, dt: float, steps: int,
     gain: np.ndarray, noise: np.ndarray, out_mean: np.ndarray, out_cov: np.ndarray,
-    out_row: np.ndarray, sig: np.ndarray,
+    out_row: np.ndarray,
 ) -> None:
-    """T blend steps of row i from Sigma_0 = 0 (`sig [10]` scratch)."""
+    """T blend steps of row i from Sigma_0 = 0."""
     ax, ay, ux, uy, ln, s0 = geo
-    x, y, vx, vy = mu0[i, 0], mu0[i, 1], mu0[i, 2], mu0[i, 3]
-    sig[:] = 0.0
+    x, y, vx, vy = _row4(mu0, i)
+    k, q = _row4(gain, i), _row4(noise, i)
+    sig = _ZERO_SIGMA
     f, win, o = hint[i], first_window, out_row[i]
     for t in range(steps):
         # (s_{t-1}, d) = PROJECT(p_{t-1}, route)
@@ -153,8 +162,8 @@ def _blend_row(
             x, y, ax, ay, ux, uy, ln, s0, lo[i], hi[i], f, win, TIE_TOLERANCE_M2
         )
         win = window
-        x, y, vx, vy, f = _blend_finish(
-            x, y, vx, vy, s, fp, geo, lo[i], hi[i], dt, gain[i], noise[i], sig
+        x, y, vx, vy, f, sig = _blend_finish(
+            x, y, vx, vy, s, fp, ax, ay, ux, uy, ln, s0, lo[i], hi[i], dt, k, q, sig
         )
         _write(out_mean, out_cov, o, t, x, y, vx, vy, sig)
 
@@ -162,19 +171,17 @@ def _blend_row(
 @njit(cache=True, nogil=True)
 def _blend_serial(mu0, geo, lo, hi, hint, first_window, window, dt, steps, gain, noise,  # type: ignore[no-untyped-def]
                   out_mean, out_cov, out_row):
-    sig = np.zeros(10)
     for i in range(mu0.shape[0]):
         _blend_row(i, mu0, geo, lo, hi, hint, first_window, window, dt, steps, gain, noise,
-                   out_mean, out_cov, out_row, sig)
+                   out_mean, out_cov, out_row)
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def _blend_parallel(mu0, geo, lo, hi, hint, first_window, window, dt, steps, gain, noise,  # type: ignore[no-untyped-def]
                     out_mean, out_cov, out_row):
-    sig = np.zeros((mu0.shape[0], 10))
     for i in prange(mu0.shape[0]):
         _blend_row(i, mu0, geo, lo, hi, hint, first_window, window, dt, steps, gain, noise,
-                   out_mean, out_cov, out_row, sig[i])
+                   out_mean, out_cov, out_row)
 
 
 def blend_rows(
@@ -192,7 +199,7 @@ def blend_rows(
         out_mean, out_cov, out_row)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def cv_rows(
     mu0: np.ndarray, dt: float, steps: int, noise: np.ndarray,
     out_mean: np.ndarray, out_cov: np.ndarray, out_row: np.ndarray,
@@ -200,7 +207,6 @@ def cv_rows(
     """CV (eq. cv_model) in closed form for rows `mu0 [R, 4]`, noise `[R, 4]`, Sigma_0 = 0:
     mu_t = A^t mu_0;  P_t = t q_p + dt^2 q_v (t-1) t (2t-1) / 6,  C_t = dt q_v t (t-1) / 2,
     V_t = t q_v (per axis; see `cv_moments`)."""
-    sig = np.zeros(10)
     for i in range(mu0.shape[0]):
         o = out_row[i]
         q = noise[i]
@@ -208,15 +214,12 @@ def cv_rows(
             t = j + 1.0
             x = mu0[i, 0] + (dt * t) * mu0[i, 2]
             y = mu0[i, 1] + (dt * t) * mu0[i, 3]
-            for a in range(2):
-                qp, qv = q[a], q[a + 2]
-                p = t * qp + dt * dt * qv * ((t - 1) * t * (2 * t - 1) / 6.0)
-                c = dt * qv * (t * (t - 1) / 2.0)
-                v = t * qv
-                if a == 0:
-                    sig[0], sig[2], sig[7] = p, c, v
-                else:
-                    sig[4], sig[6], sig[9] = p, c, v
+            tri = (t - 1) * t * (2 * t - 1) / 6.0
+            px = t * q[0] + dt * dt * q[2] * tri
+            py = t * q[1] + dt * dt * q[3] * tri
+            cx = dt * q[2] * (t * (t - 1) / 2.0)
+            cy = dt * q[3] * (t * (t - 1) / 2.0)
+            sig = (px, 0.0, cx, 0.0, py, 0.0, cy, t * q[2], 0.0, t * q[3])
             _write(out_mean, out_cov, o, j, x, y, mu0[i, 2], mu0[i, 3], sig)
 
 
@@ -228,20 +231,20 @@ def turn_rows(
     """cv-turn for rows `mu0 [R, 4]`, yaw increments `dtheta [R]` rad: per step
     delta = d^i dtheta, F = [[I, dt I], [0, Rot(delta)]], mu = F mu,
     Sigma = F Sigma F^T + Sigma_cv (see `turn_moments`)."""
-    sig = np.zeros(10)
     for r in range(mu0.shape[0]):
-        x, y, vx, vy = mu0[r, 0], mu0[r, 1], mu0[r, 2], mu0[r, 3]
-        sig[:] = 0.0
+        x, y, vx, vy = _row4(mu0, r)
+        q = _row4(noise, r)
+        sig = _ZERO_SIGMA
         for i in range(steps):
             delta = (decay**i) * dtheta[r]  # theta_{t+i+1} = theta_{t+i} + d^i dtheta
             c, s = np.cos(delta), np.sin(delta)
             x, y = x + dt * vx, y + dt * vy
             vx, vy = c * vx - s * vy, s * vx + c * vy
-            _cov_step(sig, (1.0, 0.0, 0.0, 1.0, dt, 0.0, 0.0, dt, c, -s, s, c), noise[r])
+            sig = _cov_step(sig, (1.0, 0.0, 0.0, 1.0, dt, 0.0, 0.0, dt, c, -s, s, c), q)
             _write(out_mean, out_cov, out_row[r], i, x, y, vx, vy, sig)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _idm_acceleration(
     v: float, gap: float, v_lead: float, th: np.ndarray, min_gap: float, max_decel: float
 ) -> float:
@@ -261,7 +264,7 @@ def _idm_acceleration(
     return max(a, -max_decel)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _idm_rescale(
     mu: np.ndarray, use: np.ndarray, progress: np.ndarray, direction: np.ndarray,
     gap0: np.ndarray, lead_row: np.ndarray, lead_speed: np.ndarray, theta: np.ndarray,
@@ -326,9 +329,13 @@ def idm_rows(
             _idm_rescale(mu, use, progress, direction, gap0, lead_row, lead_speed, theta,
                          t, dt, min_gap, max_decel, v)
         for i in range(r):
-            mu[i, 0], mu[i, 1], mu[i, 2], mu[i, 3], f[i] = _blend_finish(
-                mu[i, 0], mu[i, 1], mu[i, 2], mu[i, 3], s_proj[i], fp[i], geo, lo[i], hi[i],
-                dt, gain[i], noise[i], sig[i],
+            sg = (sig[i, 0], sig[i, 1], sig[i, 2], sig[i, 3], sig[i, 4], sig[i, 5], sig[i, 6],
+                  sig[i, 7], sig[i, 8], sig[i, 9])
+            x, y, vx, vy, f[i], sg = _blend_finish(
+                mu[i, 0], mu[i, 1], mu[i, 2], mu[i, 3], s_proj[i], fp[i], ax, ay, ux, uy, ln,
+                s0, lo[i], hi[i], dt, _row4(gain, i), _row4(noise, i), sg,
             )
-            _write(out_mean, out_cov, out_row[i], t, mu[i, 0], mu[i, 1], mu[i, 2], mu[i, 3],
-                   sig[i])
+            mu[i, 0], mu[i, 1], mu[i, 2], mu[i, 3] = x, y, vx, vy
+            for j in range(10):
+                sig[i, j] = sg[j]
+            _write(out_mean, out_cov, out_row[i], t, x, y, vx, vy, sg)
