@@ -23,7 +23,8 @@ horizon 6 s at dt = 0.1 s (60 steps). Figures per predictor and N:
 `jit`: `cold_s` is the wall time of a fresh subprocess (`NUMBA_CACHE_DIR` an empty temporary
 directory) that imports glk_env and predicts one scene with each of the five paper models,
 `warm_s` the same script again on the now-filled cache, `cold_compile_s` = cold - warm (the
-compile cost a fresh clone pays once; numba caches the machine code with `cache=True`).
+compile cost a fresh clone pays once; numba caches the machine code with `cache=True`),
+`cold_compile_cpu_s` the same in process CPU time (less disturbed by other jobs).
 `threads`: numba's thread count (the blend splits rows over them from
 `blend.PARALLEL_MIN_ROW_STEPS` row-steps on, `parallel` per figure).
 `predictors.glk-idm.50`: `observe` + `predict` of 50 agents after 25 observed scenes
@@ -179,7 +180,7 @@ def _time_rollout(model: LaneFollowingPredictor, scene: Scene, pred: Any) -> flo
 
 _COLD_SCRIPT = """
 import time
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 import sys
 sys.path.insert(0, {bench!r})
 from bench_predictors import curved_map, curved_scene
@@ -189,7 +190,7 @@ for name in ("cv", "ls-cv", "glk-cv", "ls-idm", "glk-idm"):
     model = make(name, **({{"min_observations": 0}} if "idm" in name else {{}}))
     model.observe(scene)
     model.predict(scene, 6.0, 0.1)
-print(time.perf_counter() - t0)
+print(time.perf_counter() - t0, time.process_time() - c0)
 """
 
 
@@ -202,9 +203,10 @@ def _jit_cost() -> dict[str, Any]:
         for _ in range(2):  # cold, then warm on the filled cache
             done = subprocess.run([sys.executable, "-c", script], env=env, check=True,
                                   capture_output=True, text=True)
-            runs.append(float(done.stdout.strip().splitlines()[-1]))
-    return {"cold_s": runs[0], "warm_s": runs[1], "cold_compile_s": runs[0] - runs[1],
-            "threads": int(numba.get_num_threads())}
+            runs.append([float(x) for x in done.stdout.strip().splitlines()[-1].split()])
+    (cold, cold_cpu), (warm, warm_cpu) = runs
+    return {"cold_s": cold, "warm_s": warm, "cold_compile_s": cold - warm,
+            "cold_compile_cpu_s": cold_cpu - warm_cpu, "threads": int(numba.get_num_threads())}
 
 
 def _idm_row(repeats: int) -> dict[str, Any]:

@@ -257,6 +257,18 @@ def kernel_array(value: np.ndarray, shape: tuple[int, ...], dtype: type = np.flo
     return np.array(np.broadcast_to(np.asarray(value, dtype=dtype), shape), order="C")
 
 
+def rollout_outputs(
+    r: int, steps: int, out_mean: np.ndarray | None, out_cov: np.ndarray | None,
+    out_rows: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`(rows [R], mean, cov)`: where R rollout rows go (`out_rows`, default 0..R-1) and the
+    outputs (`out_*`, default fresh `[R, T, 4]` / `[R, T, 4, 4]`)."""
+    rows = kernel_array(np.arange(r) if out_rows is None else out_rows, (r,), np.int64)
+    mean = np.empty((r, steps, 4)) if out_mean is None else out_mean
+    cov = np.empty((r, steps, 4, 4)) if out_cov is None else out_cov
+    return rows, mean, cov
+
+
 def kernel_outputs(
     mean: np.ndarray, cov: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, bool]:
@@ -306,9 +318,7 @@ def blend_rollout(
     mu = kernel_array(mu0, np.shape(mu0))
     r = mu.shape[0]
     gain, noise = kernel_array(gain, (r, 4)), kernel_array(noise, (r, 4))
-    rows_out = kernel_array(np.arange(r) if out_rows is None else out_rows, (r,), np.int64)
-    mean = np.empty((r, steps, 4)) if out_mean is None else out_mean
-    cov = np.empty((r, steps, 4, 4)) if out_cov is None else out_cov
+    rows_out, mean, cov = rollout_outputs(r, steps, out_mean, out_cov, out_rows)
     if r == 0 or steps == 0:
         return mean, cov
     if backend == "numpy":

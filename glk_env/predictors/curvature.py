@@ -22,6 +22,7 @@ from glk_env.predictors.cv import (
     as_variances,
     empty_prediction,
     finish_unimodal,
+    kernel_inputs,
     output_rows,
     scene_state,
 )
@@ -102,14 +103,11 @@ def turn_rollout(
     """The decaying turn of rows `state [R, 4]` into rows `out_rows [R]` of
     `out_mean [Q, T, 4]`, `out_cov [Q, T, 4, 4]`: the compiled `rollout_kernels.turn_rows`
     or, with `backend="numpy"`, the reference `turn_moments`."""
-    x = np.array(state, dtype=np.float64, order="C")  # fresh: one kernel type
-    r = x.shape[0]
-    rows = np.array(np.asarray(out_rows).reshape(r), dtype=np.int64)
-    dth = np.array(np.asarray(dtheta).reshape(r), dtype=np.float64)
+    x, rows, q = kernel_inputs(state, out_rows, sigma_cv2)
+    dth = np.array(np.asarray(dtheta).reshape(x.shape[0]), dtype=np.float64)
     if backend == "numpy":
         out_mean[rows], out_cov[rows] = turn_moments(x, dth, dt, steps, decay, sigma_cv2)
         return
-    q = np.array(as_variances(sigma_cv2, r, "sigma_cv2"), order="C")
     turn_rows(x, dth, float(decay), float(dt), int(steps), q, out_mean, out_cov, rows)
 
 

@@ -31,6 +31,7 @@ __all__ = [
     "cv_transition",
     "empty_prediction",
     "finish_unimodal",
+    "kernel_inputs",
     "output_rows",
     "scene_state",
 ]
@@ -134,6 +135,17 @@ def output_rows(pred: Prediction) -> tuple[np.ndarray, np.ndarray]:
     return pred.mean.reshape(n * m, t, 4), pred.cov.reshape(n * m, t, 4, 4)
 
 
+def kernel_inputs(
+    state: np.ndarray, out_rows: np.ndarray, sigma_cv2: float | np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`(state [R, 4], out_rows [R], per-step variances [R, 4])` as fresh C-contiguous arrays
+    (the one array type the compiled kernels are built for)."""
+    x = np.array(state, dtype=np.float64, order="C")
+    r = x.shape[0]
+    rows = np.array(np.asarray(out_rows).reshape(r), dtype=np.int64)
+    return x, rows, np.array(as_variances(sigma_cv2, r, "sigma_cv2"), order="C")
+
+
 def cv_rollout(
     state: np.ndarray,
     dt: float,
@@ -147,13 +159,10 @@ def cv_rollout(
     """CV of rows `state [R, 4]` into rows `out_rows [R]` of `out_mean [Q, T, 4]`,
     `out_cov [Q, T, 4, 4]`: the compiled `rollout_kernels.cv_rows` or, with
     `backend="numpy"`, the reference `cv_moments`."""
-    x = np.array(state, dtype=np.float64, order="C")  # fresh: one kernel type
-    r = x.shape[0]
-    rows = np.array(np.asarray(out_rows).reshape(r), dtype=np.int64)
+    x, rows, q = kernel_inputs(state, out_rows, sigma_cv2)
     if backend == "numpy":
         out_mean[rows], out_cov[rows] = cv_moments(x, dt, steps, sigma_cv2)
         return
-    q = np.array(as_variances(sigma_cv2, r, "sigma_cv2"), order="C")
     cv_rows(x, float(dt), int(steps), q, out_mean, out_cov, rows)
 
 

@@ -50,7 +50,13 @@ import numpy as np
 from glk_env.geometry.projection import lane_segment_offsets
 from glk_env.geometry.routes import DEFAULT_WINDOW, RouteBatch, build_routes, project_on_routes
 from glk_env.predictors.base import Prediction, Predictor, register
-from glk_env.predictors.blend import _packed_rows, blend_step, kernel_array, kernel_outputs
+from glk_env.predictors.blend import (
+    _packed_rows,
+    blend_step,
+    kernel_array,
+    kernel_outputs,
+    rollout_outputs,
+)
 from glk_env.predictors.cv import scene_state
 from glk_env.predictors.glk import LaneFollowingPredictor, mark_lane_rows
 from glk_env.predictors.idm import MAX_DECEL, MIN_GAP, IDMParams, idm_acceleration
@@ -185,9 +191,7 @@ def idm_rollout(
     lead_row = kernel_array(np.asarray(lead_row).reshape(r), (r,), np.int64)
     lead_speed = np.where(use_idm, np.asarray(lead_speed, dtype=np.float64).reshape(r), 0.0)
     gap0 = np.where(use_idm, np.asarray(gap0, dtype=np.float64).reshape(r), 1e3)
-    rows_out = kernel_array(np.arange(r) if out_rows is None else out_rows, (r,), np.int64)
-    mean = np.empty((r, steps, 4)) if out_mean is None else out_mean
-    cov = np.empty((r, steps, 4, 4)) if out_cov is None else out_cov
+    rows_out, mean, cov = rollout_outputs(r, steps, out_mean, out_cov, out_rows)
     if r == 0 or steps == 0:
         return mean, cov
     if backend == "numpy":
