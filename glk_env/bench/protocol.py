@@ -182,7 +182,9 @@ class ModelErrors:
         miss: `[P]` 1.0 / 0.0, minFDE > threshold.
         nll: `[P]` nats, mixture NLL averaged over the score points.
         num_modes: the largest number of modes the model returned.
-        predict_s: wall time spent in `predict`, s.
+        predict_s: wall time spent predicting, s (the models predict each scene together,
+            `predict_together_timed`: a plan shared by several models is charged to each in
+            equal shares).
         observe_s: wall time spent in `observe`, s (0 for stateless models).
     NaN marks a prediction the model did not return (no valid mode for that agent).
     """
