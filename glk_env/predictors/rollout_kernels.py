@@ -143,7 +143,7 @@ def _row4(a: np.ndarray, i: int) -> tuple[float, float, float, float]:
     return a[i, 0], a[i, 1], a[i, 2], a[i, 3]
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)  # not inlined: parfors cannot analyse its tuple arithmetic
 def _blend_row(
     i: int, mu0: np.ndarray, geo: tuple, lo: np.ndarray, hi: np.ndarray,  # type: ignore[type-arg]
     hint: np.ndarray, first_window: int, window: int, dt: float, steps: int,
