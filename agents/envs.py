@@ -7,6 +7,9 @@ arguments):
 - `+cv`, `+glk-cv`, `+glk-idm`: the base observation plus the predicted futures of the observed
   vehicles by that model, through `glk_env.wrappers.PredictionWrapper` (flat Box by default,
   a Dict with `observation.dict_obs: true`).
+- `+oracle`, `+shuffled`: the controls of `agents.controls`, in the feature layout of
+  `+glk-cv`: the true future (what the information is worth at most), and the `+glk-cv`
+  predictions permuted among the other vehicles (does the policy use them at all).
 
 `env.config` is checked against the env's `default_config()` (top-level keys), so a typo fails
 loudly instead of being ignored by highway-env.
@@ -23,9 +26,11 @@ import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
+from agents.controls import ORACLE, ShuffledPredictions
 from agents.features import ObsLayout, numel
 
 __all__ = [
+    "SHUFFLED",
     "VARIANTS",
     "make_env",
     "make_vec",
@@ -39,7 +44,11 @@ VARIANTS: dict[str, str | None] = {
     "+cv": "cv",
     "+glk-cv": "glk-cv",
     "+glk-idm": "glk-idm",
+    "+oracle": "oracle",
+    "+shuffled": "glk-cv",
 }
+SHUFFLED: frozenset[str] = frozenset({"+shuffled"})
+"""Variants whose prediction rows are permuted among the other vehicles (`ShuffledPredictions`)."""
 
 
 def _register_envs() -> None:
@@ -92,13 +101,14 @@ def prediction_kwargs(observation: Mapping[str, Any]) -> dict[str, Any] | None:
     model = VARIANTS[variant]
     if model is None:
         return None
+    # the feature model is scored too: its online error is the one the policy lives with
+    # (not the oracle's: a second look-ahead per step for a number that says little)
+    scored = (*_names("observation.score", observation["score"]), model)
     return {
         "predictor": model,
         "horizons_s": _numbers("observation.horizons_s", observation["horizons_s"]),
         "vehicles": int(observation["vehicles"]),
-        # the feature model is scored too: its online error is the one the policy lives with
-        "score": tuple(dict.fromkeys(
-            (*_names("observation.score", observation["score"]), model))),
+        "score": tuple(n for n in dict.fromkeys(scored) if n != ORACLE),
         "dict_obs": _flag("observation.dict_obs", observation["dict_obs"]),
         "predictor_params": {k: dict(v) for k, v in observation["predictor_params"].items()},
     }
@@ -156,7 +166,11 @@ def make_env(
     if pred is not None:
         from glk_env.wrappers.prediction import PredictionWrapper
 
+        if pred["predictor"] == ORACLE:  # it looks ahead on a copy of this very env
+            pred["predictor_params"][ORACLE] = {"env": env}
         env = PredictionWrapper(env, **pred)
+        if observation is not None and observation["variant"] in SHUFFLED:
+            env = ShuffledPredictions(env)
     return env
 
 
