@@ -18,11 +18,18 @@ checkpoints, TensorBoard logs) live in `--runs-dir` (default `runs/rl_compare`, 
 as `<env>/<variant>/seed<k>`; a finished run with the same budget and evaluation settings is
 reused unless `--force`.
 
-Default budget: 4 variants x 3 seeds x 2 envs = 24 runs of 6000 env steps (2 subprocess envs)
-plus 3 x 3 evaluation episodes each. Measured on this project's 2-core machine (with other
-work running beside it): about 2.5 min per highway-fast-v0 run and 0.2-1.1 min per replay
-run (the variants with predictions are the slower ones), 30-37 min in all. With so few steps the
-agents are far from converged: the comparison is about early learning, and says so.
+Variants (`agents.envs.VARIANTS`): `base`, `+cv`, `+glk-cv`, `+glk-idm`, and the controls
+`+oracle` (the true future, the upper bound) and `+shuffled` (`+glk-cv` permuted among the
+neighbours: is the information used at all), see `agents.controls`. The Markdown report gives
+per-seed returns, the effect against `base` with its Welch 95 % CI, and a power table: the
+across-seed SD pooled over variants and the smallest difference n seeds detect (alpha 0.05,
+power 0.8). Run the defaults as a pilot, then choose `--seeds` and `--budget` of the full
+experiment from its power table.
+
+The defaults (6000 env steps, seeds 0-2, four tasks, six variants: 72 runs) are the pilot.
+Measured earlier on this 2-core machine: 0.2-1.1 min per replay run, about 2.5 min per
+highway-fast-v0 run; intersection-v2 runs at about 29 env steps/s, so its runs take longest.
+`--quick` is a smoke run of every variant on the reactive replay env (a few minutes).
 """
 
 from __future__ import annotations
@@ -60,8 +67,19 @@ ENVS: dict[str, str] = {
     "roundabout": "roundabout_ppo.yaml",
     "replay": "citysim_replay_ppo.yaml",
     "replay-reactive": "citysim_replay_reactive_ppo.yaml",
+    "replay-reactive-av2": "av2_replay_reactive_ppo.yaml",
 }
-DEFAULT_ENVS = ("highway", "replay")
+AV2_SCENARIO = _ROOT / "data" / "av2" / "scenario_0a1e6f0a-1817-4a98-b02e-db8c9327d151.parquet"
+# short env name -> overrides every run of it gets (paths resolved against the repository)
+ENV_OVERRIDES: dict[str, tuple[str, ...]] = {
+    "replay-reactive-av2": (f"env.config.recording={AV2_SCENARIO}",),
+}
+# where predictions can matter first (the replay env runs at thousands of steps/s), the
+# crossing traffic of intersection-v2 next, highway-fast as the easy control last
+DEFAULT_ENVS = ("replay-reactive", "replay-reactive-av2", "intersection", "highway")
+# --quick: a smoke run of every variant on the cheapest task, a few minutes on 2 cores
+QUICK = {"envs": ["replay-reactive"], "seeds": [0, 1], "budget": 128, "episodes": 1,
+         "eval_seeds": [10000], "set": ["env.n_envs=1", "env.vec_env=dummy"]}
 METRICS = ("return", "crashed", "mean_speed", "length")
 
 
@@ -98,7 +116,8 @@ def run_grid(
     rows: list[dict[str, Any]] = []
     notes: list[str] = []
     for env_name in envs:
-        base_cfg = load_config(CONFIG_DIR / ENVS[env_name], extra)
+        env_extra = [*ENV_OVERRIDES.get(env_name, ()), *extra]
+        base_cfg = load_config(CONFIG_DIR / ENVS[env_name], env_extra)
         why = _env_available(base_cfg)
         if why is not None:
             notes.append(f"env {env_name!r} ({base_cfg['env']['id']}) skipped: {why}")
@@ -114,7 +133,7 @@ def run_grid(
                     f"train.run_dir={run_dir}",
                     f"train.checkpoint_freq={max(budget // 2, 1)}",
                 ]
-                config = load_config(CONFIG_DIR / ENVS[env_name], [*extra, *overrides])
+                config = load_config(CONFIG_DIR / ENVS[env_name], [*env_extra, *overrides])
                 t0 = time.time()
                 try:
                     summary = None if force else _reusable(run_dir, config, episodes,
@@ -200,6 +219,8 @@ def summarise(rows: Sequence[Mapping[str, Any]], alpha: float = 0.05) -> list[di
             for key in sorted({k for r in vr for k in r if k.startswith("prediction/")}):
                 rec[key] = mean_ci([float(r.get(key, float("nan"))) for r in vr])["mean"]
             returns = [r["return"] for r in vr]
+            rec["seed_returns"] = [float(x) for x in returns]
+            rec["effect"], rec["effect_low"], rec["effect_high"] = effect_ci(returns, base)
             if variant == "base":
                 rec["t"], rec["p"], rec["verdict"] = float("nan"), float("nan"), "reference"
             else:
@@ -212,6 +233,48 @@ def summarise(rows: Sequence[Mapping[str, Any]], alpha: float = 0.05) -> list[di
                         else "differs from base with zero spread over seeds (t-test undefined)"
                     )
             out.append(rec)
+    return out
+
+
+def effect_ci(a: Sequence[float], b: Sequence[float],
+              level: float = 0.95) -> tuple[float, float, float]:
+    """mean(a) - mean(b) and its Welch confidence interval (NaN bounds when n < 2 or no spread)."""
+    from scipy import stats
+
+    x = np.asarray(a, dtype=np.float64)
+    y = np.asarray(b, dtype=np.float64)
+    diff = float(x.mean() - y.mean()) if x.size and y.size else float("nan")
+    if x.size < 2 or y.size < 2 or (np.var(x) == 0 and np.var(y) == 0):
+        return diff, float("nan"), float("nan")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ci = stats.ttest_ind(x, y, equal_var=False).confidence_interval(level)
+    return diff, float(ci.low), float(ci.high)
+
+
+def power_rows(rows: Sequence[Mapping[str, Any]],
+               seeds: Sequence[int] = (3, 5, 10, 20)) -> list[dict[str, Any]]:
+    """Per env: the across-seed SD of return and crash rate pooled over variants, and the
+    smallest difference from base that n seeds per variant detect (alpha 0.05, power 0.8)."""
+    from agents.power import min_detectable_difference, pooled_sd
+
+    out: list[dict[str, Any]] = []
+    for env_name in dict.fromkeys(r["env"] for r in rows):
+        env_rows = [r for r in rows if r["env"] == env_name]
+        rec: dict[str, Any] = {"env": env_name}
+        for key in ("return", "crashed"):
+            groups: dict[str, list[float]] = {}
+            for r in env_rows:
+                groups.setdefault(str(r["variant"]), []).append(float(r[key]))
+            try:
+                sd = pooled_sd(groups)
+            except ValueError:  # one seed per variant: no spread to pool
+                sd = float("nan")
+            rec[f"{key}_sd"] = sd
+            for n in seeds:
+                rec[f"{key}_mde_{n}"] = (min_detectable_difference(sd, n)
+                                         if math.isfinite(sd) else float("nan"))
+        out.append(rec)
     return out
 
 
@@ -254,14 +317,18 @@ def write_markdown(
         "t confidence half-widths; each variant is compared with `base` by Welch's t-test on "
         "the per-seed mean evaluation return (alpha = 0.05).",
         "",
-        "| env | variant | seeds | return | crash rate | mean speed (m/s) | length | Welch p |"
-        " verdict |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| env | variant | seeds | return | per-seed returns | effect vs base (95 % CI) |"
+        " crash rate | mean speed (m/s) | length | Welch p | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for s in summary:
+        per_seed = ", ".join(_fmt(x, 2) for x in s.get("seed_returns", []))
+        effect = ("–" if s["variant"] == "base" else
+                  f"{_fmt(s['effect'], 2)} [{_fmt(s['effect_low'], 2)}, "
+                  f"{_fmt(s['effect_high'], 2)}]")
         lines.append(
             f"| {s['env']} | {s['variant']} | {s['n_seeds']} | "
-            f"{_fmt(s['return'])} +- {_fmt(s['return_ci'])} | "
+            f"{_fmt(s['return'])} +- {_fmt(s['return_ci'])} | {per_seed} | {effect} | "
             f"{_fmt(s['crashed'], 2)} +- {_fmt(s['crashed_ci'], 2)} | "
             f"{_fmt(s['mean_speed'], 2)} | {_fmt(s['length'], 1)} | {_fmt(s['p'])} | "
             f"{s['verdict']} |"
@@ -282,6 +349,27 @@ def write_markdown(
             if any(k in s for k in pred_keys):
                 vals = " | ".join(_fmt(s.get(k, float("nan")), 2) for k in pred_keys)
                 lines.append(f"| {s['env']} | {s['variant']} | {vals} |")
+    power = power_rows(rows)
+    if power:
+        ns = (3, 5, 10, 20)
+        lines += [
+            "", "## Power",
+            "",
+            "Across-seed standard deviation pooled over the variants of each env, and the "
+            "smallest true difference from `base` that n training seeds per variant detect with "
+            "a two-sided t-test at alpha 0.05 with power 0.8 (`agents.power`). A pilot's SD "
+            "tells how many seeds the full experiment needs.",
+            "",
+            "| env | return SD | " + " | ".join(f"return MDE n={n}" for n in ns)
+            + " | crash SD | " + " | ".join(f"crash MDE n={n}" for n in ns) + " |",
+            "|---|" + "---|" * (2 * len(ns) + 2),
+        ]
+        for p in power:
+            lines.append(
+                f"| {p['env']} | {_fmt(p['return_sd'], 2)} | "
+                + " | ".join(_fmt(p[f"return_mde_{n}"], 2) for n in ns)
+                + f" | {_fmt(p['crashed_sd'], 2)} | "
+                + " | ".join(_fmt(p[f"crashed_mde_{n}"], 2) for n in ns) + " |")
     lines += ["", "## Result", ""]
     tested = [s for s in summary if s["variant"] != "base"]
     if not tested:
@@ -400,7 +488,13 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--force", action="store_true", help="retrain runs that have results")
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                         help="config overrides for every run, e.g. env.n_envs=1")
+    parser.add_argument("--quick", action="store_true",
+                        help=f"smoke run: every variant on {QUICK['envs']}, seeds "
+                        f"{QUICK['seeds']}, {QUICK['budget']} steps, one eval episode")
     args = parser.parse_args(argv)
+    if args.quick:
+        for key, value in QUICK.items():
+            setattr(args, key, [*value, *args.set] if key == "set" else value)
     if args.budget < 1:
         parser.error("--budget must be >= 1")
     if args.episodes < 1:

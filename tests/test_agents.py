@@ -603,3 +603,18 @@ def test_training_seeds_do_not_replay_each_others_episodes() -> None:
         probe.close()
     assert not np.array_equal(first[0][1], first[1][0])
     assert not np.array_equal(first[0][0], first[1][0])
+
+
+def test_rl_compare_quick_runs_every_variant(tmp_path: Path) -> None:
+    # the README's smoke run: every variant, two seeds, the per-seed table and the power table
+    from experiments.rl_compare import main
+
+    assert main(["--quick", "--out", str(tmp_path), "--runs-dir", ""]) == 0
+    text = (tmp_path / "rl_compare.md").read_text()
+    for variant in VARIANTS:
+        assert f"| replay-reactive | {variant} | 2 |" in text, variant
+    assert "## Power" in text and "| replay-reactive |" in text.split("## Power")[1]
+    with (tmp_path / "rl_compare.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2 * len(VARIANTS)
+    assert all(math.isfinite(float(r["return"])) for r in rows)
