@@ -104,6 +104,9 @@ class LaneFollowingPredictor(Predictor):
     Remark 1 (`remark1=True`): per mode sigma_ls2 * (1 + (d0 / remark1_lateral_scale)^2 +
     (dtheta0 / remark1_heading_scale)^2) with the initial offset d0 (m) and heading
     difference dtheta0 (rad), so the lane is trusted less when the car is far from or angled to it.
+
+    `backend`: "numba" (default, the compiled `rollout_kernels`) or "numpy" (the references
+    `blend_rollout_reference` / `cv_moments`, for debugging); the same numbers to ~1e-12.
     """
 
     def __init__(
