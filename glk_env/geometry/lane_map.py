@@ -34,6 +34,79 @@ def _lane_ref(index: Mapping[str, int], n: int, ref: object, what: str) -> int:
     raise ValueError(f"LaneMap: {what} {ref!r} is neither a lane id nor a lane index 0..{n - 1}")
 
 
+def _centre_line(lane_id: str, line: np.ndarray | Sequence[Sequence[float]]) -> np.ndarray:
+    """`line` as a finite `[K, 2]` float array without consecutive repeats; ValueError
+    naming the lane otherwise."""
+    arr = np.asarray(line, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] == 0:
+        raise ValueError(
+            f"LaneMap: lane {lane_id!r} centre line must be a non-empty [K, 2] array, "
+            f"got shape {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"LaneMap: lane {lane_id!r} centre line has non-finite values")
+    keep = np.ones(arr.shape[0], dtype=bool)
+    keep[1:] = np.any(np.diff(arr, axis=0) != 0.0, axis=1)
+    return arr[keep]
+
+
+def _lane_widths(ids: tuple[str, ...], widths: Sequence[float | None] | None) -> np.ndarray:
+    """`[L]` m, the given widths (None entries: `DEFAULT_LANE_WIDTH`); ValueError naming the
+    lane of a width that is not a finite number > 0."""
+    n = len(ids)
+    w = np.full(n, DEFAULT_LANE_WIDTH)
+    if widths is None:
+        return w
+    if len(widths) != n:
+        raise ValueError(f"LaneMap: {len(widths)} widths for {n} centre lines")
+    for k, value in enumerate(widths):
+        if value is not None:
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"LaneMap: lane {ids[k]!r} width {value!r} must be > 0")
+            w[k] = float(value)
+    return w
+
+
+def _successor_lists(
+    ids: tuple[str, ...],
+    polys: list[np.ndarray],
+    successors: Mapping[str, Sequence[str]] | Sequence[Sequence[str | int]] | None,
+    max_successor_gap_m: float,
+) -> tuple[tuple[int, ...], ...]:
+    """Per lane, the lane indices it continues into (see `LaneMap.from_polylines`)."""
+    n = len(ids)
+    index = {lane_id: k for k, lane_id in enumerate(ids)}
+    succ: list[tuple[int, ...]] = [() for _ in range(n)]
+    if successors is None:
+        return tuple(succ)
+    items: list[tuple[int, Sequence[str | int]]]
+    if isinstance(successors, Mapping):
+        items = [(_lane_ref(index, n, key, "successors key"), nexts)
+                 for key, nexts in successors.items()]
+    else:
+        if len(successors) != n:
+            raise ValueError(f"LaneMap: {len(successors)} successor lists for {n} centre lines")
+        items = list(enumerate(successors))
+    for k, nexts in items:
+        if isinstance(nexts, (str, bytes)) or not hasattr(nexts, "__iter__"):
+            raise ValueError(
+                f"LaneMap: successors of lane {ids[k]!r} must be a list of lanes, got {nexts!r}"
+            )
+        resolved = [_lane_ref(index, n, nxt, f"lane {ids[k]!r} successor") for nxt in nexts]
+        for j in resolved:
+            gap = float(np.hypot(*(polys[j][0] - polys[k][-1])))
+            limit = _SELF_SUCCESSOR_GAP_M if j == k else max_successor_gap_m
+            if not gap <= limit:
+                raise ValueError(
+                    f"LaneMap: lane {ids[k]!r} ends {gap:.3g} m from the start of its "
+                    f"successor {ids[j]!r} (at most {limit:g} m"
+                    + (", and a lane continues into itself only when closed)"
+                       if j == k else "; see max_successor_gap_m)")
+                )
+        succ[k] = tuple(dict.fromkeys(resolved))
+    return tuple(succ)
+
+
 @dataclass(frozen=True, eq=False)
 class LaneMap:
     """Lane centre lines in metres.
@@ -106,65 +179,10 @@ class LaneMap:
         if len(set(ids_t)) != n:
             dup = sorted({i for i in ids_t if ids_t.count(i) > 1})
             raise ValueError(f"LaneMap: duplicated lane ids {dup[:5]}")
-        index = {lane_id: k for k, lane_id in enumerate(ids_t)}
-
-        polys: list[np.ndarray] = []
-        for k, line in enumerate(centerlines):
-            arr = np.asarray(line, dtype=np.float64)
-            if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] == 0:
-                raise ValueError(
-                    f"LaneMap: lane {ids_t[k]!r} centre line must be a non-empty [K, 2] array, "
-                    f"got shape {arr.shape}"
-                )
-            if not np.all(np.isfinite(arr)):
-                raise ValueError(f"LaneMap: lane {ids_t[k]!r} centre line has non-finite values")
-            keep = np.ones(arr.shape[0], dtype=bool)
-            keep[1:] = np.any(np.diff(arr, axis=0) != 0.0, axis=1)
-            polys.append(arr[keep])
-
-        w = np.full(n, DEFAULT_LANE_WIDTH)
-        if widths is not None:
-            if len(widths) != n:
-                raise ValueError(f"LaneMap: {len(widths)} widths for {n} centre lines")
-            for k, value in enumerate(widths):
-                if value is not None:
-                    if not np.isfinite(value) or value <= 0:
-                        raise ValueError(f"LaneMap: lane {ids_t[k]!r} width {value!r} must be > 0")
-                    w[k] = float(value)
-
-        succ: list[tuple[int, ...]] = [() for _ in range(n)]
-        if successors is not None:
-            items: list[tuple[int, Sequence[str | int]]]
-            if isinstance(successors, Mapping):
-                items = [(_lane_ref(index, n, key, "successors key"), nexts)
-                         for key, nexts in successors.items()]
-            else:
-                if len(successors) != n:
-                    raise ValueError(
-                        f"LaneMap: {len(successors)} successor lists for {n} centre lines"
-                    )
-                items = list(enumerate(successors))
-            for k, nexts in items:
-                if isinstance(nexts, (str, bytes)) or not hasattr(nexts, "__iter__"):
-                    raise ValueError(
-                        f"LaneMap: successors of lane {ids_t[k]!r} must be a list of lanes, "
-                        f"got {nexts!r}"
-                    )
-                resolved = [
-                    _lane_ref(index, n, nxt, f"lane {ids_t[k]!r} successor") for nxt in nexts
-                ]
-                for j in resolved:
-                    gap = float(np.hypot(*(polys[j][0] - polys[k][-1])))
-                    limit = _SELF_SUCCESSOR_GAP_M if j == k else max_successor_gap_m
-                    if not gap <= limit:
-                        raise ValueError(
-                            f"LaneMap: lane {ids_t[k]!r} ends {gap:.3g} m from the start of its "
-                            f"successor {ids_t[j]!r} (at most {limit:g} m"
-                            + (", and a lane continues into itself only when closed)"
-                               if j == k else "; see max_successor_gap_m)")
-                        )
-                succ[k] = tuple(dict.fromkeys(resolved))
-        return LaneMap._pack(ids_t, polys, w, tuple(succ))
+        polys = [_centre_line(ids_t[k], line) for k, line in enumerate(centerlines)]
+        w = _lane_widths(ids_t, widths)
+        succ = _successor_lists(ids_t, polys, successors, max_successor_gap_m)
+        return LaneMap._pack(ids_t, polys, w, succ)
 
     @staticmethod
     def _pack(
