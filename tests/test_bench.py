@@ -5,6 +5,7 @@ from __future__ import annotations
 import gzip
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,7 @@ from glk_env.bench import (
     is_stateful,
     resolve_models,
 )
+from glk_env.bench.protocol import show_progress
 from glk_env.data.recording import Recording
 from glk_env.geometry import LaneMap
 from glk_env.predictors.base import Prediction, Predictor, time_grid
@@ -253,6 +255,25 @@ def test_history_dt_sets_the_scene_history_spacing(straight):
         Protocol(history_dt=0.0).validate()
     with pytest.raises(ValueError, match="start_s"):
         Protocol(start_s=float("nan")).validate()
+
+
+class _Stream:
+    def __init__(self, tty: bool) -> None:
+        self.tty = tty
+
+    def isatty(self) -> bool:
+        return self.tty
+
+
+def test_progress_bar_only_on_a_terminal(straight, capsys, monkeypatch):
+    monkeypatch.delitem(sys.modules, "ipykernel", raising=False)
+    assert show_progress(True, _Stream(True))
+    assert not show_progress(True, _Stream(False))
+    assert not show_progress(False, _Stream(True))
+    assert not show_progress(True, object())  # no isatty at all: a log sink
+    # capsys's stderr is no terminal: a requested bar writes nothing (no flood of updates)
+    evaluate_recording(straight, [ExactCV()], Protocol(duration_s=3.0), progress=True)
+    assert capsys.readouterr().err == ""
 
 
 def test_empty_and_too_short_recordings_give_count_zero():

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import time as _time
 import warnings
 from collections.abc import Sequence
@@ -74,6 +75,7 @@ __all__ = [
     "evaluate_recording",
     "is_stateful",
     "resolve_models",
+    "show_progress",
 ]
 
 PAPER_MODELS: tuple[str, ...] = ("cv", "ls-cv", "glk-cv", "ls-idm", "glk-idm")
@@ -434,6 +436,22 @@ def _warn_about_timing(recording: Recording, protocol: Protocol) -> None:
             )
 
 
+def show_progress(requested: bool, stream: Any = None) -> bool:
+    """Whether a requested tqdm bar is drawn: only on a terminal (or in a notebook, where
+    tqdm.auto draws a widget). In a log file or a pipe a bar's carriage-return updates
+    pile up into one huge line, so there it stays off.
+
+    Args:
+        requested: the caller asked for progress.
+        stream: the bar's stream; default `sys.stderr` (tqdm's).
+    """
+    if not requested:
+        return False
+    stream = sys.stderr if stream is None else stream
+    isatty = getattr(stream, "isatty", None)
+    return bool(callable(isatty) and isatty()) or "ipykernel" in sys.modules
+
+
 def evaluate_recording(
     recording: Recording,
     models: Sequence[str | Predictor] | None = None,
@@ -448,7 +466,7 @@ def evaluate_recording(
         models: registry names and/or `Predictor` instances; None for the paper's five
             restricted to the registered ones.
         protocol: default `Protocol()` (the paper's Table 1).
-        progress: show a tqdm progress bar.
+        progress: show a tqdm progress bar (on a terminal only: see `show_progress`).
 
     Returns:
         A `BenchResult` whose `record` is
@@ -480,8 +498,8 @@ def evaluate_recording(
     observe_seconds = dict.fromkeys(parts, 0.0)
     agents: list[np.ndarray] = []
     t0s: list[np.ndarray] = []
-    bar = tqdm(frames, desc=f"bench {recording.name}", unit="frame", disable=not progress,
-               leave=False)
+    bar = tqdm(frames, desc=f"bench {recording.name}", unit="frame",
+               disable=not show_progress(progress), leave=False)
     for frame, issuing in zip(bar, is_issue, strict=True):
         t = float(frame) / recording.fps
         scene = recording.scene_at(t, history_s=protocol.history_s,
