@@ -6,7 +6,7 @@ algorithm's own dumps to every configured output, e.g. TensorBoard and progress.
 - `episode/return`, `episode/length`, `episode/crashed` (0/1, its mean is the crash rate),
   `episode/mean_speed` (m/s, from `info["speed"]`),
 - `prediction/<model>/ade`, `prediction/<model>/fde`, `prediction/<model>/miss_rate`,
-  `prediction/<model>/nll` from `info["prediction"]["episode"][model]` at episode end
+  `prediction/<model>/nll` from `info["prediction_episode"][model]` at episode end
   (`glk_env.wrappers.PredictionWrapper`), NaN values skipped,
 - `prediction/<model>/running_ade`, `running_fde`: the within-episode running values of the
   last step, logged with `record` (last value wins).
@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+
+from glk_env.wrappers.prediction import EPISODE_INFO_KEY, INFO_KEY
 
 __all__ = ["EpisodeMetricsCallback", "episode_prediction_metrics"]
 
@@ -36,8 +38,7 @@ def _finite(value: Any) -> float | None:
 
 def episode_prediction_metrics(info: Mapping[str, Any]) -> dict[str, float]:
     """`{"<model>/<metric>": value}` of an episode's final info (finite values only)."""
-    report = info.get("prediction") or {}
-    episode = report.get("episode") if isinstance(report, Mapping) else None
+    episode = info.get(EPISODE_INFO_KEY)
     out: dict[str, float] = {}
     if not isinstance(episode, Mapping):
         return out
@@ -84,10 +85,10 @@ class EpisodeMetricsCallback(BaseCallback):
             if speed is not None:
                 self._speed[i] += speed
                 self._speed_n[i] += 1
-            running = info.get("prediction")
+            running = info.get(INFO_KEY)
             if isinstance(running, Mapping):
                 for model, metrics in running.items():
-                    if model == "episode" or not isinstance(metrics, Mapping):
+                    if not isinstance(metrics, Mapping):
                         continue
                     for key in ("ade", "fde"):
                         x = _finite(metrics.get(key))

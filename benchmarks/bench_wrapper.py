@@ -104,7 +104,7 @@ def _measure(env_id: str, steps: int, seed: int = 0) -> dict[str, Any]:
         # per step of the last episode; "score" excludes the predictions it is handed
         "wrapper_parts_ms": parts,
         "wrapper_only_ratio": parts["update_ms"] / (1e3 * t_bare / done_steps),
-        "info_models": sorted(k for k in info["prediction"] if k != "episode"),
+        "info_models": sorted(info["prediction"]),
     }
 
 

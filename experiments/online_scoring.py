@@ -5,7 +5,7 @@
 
 For each env (default `highway-v0` and `intersection-v0`) it runs `--episodes` episodes (seeds
 `--seed`, `--seed`+1, ...) with `PredictionWrapper(score=MODELS)`. At the last step of each
-episode it reads the per-model summary in `info["prediction"]["episode"]` and the
+episode it reads the per-model summary in `info["prediction_episode"]` and the
 per-prediction errors from `wrapper.scorer.prediction_errors(model)`. Then it writes to
 `--out` (default `experiments/results`):
 - `online_scoring.md`: per env, a table of model, ADE, FDE, miss rate, NLL, n (complete
@@ -126,6 +126,8 @@ def run_episodes(
     Returns `{"episodes": [{"seed", "steps", "sim_s", "wall_s", "end", "summary"}],
     "errors": {model: {"ade", "fde", "nll" [P]}}}`. `max_steps` cuts episodes short (tests).
     """
+    from glk_env.wrappers import EPISODE_INFO_KEY
+
     env = make_env(env_id, ego, models)
     env.action_space.seed(seed)
     scorer = env.scorer
@@ -145,7 +147,7 @@ def run_episodes(
             end = "terminated" if terminated else "truncated"
             if not done and max_steps is not None and steps >= max_steps:
                 break
-        summary = info["prediction"].get("episode") or scorer.summary()
+        summary = info.get(EPISODE_INFO_KEY) or scorer.summary()
         for m in models:
             per = scorer.prediction_errors(m)
             if per["ade"].shape[0] != summary[m]["complete"]:

@@ -284,15 +284,15 @@ class _FakeDrivingEnv(gym.Env):
             "prediction": {"cv": {"ade": 0.5, "fde": 1.0}},
         }
         if done:
-            info["prediction"]["episode"] = {
+            info["prediction_episode"] = {
                 "cv": {"ade": 1.5, "fde": 3.0, "miss_rate": 0.25, "nll": float("nan")},
             }
         return np.zeros((V, F0), dtype=np.float32), 1.0, done, False, info
 
 
 def test_episode_prediction_metrics_skips_nan() -> None:
-    info = {"prediction": {"episode": {"cv": {"ade": 1.0, "fde": float("nan")},
-                                       "glk-cv": {"ade": 0.5, "nll": 2.0}}}}
+    info = {"prediction_episode": {"cv": {"ade": 1.0, "fde": float("nan")},
+                                   "glk-cv": {"ade": 0.5, "nll": 2.0}}}
     assert episode_prediction_metrics(info) == {"cv/ade": 1.0, "glk-cv/ade": 0.5,
                                                 "glk-cv/nll": 2.0}
     assert episode_prediction_metrics({}) == {}

@@ -88,7 +88,7 @@ def episode():
     assert wrapper.scorer is not None
     errors = {m: wrapper.scorer.prediction_errors(m) for m in PAPER_MODELS}
     env.close()
-    return info["prediction"]["episode"], errors, t_first, t_last
+    return info["prediction_episode"], errors, t_first, t_last
 
 
 @pytest.fixture(scope="module")

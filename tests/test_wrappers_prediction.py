@@ -244,11 +244,12 @@ def test_info_prediction_and_episode_summary_on_truncation():
         steps += 1
         assert not terminated
         if not truncated:
-            assert "episode" not in info["prediction"]
+            assert "prediction_episode" not in info
     assert steps == 3
     report = info["prediction"]
+    assert set(report) == set(SCORE)  # model names only, never the summary beside them
     assert report[CV]["complete"] > 0 and report[CV]["ade"] >= 0
-    summary = report["episode"]
+    summary = info["prediction_episode"]
     assert set(summary) == set(SCORE)
     for name in SCORE:
         s = summary[name]
@@ -271,7 +272,7 @@ def test_episode_summary_on_termination():
         if terminated or truncated:
             break
     assert terminated
-    assert "episode" in info["prediction"]
+    assert set(info["prediction_episode"]) == set(info["prediction"])
 
 
 # --------------------------------------------------------------------------- checkers
@@ -470,7 +471,7 @@ def test_replay_like_env_supplies_scene_and_observed_ids():
     truncated = False
     while not truncated:
         _, _, _, truncated, info = w.step(0)
-    summary = info["prediction"]["episode"][CV]
+    summary = info["prediction_episode"][CV]
     assert summary["complete"] == 3 * 5  # issued at 0 .. 2 s, horizon 2 s, 3 agents
     assert summary["ade"] == pytest.approx(0.0, abs=1e-9)
 
@@ -520,8 +521,7 @@ def test_citysim_replay_env_plugs_in():
         assert w.observation_space.contains(obs)
         if terminated:
             break
-    assert "episode" in info["prediction"]
-    assert info["prediction"]["episode"]["glk-cv"]["complete"] > 0
+    assert info["prediction_episode"]["glk-cv"]["complete"] > 0
     frame = w.render()
     from glk_env.render.draw import PATH_COLOR
 

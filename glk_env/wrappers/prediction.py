@@ -39,6 +39,15 @@ The observation space and the settings read from the env (Kinematics options, `d
 (`configure()`, `reset(options={"config": ...})`) so that they change raises a ValueError:
 wrap the reconfigured env anew. Put the wrapper outermost (outside `TimeLimit` and the like)
 so that it sees the end of the episode and reports its summary.
+
+Info (when `score` is not empty):
+- `info["prediction"]`, every step: scored model name -> `OnlineScorer.running()`, the running
+  online numbers of the episode so far (`ade`, `fde`, `horizon_errors`, `complete`,
+  `incomplete`, `pending`). `ade` and `fde` are None until a first prediction is complete,
+  i.e. until `score_horizon_s` (3 s by default) has passed after the reset.
+- `info["prediction_episode"]` (`EPISODE_INFO_KEY`), at the last step only (terminated or
+  truncated): scored model name -> `OnlineScorer.summary()` (adds `miss_rate`, `nll`).
+  Its own key, so `info["prediction"]` holds model names only.
 """
 
 from __future__ import annotations
@@ -58,7 +67,10 @@ from glk_env.predictors import Prediction, Predictor, available, make
 from glk_env.scene import Scene
 from glk_env.wrappers.scoring import OnlineScorer, interpolate_track
 
-__all__ = ["PredictionWrapper"]
+__all__ = ["EPISODE_INFO_KEY", "INFO_KEY", "PredictionWrapper"]
+
+INFO_KEY = "prediction"  # info key of the running online scores, every step
+EPISODE_INFO_KEY = "prediction_episode"  # info key of the episode summary, last step only
 
 _STRAIGHT_SPACING_M = 1.0e6  # m, one segment per straight highway-env lane
 _DEFAULT_PERCEPTION_M = 200.0  # highway-env's PERCEPTION_DISTANCE = 5 * MAX_SPEED
@@ -168,7 +180,8 @@ class _ListingObserve:
 
 class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Adds predicted positions of the observed vehicles to the observation, and scores
-    predictors online in `info["prediction"]`.
+    predictors online in `info["prediction"]` (the episode summary at the last step in
+    `info["prediction_episode"]`; see the module docstring).
 
     Args:
         env: a highway-env env, or any env whose `unwrapped` has `glk_scene()` and
@@ -704,17 +717,16 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._read_ranges()
         report = self._update(obs, first=True)
         info = dict(info)
-        info["prediction"] = report
+        info[INFO_KEY] = report
         return self._observation(obs), info
 
     def step(self, action: Any):
         obs, reward, terminated, truncated, info = self.env.step(action)
         report = self._update(obs, first=False)
-        if self._scorer is not None and (terminated or truncated):
-            report = dict(report)
-            report["episode"] = self._scorer.summary()
         info = dict(info)
-        info["prediction"] = report
+        info[INFO_KEY] = report
+        if self._scorer is not None and (terminated or truncated):
+            info[EPISODE_INFO_KEY] = self._scorer.summary()
         return self._observation(obs), reward, terminated, truncated, info
 
     # ------------------------------------------------------------------ render

@@ -545,9 +545,11 @@ class OnlineScorer:
     def running(self) -> dict[str, dict[str, Any]]:
         """Per model, over the episode so far: `ade`, `fde` (m), `horizon_errors` (tuple, m,
         one per `horizons_s`), `horizons_s`, `complete`, `incomplete`, `pending`
-        (agent-predictions still waiting for their horizon). Undefined values (nothing
-        complete yet) are None rather than NaN, so equal reports compare equal (gymnasium's
-        determinism checks compare infos)."""
+        (agent-predictions still waiting for their horizon). Undefined values are None
+        rather than NaN: `ade` and `fde` stay None until a first prediction is complete (its
+        horizon has passed, `horizon_s` after the first issue), a per-horizon error until an
+        evaluation point reaches that horizon. None rather than NaN, so that equal reports
+        compare equal (gymnasium's determinism checks compare infos)."""
         pending = dict.fromkeys(self._totals, 0)
         for b in self._pending:
             for name in b.names:
