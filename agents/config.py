@@ -5,6 +5,9 @@ sections listed in `OPEN_SECTIONS` (`env.config`, passed to the env; `algo.kwarg
 the SB3 algorithm), whose keys are checked by their consumers. An unknown key raises a
 `ValueError` naming the key and listing the allowed ones.
 
+The configs shipped in `agents/configs/` (package data, so a wheel has them too) can be named
+without a path: `load_config("highway_fast_ppo")` (see `shipped_configs()`).
+
 Overrides look like `algo.total_timesteps=2000` or `observation.variant=+glk-cv`; the value
 is parsed as YAML (`true`, `3`, `[1.0, 2.0]`, `null`), so types follow YAML's rules.
 """
@@ -13,6 +16,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Iterable, Mapping
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +29,9 @@ __all__ = [
     "load_config",
     "merge",
     "parse_override",
+    "resolve_config_path",
     "save_config",
+    "shipped_configs",
 ]
 
 DEFAULTS: dict[str, Any] = {
@@ -147,16 +153,45 @@ def apply_overrides(config: Mapping[str, Any], overrides: Iterable[str]) -> dict
     return out
 
 
+def _shipped_dir() -> Path:
+    return Path(str(resources.files("agents") / "configs"))
+
+
+def shipped_configs() -> list[str]:
+    """Names of the run configs shipped with the package (`agents/configs/<name>.yaml`)."""
+    return sorted(p.stem for p in _shipped_dir().glob("*.yaml"))
+
+
+def resolve_config_path(path: str | Path) -> Path:
+    """`path` when it is a file, else the shipped config of that name (`highway_fast_ppo`
+    or `highway_fast_ppo.yaml`).
+
+    Raises:
+        FileNotFoundError: naming `path` and listing the shipped configs.
+    """
+    path = Path(path)
+    if path.is_file():
+        return path
+    shipped = _shipped_dir() / (path.name if path.suffix == ".yaml" else f"{path.name}.yaml")
+    if path.parent == Path(".") and shipped.is_file():
+        return shipped
+    raise FileNotFoundError(
+        f"config {str(path)!r}: no such file, nor a shipped config; shipped: "
+        f"{', '.join(shipped_configs())}"
+    )
+
+
 def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> dict[str, Any]:
-    """`DEFAULTS`, then the YAML file at `path` (if any), then `overrides`.
+    """`DEFAULTS`, then the YAML file at `path` (if any; a file, or the name of a shipped
+    config, see `resolve_config_path`), then `overrides`.
 
     Raises:
         ValueError: on an unknown key (file or override) or a file that is not a mapping.
-        FileNotFoundError: when `path` does not exist.
+        FileNotFoundError: when `path` is neither a file nor a shipped config.
     """
     config = copy.deepcopy(DEFAULTS)
     if path is not None:
-        path = Path(path)
+        path = resolve_config_path(path)
         with path.open() as fh:
             data = yaml.safe_load(fh) or {}
         if not isinstance(data, Mapping):

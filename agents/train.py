@@ -1,7 +1,12 @@
 """Train a PPO or DQN agent from a YAML run config.
 
-    python -m agents.train --config agents/configs/highway_fast_ppo.yaml \\
+    python -m agents.train --config highway_fast_ppo \\
         observation.variant=+glk-cv seed=1 algo.total_timesteps=20000
+
+`--config` takes a YAML file or the name of a shipped config (`--list-configs`). Progress goes
+to stdout: what is trained where, then one line per tenth of the budget (steps, steps/s, ETA,
+return and crash rate of the episodes just finished), then the run directory; `--quiet`
+prints the run directory only. SB3's own table comes with `train.log_formats=[stdout,csv]`.
 
 The run directory (default `{train.out_dir}/{name}/{variant}/seed{seed}`) receives:
 `config.yaml` (the resolved config, written before training), `model.zip` (the final model),
@@ -25,8 +30,8 @@ from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecEnv
 
-from agents.callbacks import EpisodeMetricsCallback
-from agents.config import load_config, save_config
+from agents.callbacks import EpisodeMetricsCallback, ProgressCallback
+from agents.config import load_config, save_config, shipped_configs
 from agents.envs import env_seed_base, make_env, make_vec, obs_layout
 from agents.features import VehicleSetExtractor
 
@@ -112,8 +117,22 @@ def _check_integers(config: Mapping[str, Any]) -> None:
             raise ValueError(f"{key} must be an integer >= {lo}, got {value!r}")
 
 
-def train(config: Mapping[str, Any]) -> Path:
-    """Train one run; returns its directory (see the module docstring for its contents)."""
+def _announce(config: Mapping[str, Any], run_dir: Path) -> None:
+    algo, env = config["algo"], config["env"]
+    print(f"training {algo['name']} on {env['id']} ({env['n_envs']} env(s)), observation "
+          f"{config['observation']['variant']}, seed {config['seed']}, "
+          f"{algo['total_timesteps']} steps -> {run_dir}", flush=True)
+    if "tensorboard" in config["train"]["log_formats"]:
+        print(f"  watch: tensorboard --logdir {run_dir / 'logs'}", flush=True)
+
+
+def train(config: Mapping[str, Any], progress: bool = True) -> Path:
+    """Train one run; returns its directory (see the module docstring for its contents).
+
+    Args:
+        config: a resolved run config (`agents.config.load_config`).
+        progress: print what is trained and a progress line per tenth of the budget (stdout).
+    """
     config = copy.deepcopy(dict(config))
     _check_integers(config)
     threads = int(config["train"]["torch_threads"])
@@ -123,6 +142,8 @@ def train(config: Mapping[str, Any]) -> Path:
     config["train"]["run_dir"] = str(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     save_config(config, run_dir / "config.yaml")
+    if progress:
+        _announce(config, run_dir)
 
     probe = make_env(config["env"]["id"], config["env"]["config"], config["observation"])
     # One reset in this process: a broken env or predictor fails here with its own traceback
@@ -134,6 +155,8 @@ def train(config: Mapping[str, Any]) -> Path:
         probe.close()
         model.set_logger(configure(str(run_dir / "logs"), list(config["train"]["log_formats"])))
         callbacks: list[Any] = [EpisodeMetricsCallback()]
+        if progress:
+            callbacks.append(ProgressCallback(int(config["algo"]["total_timesteps"])))
         freq = int(config["train"]["checkpoint_freq"])
         if freq > 0:
             callbacks.append(
@@ -151,6 +174,9 @@ def train(config: Mapping[str, Any]) -> Path:
         model.save(run_dir / "model.zip")
     finally:
         env.close()
+    if progress:
+        print(f"  saved {run_dir / 'model.zip'}; evaluate: python -m agents.evaluate {run_dir}",
+              flush=True)
     return run_dir
 
 
@@ -164,11 +190,23 @@ def load_model(run_dir: str | Path, device: str = "cpu") -> BaseAlgorithm:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m agents.train", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", required=True, help="YAML run config")
+    parser.add_argument("--config", help="YAML run config: a file, or a shipped config's name")
+    parser.add_argument("--list-configs", action="store_true", help="list the shipped configs")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress output; print the run directory only")
     parser.add_argument("overrides", nargs="*", help="key.sub=value overrides")
     args = parser.parse_args(argv)
-    config = load_config(args.config, args.overrides)
-    run_dir = train(config)
+    if args.list_configs:
+        print("\n".join(shipped_configs()))
+        return 0
+    if args.config is None:
+        parser.error("--config is required (a YAML file or one of: "
+                     f"{', '.join(shipped_configs())})")
+    try:
+        config = load_config(args.config, args.overrides)
+    except (FileNotFoundError, ValueError) as exc:
+        parser.error(str(exc))
+    run_dir = train(config, progress=not args.quiet)
     print(run_dir)
     return 0
 

@@ -19,20 +19,27 @@ _ROOT = Path(__file__).resolve().parents[1]
 if str(_ROOT) not in sys.path:  # `agents` is not part of an older editable install
     sys.path.insert(0, str(_ROOT))
 
-from agents.callbacks import EpisodeMetricsCallback, episode_prediction_metrics  # noqa: E402
+from agents.callbacks import (  # noqa: E402
+    EpisodeMetricsCallback,
+    ProgressCallback,
+    episode_prediction_metrics,
+)
 from agents.config import (  # noqa: E402
     DEFAULTS,
     apply_overrides,
     load_config,
     merge,
     parse_override,
+    resolve_config_path,
     save_config,
+    shipped_configs,
 )
 from agents.ego_split import EgoSplitWrapper, held_out  # noqa: E402
 from agents.envs import VARIANTS, make_env, make_vec, obs_layout, prediction_kwargs  # noqa: E402
 from agents.evaluate import evaluate_run, mean_ci, run_episodes  # noqa: E402
 from agents.features import ObsLayout, VehicleSetExtractor, masked_pool  # noqa: E402
 from agents.train import ALGORITHMS, build_model, load_model, train  # noqa: E402
+from agents.train import main as train_main  # noqa: E402
 
 CONFIGS = sorted((_ROOT / "agents" / "configs").glob("*.yaml"))
 
@@ -97,6 +104,37 @@ def test_shipped_configs_load(path: Path) -> None:
     cfg = load_config(path)
     assert cfg["algo"]["name"] in ALGORITHMS
     assert cfg["observation"]["variant"] in VARIANTS
+
+
+def test_shipped_configs_by_name_and_in_the_wheel(tmp_path: Path, monkeypatch) -> None:
+    import fnmatch
+
+    import tomllib
+
+    assert shipped_configs() == [p.stem for p in CONFIGS]
+    monkeypatch.chdir(tmp_path)  # no agents/ here: the name alone must find the shipped file
+    for name in ("highway_fast_ppo", "highway_fast_ppo.yaml"):
+        assert resolve_config_path(name).samefile(_ROOT / "agents/configs/highway_fast_ppo.yaml")
+    assert load_config("highway_fast_dqn")["algo"]["name"] == "dqn"
+    with pytest.raises(FileNotFoundError, match=r"'nope'.*shipped: .*highway_fast_ppo"):
+        load_config("nope")
+    (tmp_path / "highway_fast_ppo.yaml").write_text("name: mine\n")  # a file wins over a name
+    assert load_config("highway_fast_ppo.yaml")["name"] == "mine"
+    # a non-editable install has them only if package data lists them
+    pyproject = tomllib.loads((_ROOT / "pyproject.toml").read_text())
+    patterns = pyproject["tool"]["setuptools"]["package-data"]["agents"]
+    for path in CONFIGS:
+        rel = path.relative_to(_ROOT / "agents").as_posix()
+        assert any(fnmatch.fnmatch(rel, pat) for pat in patterns), rel
+
+
+def test_train_cli_lists_configs_and_refuses_a_missing_one(capsys) -> None:
+    assert train_main(["--list-configs"]) == 0
+    assert capsys.readouterr().out.split() == shipped_configs()
+    for argv in (["--config", "nope"], []):
+        with pytest.raises(SystemExit) as exc:
+            train_main(argv)
+        assert exc.value.code == 2 and "highway_fast_ppo" in capsys.readouterr().err
 
 
 def test_variants_map_to_wrapper_arguments() -> None:
@@ -323,6 +361,27 @@ def test_callback_logs_episode_and_prediction_metrics(tmp_path: Path) -> None:
     assert "prediction/cv/nll" not in last  # NaN values are not logged
 
 
+def test_progress_prints_one_plain_line_per_share_of_the_budget() -> None:
+    import io
+
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    env = DummyVecEnv([_FakeDrivingEnv, _FakeDrivingEnv])
+    model = PPO("MlpPolicy", env, n_steps=6, batch_size=12, n_epochs=1, seed=0)
+    out = io.StringIO()
+    model.learn(total_timesteps=24, callback=ProgressCallback(24, lines=4, stream=out))
+    lines = out.getvalue().splitlines()
+    assert "\r" not in out.getvalue()  # nothing rewritten: log files stay readable
+    # a line at 6, 12, 18 and 24 steps; each env ends an episode every 3 of its steps
+    assert [ln.split(" | ")[0] for ln in lines] == [
+        "steps 6/24 (25%)", "steps 12/24 (50%)", "steps 18/24 (75%)", "steps 24/24 (100%)"]
+    assert [ln.split(" | ")[4] for ln in lines] == [f"episodes {k}" for k in (2, 4, 6, 8)]
+    assert all(ln.endswith("return 3.00 | crashed 1.00") for ln in lines)
+    with pytest.raises(ValueError, match="lines"):
+        ProgressCallback(10, lines=0)
+
+
 # ---------------------------------------------------------------------------------- evaluate
 def test_mean_ci_closed_form() -> None:
     ci = mean_ci([1.0, 2.0, 3.0])
@@ -368,9 +427,14 @@ def _need_models(variant: str) -> None:
 
 
 @pytest.mark.parametrize("variant", list(VARIANTS))
-def test_train_and_evaluate_each_variant(variant: str, tmp_path: Path) -> None:
+def test_train_and_evaluate_each_variant(variant: str, tmp_path: Path, capsys) -> None:
     _need_models(variant)
     run_dir = train(_tiny(variant, tmp_path))
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith(f"training ppo on highway-fast-v0 (1 env(s)), observation {variant}")
+    assert out[-1].startswith(f"  saved {run_dir / 'model.zip'}")
+    assert sum(line.startswith("steps ") for line in out) >= 1
+    assert out[-2].startswith("steps 32/32 (100%)")
     for name in ("config.yaml", "model.zip", "logs/progress.csv"):
         assert (run_dir / name).is_file(), name
     assert list((run_dir / "checkpoints").glob("model_*_steps.zip"))
@@ -414,15 +478,16 @@ def test_saved_model_reloads_with_same_actions(dict_obs: bool, tmp_path: Path) -
     assert first == again
 
 
-def test_dqn_trains(tmp_path: Path) -> None:
+def test_dqn_trains(tmp_path: Path, capsys) -> None:
     cfg = load_config(
         _ROOT / "agents" / "configs" / "highway_fast_dqn.yaml",
         ["env.config={duration: 4}", "env.n_envs=1", "env.vec_env=dummy",
          "algo.total_timesteps=24", "algo.kwargs.learning_starts=8",
          "train.checkpoint_freq=0", f"train.run_dir={tmp_path / 'dqn'}"],
     )
-    run_dir = train(cfg)
+    run_dir = train(cfg, progress=False)
     assert type(load_model(run_dir)).__name__ == "DQN"
+    assert capsys.readouterr().out == ""  # quiet
 
 
 # ---------------------------------------------------------------------------------- ego split
