@@ -247,6 +247,7 @@ def test_collision_terminates(straight: Recording) -> None:
     env = CitySimReplayEnv({"recording": rec, "ego": 1, "start": "first", "duration": 9.0,
                             "action": {"type": "ContinuousAction"}})
     env.reset(seed=0)
+    assert env.glk_crashed_ids().size == 0
     rewards = []
     for _ in range(80):
         _, reward, term, _, info = env.step(np.zeros(2, dtype=np.float32))
@@ -254,6 +255,9 @@ def test_collision_terminates(straight: Recording) -> None:
         if term:
             break
     assert term and info["crashed"] and info["rewards"]["collision_reward"] == 1.0
+    # the ego and the stopped car it hit are the crashed ones, not the car 100 m away
+    assert env.glk_ego_id() == 1
+    assert sorted(env.glk_crashed_ids().tolist()) == [0, 1]
     # front bumper at 60 - 2 - 2 = 56 m: the crash happens once x > 56
     assert env.glk_scene().position[0, 0] == pytest.approx(56.0, abs=1.0 + 1e-9)
     # unnormalised (the default): the crash step costs the collision weight, 5

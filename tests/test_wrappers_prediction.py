@@ -335,6 +335,44 @@ def test_render_draws_paths_on_the_frame():
     assert not np.any(np.all(plain == PATH_COLOR, axis=-1))
 
 
+def test_render_hides_crashed_and_removed_vehicles_and_adds_a_legend():
+    from glk_env.render.draw import PATH_COLOR, world_to_pixel
+
+    env = gym.make("highway-fast-v0", render_mode="rgb_array")
+    w = PredictionWrapper(env, predictor="glk-cv", score=(), horizons_s=(3.0,))
+    w.reset(seed=0)
+    w.step(1)
+    base = w.unwrapped
+    ego = base.vehicle
+    others = [v for v in base.road.vehicles if v is not ego]
+    crashed, removed = others[0], others[1]
+    assert w._hidden_ids().size == 0
+    plain = env.render()
+    frame = w.render()
+    # the legend: a light tile in the bottom-left corner of the frame
+    assert np.all(plain[-20:-6, 6:60] < 150) and np.mean(frame[-20:-6, 6:60]) > 200
+
+    def path_pixels(frame, vehicle):
+        """PATH_COLOR pixels within 1 px of the vehicle's predicted positions."""
+        surface = base.viewer.sim_surface
+        row = int(np.flatnonzero(w.last_scene.ids == w._adapter.id_of(vehicle))[0])
+        xy = w.last_prediction.mean[row, 0, 5:, :2]
+        px = np.floor(world_to_pixel(xy, surface.origin, surface.scaling)).astype(int)
+        h, wd = frame.shape[:2]
+        ok = (px[:, 0] >= 1) & (px[:, 0] < wd - 1) & (px[:, 1] >= 1) & (px[:, 1] < h - 1)
+        return sum(int(np.all(frame[r - 1 : r + 2, c - 1 : c + 2] == PATH_COLOR, axis=-1).sum())
+                   for c, r in px[ok])
+
+    assert path_pixels(frame, crashed) > 0 and path_pixels(frame, removed) > 0
+    crashed.crashed = True  # made here: a crash and a removal after the prediction was made
+    base.road.vehicles.remove(removed)
+    ids = {w._adapter.id_of(crashed), w._adapter.id_of(removed)}
+    assert set(w._hidden_ids().tolist()) == ids
+    frame = w.render()
+    assert path_pixels(frame, crashed) == 0 and path_pixels(frame, removed) == 0
+    assert np.any(np.all(frame == PATH_COLOR, axis=-1))  # the others keep theirs
+
+
 # --------------------------------------------------------------------------- errors
 @pytest.mark.parametrize(
     ("kwargs", "word"),

@@ -141,9 +141,15 @@ def write_plots(
 
     The paired plots use `PAIRED_REFERENCE` (ls-cv) when evaluated, else the first model.
     File names: `sorted_ade_<tag>.png`, `sorted_fde_<tag>.png`, `paired_ade_<tag>.png`,
-    `paired_fde_<tag>.png` (tag defaults to the recording's file name without suffixes).
+    `paired_fde_<tag>.png`, and the per-prediction densities against the reference
+    `paired_density_ade_<tag>.png`, `paired_density_fde_<tag>.png` (tag defaults to the
+    recording's file name without suffixes).
     """
-    from glk_env.metrics.plots import paired_sorted_error_curve, sorted_error_curve
+    from glk_env.metrics.plots import (
+        paired_error_density,
+        paired_sorted_error_curve,
+        sorted_error_curve,
+    )
 
     out = Path(out_dir)
     tag = tag or _slug(result.name)
@@ -160,6 +166,11 @@ def write_plots(
         paths.append(paired_sorted_error_curve(
             errs, ref, out / f"paired_{metric}_{tag}.png",
             title=f"{metric.upper()} sorted by {ref} – {label}", ylabel=f"{metric.upper()} (m)"))
+        if len(errs) > 1:
+            paths.append(paired_error_density(
+                errs, ref, out / f"paired_density_{metric}_{tag}.png",
+                title=f"{metric.upper()} per prediction against {ref} – {label}",
+                label=metric.upper()))
     return paths
 
 

@@ -666,17 +666,21 @@ class CitySimReplayEnv(gym.Env):
         self._hist_valid[slot, k] = True
 
     def _collides(self) -> bool:
+        return self._overlapping().size > 0
+
+    def _overlapping(self) -> np.ndarray:
+        """`[C]` rows of the current scene whose box overlaps the ego's (row 0)."""
         sc = self._current
         if sc.num_agents < 2:
-            return False
+            return np.zeros(0, dtype=np.int64)
         d = sc.position[1:] - sc.position[0]
         reach = 0.5 * (np.hypot(*sc.size[0]) + np.hypot(sc.size[1:, 0], sc.size[1:, 1]))
         near = np.flatnonzero(np.einsum("ij,ij->i", d, d) < reach * reach) + 1
         if near.size == 0:
-            return False
+            return near
         hit = boxes_overlap(sc.position[0], sc.heading[0], sc.size[0],
                             sc.position[near], sc.heading[near], sc.size[near])
-        return bool(hit.any())
+        return near[np.asarray(hit, dtype=bool)]
 
     def _check_on_road(self) -> bool:
         """On road; sets `_past_map_end` when the ego drove out through an open lane end."""
@@ -723,6 +727,15 @@ class CitySimReplayEnv(gym.Env):
     def glk_ego_id(self) -> int:
         """The ego's agent id in the recording."""
         return int(self._ego_id)
+
+    def glk_crashed_ids(self) -> np.ndarray:
+        """`[C]` int64 agent ids of the vehicles in a crash now: when the ego has crashed, the
+        ego and the vehicles its box overlaps; empty otherwise (renderers draw no predicted
+        future for them)."""
+        if not self._crashed:
+            return np.zeros(0, dtype=np.int64)
+        rows = np.r_[0, self._overlapping()].astype(np.int64)
+        return np.asarray(self._current.ids, dtype=np.int64)[rows]
 
     def glk_observed_ids(self, count: int | None = None) -> np.ndarray:
         """`[vehicles_count]` int64 agent ids of the last observation's rows (ego first, -1 pad).

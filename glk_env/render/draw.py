@@ -17,6 +17,8 @@ import numpy as np
 from glk_env.predictors.base import Prediction
 
 __all__ = [
+    "ELLIPSE_COLOR",
+    "PATH_COLOR",
     "affine_jacobian",
     "draw_ellipses",
     "draw_polylines",
@@ -112,6 +114,7 @@ def draw_prediction(
     path_color: tuple[int, int, int] = PATH_COLOR,
     ellipse_color: tuple[int, int, int] = ELLIPSE_COLOR,
     ellipse_every: int = 5,
+    agents: np.ndarray | None = None,
 ) -> np.ndarray:
     """Draw every valid mode's path and 1-sigma position ellipses in place; returns `frame`.
 
@@ -122,23 +125,28 @@ def draw_prediction(
             `lambda xy: world_to_pixel(xy, origin, scaling)` for highway-env's viewer).
         start: optional `[N, 2]` m current positions, prepended to each path.
         ellipse_every: draw an ellipse at every n-th time point (and the last).
+        agents: optional `[N]` bool, the agents to draw (default all).
     """
     n, m, t = prediction.mean.shape[:3]
     if n == 0 or t == 0:
         return frame
+    sel = prediction.valid  # [N, M]
+    if agents is not None:
+        agents = np.asarray(agents, dtype=bool).reshape(-1)
+        if agents.shape[0] != n:
+            raise ValueError(f"agents must have one entry per agent ({n}), got {agents.shape[0]}")
+        sel = sel & agents[:, None]
     xy = prediction.mean[..., :2]  # [N, M, T, 2]
     if start is not None:
         s = np.broadcast_to(np.asarray(start, dtype=np.float64)[:, None, None, :], (n, m, 1, 2))
         xy = np.concatenate([s, xy], axis=2)
-    valid = prediction.valid.reshape(-1)
-    paths = xy.reshape(n * m, -1, 2)[valid]
+    paths = xy.reshape(n * m, -1, 2)[sel.reshape(-1)]
     if paths.shape[0] == 0:
         return frame
     v = paths.shape[1]
     draw_polylines(frame, np.asarray(to_pixel(paths.reshape(-1, 2))).reshape(-1, v, 2),
                    path_color)
     k = np.unique(np.r_[np.arange(ellipse_every - 1, t, max(1, ellipse_every)), t - 1])
-    sel = prediction.valid  # [N, M]
     centers_w = prediction.mean[:, :, k, :2][sel].reshape(-1, 2)
     cov_w = prediction.cov[:, :, k, :2, :2][sel].reshape(-1, 2, 2)
     centers = np.asarray(to_pixel(centers_w), dtype=np.float64).reshape(-1, 2)

@@ -427,6 +427,7 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._prediction: Prediction | None = None
         self._slots: _Slots | None = None
         self._features = np.zeros(pred_shape, dtype=np.float32)
+        self._overlay: Any = None  # a glk_env.render.overlay.PredictionOverlay, at first render
 
     # ------------------------------------------------------------------ scene source
     def _scene_now(self) -> Scene:
@@ -746,11 +747,17 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return self._scorer
 
     def render(self) -> Any:
-        """The wrapped env's frame with the feature model's predicted paths (every agent of the
-        scene) and 1-sigma position ellipses drawn on top (`rgb_array`); other render modes
-        are delegated unchanged. World -> pixel: the env's `world_to_pixel(xy)` when it has
-        one (replay env), else highway-env's viewer (`sim_surface.origin`, `.scaling`, the
-        same map as `pos2pix`) as left by this render."""
+        """The wrapped env's frame with the feature model's predicted paths and 1-sigma position
+        ellipses drawn on top, and a legend (model, horizon, ellipse spacing) in the top-left
+        corner (`rgb_array`); other render modes are delegated unchanged. Crashed vehicles and
+        vehicles no longer on the road get no prediction drawn (`_hidden_ids`).
+
+        World -> pixel: the env's `world_to_pixel(xy)` when it has one (replay env), else
+        highway-env's viewer (`sim_surface.origin`, `.scaling`, the same map as `pos2pix`) as
+        left by this render. Larger frames come from the env's own config: highway-env's
+        `screen_width`, `screen_height` (px) and `scaling` (px/m), e.g.
+        `gym.make("highway-fast-v0", render_mode="rgb_array", config={"screen_width": 1200,
+        "screen_height": 300, "scaling": 8.0})`; the replay env takes the same three keys."""
         frame = self.env.render()
         if frame is None or self._prediction is None or self._scene is None:
             return frame
@@ -768,8 +775,34 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             def to_pixel(xy: np.ndarray) -> np.ndarray:
                 return world_to_pixel(xy, origin, scaling)
 
-        from glk_env.render.draw import draw_prediction
+        from glk_env.render.overlay import PredictionOverlay
 
+        if self._overlay is None:
+            self._overlay = PredictionOverlay(self.predictor_name)
+        overlay = self._overlay
         frame = np.array(frame, dtype=np.uint8, copy=True)
-        draw_prediction(frame, self._prediction, to_pixel, start=self._scene.position)
-        return frame
+        return overlay.draw(frame, self._prediction, to_pixel, start=self._scene.position,
+                            hidden=self._hidden_ids())
+
+    def _hidden_ids(self) -> np.ndarray:
+        """Ids of the last scene's vehicles drawn without prediction: the env's
+        `glk_crashed_ids()` when it has one (replay env); else (highway-env) the vehicles that
+        have crashed or are no longer on the road."""
+        base = self.env.unwrapped
+        crashed = getattr(base, "glk_crashed_ids", None)
+        if callable(crashed):
+            return np.asarray(crashed(), dtype=np.int64).reshape(-1)
+        vehicle_of = getattr(self._adapter, "vehicle_of", None)
+        if self._scene is None or not callable(vehicle_of):
+            return np.zeros(0, dtype=np.int64)
+        on_road = {id(v) for v in getattr(getattr(base, "road", None), "vehicles", ())}
+        hidden = []
+        for agent in self._scene.ids.tolist():
+            try:
+                vehicle = vehicle_of(agent)
+            except KeyError:
+                hidden.append(agent)
+                continue
+            if bool(getattr(vehicle, "crashed", False)) or id(vehicle) not in on_road:
+                hidden.append(agent)
+        return np.asarray(hidden, dtype=np.int64)
