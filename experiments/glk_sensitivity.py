@@ -25,6 +25,7 @@ from glk_env import make
 from glk_env.bench import Protocol, evaluate_recording
 from glk_env.data.io import load_recording
 from glk_env.data.synthetic import default_recording_paths
+from glk_env.metrics.plots import model_style
 from glk_env.predictors.base import Predictor
 
 REPO = Path(__file__).resolve().parents[1]
@@ -82,11 +83,16 @@ def main(argv: list[str] | None = None) -> int:
     for i, (label, models) in enumerate(rows.items()):
         for j, metric in enumerate(("ade", "fde")):
             ax = axes[i, j]
-            for r, style in ((False, "o-"), (True, "s--")):
+            for r, marker, ls in ((False, "o", "-"), (True, "s", "--")):
                 ys = [models[glk_with_gain(k, r).name][metric] for k in GAINS]
-                ax.plot(GAINS, ys, style, label="glk-cv" + (" + Remark 1" if r else ""))
-            ax.axhline(models["cv"][metric], color="grey", ls=":", label="cv")
-            ax.axhline(models["ls-cv"][metric], color="k", ls="-.", label="ls-cv")
+                ax.plot(GAINS, ys, marker=marker, linestyle=ls,
+                        color=model_style("glk-cv")["color"],
+                        label="glk-cv" + (" + Remark 1" if r else ""))
+            # the reference models in their colours of every glk_env plot (dotted: constant)
+            ax.axhline(models["cv"][metric], color=model_style("cv")["color"], ls=":",
+                       label="cv")
+            ax.axhline(models["ls-cv"][metric], color=model_style("ls-cv")["color"], ls=":",
+                       label="ls-cv")
             ax.set_xscale("log")
             ax.set_xlabel("K per 0.1 s step")
             ax.set_ylabel(f"{metric.upper()} (m)")

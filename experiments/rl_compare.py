@@ -326,6 +326,13 @@ def plot(rows: Sequence[Mapping[str, Any]], summary: Sequence[Mapping[str, Any]]
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from glk_env.metrics.plots import model_style
+
+    def style(variant: str) -> dict[str, Any]:
+        """A "+model" variant in that model's colour (as in every glk_env plot); base black."""
+        return {"color": "black", "linestyle": "-"} if variant == "base" else model_style(
+            variant.lstrip("+"))
+
     envs = list(dict.fromkeys(r["env"] for r in rows))
     if not envs:
         return
@@ -342,11 +349,11 @@ def plot(rows: Sequence[Mapping[str, Any]], summary: Sequence[Mapping[str, Any]]
                 warnings.simplefilter("ignore", RuntimeWarning)
                 mean = np.nanmean(ys, axis=0)
                 lo, hi = np.nanmin(ys, axis=0), np.nanmax(ys, axis=0)
-            ax.plot(grid, mean, label=variant)
-            ax.fill_between(grid, lo, hi, alpha=0.2)
+            ax.plot(grid, mean, label=variant, **style(variant))
+            ax.fill_between(grid, lo, hi, alpha=0.2, color=style(variant)["color"])
         ax.set_title(env_name)
-        ax.set_xlabel("env steps")
-        ax.set_ylabel("training episode return")
+        ax.set_xlabel("env steps (all training envs)")
+        ax.set_ylabel("training episode return (reward units)")
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "rl_compare_curves.png", dpi=120)
@@ -359,9 +366,11 @@ def plot(rows: Sequence[Mapping[str, Any]], summary: Sequence[Mapping[str, Any]]
         for i, (key, label) in enumerate((("return", "eval return"), ("crashed", "crash rate"))):
             ax = axes[i][j]
             err = [0.0 if not math.isfinite(s[f"{key}_ci"]) else s[f"{key}_ci"] for s in recs]
-            ax.bar(x, [s[key] for s in recs], yerr=err, capsize=4, color="tab:blue", alpha=0.7)
+            ax.bar(x, [s[key] for s in recs], yerr=err, capsize=4, alpha=0.7,
+                   color=[style(s["variant"])["color"] for s in recs])
             ax.set_xticks(x, [s["variant"] for s in recs])
-            ax.set_ylabel(f"{label} (95% CI)")
+            ax.set_ylabel(f"{label}, share of episodes (95% CI)" if key == "crashed" else
+                          f"{label}, reward units (95% CI)")
             if key == "crashed":
                 ax.set_ylim(0.0, 1.05)
             if i == 0:

@@ -26,8 +26,12 @@ from glk_env.metrics import (
     weighted_fde,
 )
 from glk_env.metrics.plots import (
+    MODEL_STYLES,
+    model_style,
+    paired_error_density,
     paired_order,
     paired_sorted_error_curve,
+    rolling_quantiles,
     sorted_error_curve,
     sorted_errors,
 )
@@ -316,3 +320,114 @@ def test_plots_write_nonempty_png(tmp_path):
         paired_sorted_error_curve({"a": np.zeros(2), "b": np.zeros(3)}, "a", tmp_path / "x.png")
     with pytest.raises(ValueError, match="x must be"):
         sorted_error_curve(errs, tmp_path / "x.png", x="bogus")
+
+
+def test_every_registered_model_has_its_own_style_and_others_a_stable_one():
+    from glk_env.predictors import available
+
+    assert set(available()) <= set(MODEL_STYLES)
+    colours = [c for c, _ in MODEL_STYLES.values()]
+    assert len(set(colours)) == len(colours)  # one colour per model
+    for name, (colour, style) in MODEL_STYLES.items():
+        assert model_style(name) == {"color": colour, "linestyle": style}
+    a, b = model_style("my-model"), model_style("my-model")
+    assert a == b and a["color"] not in colours and a["linestyle"] in ("-", "--", ":", "-.")
+
+
+def _captured(monkeypatch) -> list:
+    """Figures the plot functions build, in order (instead of writing them)."""
+    import glk_env.metrics.plots as plots
+
+    figures: list = []
+
+    def keep(fig, path):
+        figures.append(fig)
+        return path
+
+    monkeypatch.setattr(plots, "_save", keep)
+    return figures
+
+
+def test_a_model_has_one_colour_in_the_sorted_and_paired_plots(monkeypatch):
+    figures = _captured(monkeypatch)
+    rng = np.random.default_rng(1)
+    for n in (50, 2000):  # dots, then rolling bands
+        errs = {m: rng.gamma(2.0, 1.0, n) for m in ("glk-cv", "cv", "ls-cv", "ls-idm")}
+        sorted_error_curve(errs, "s.png")
+        paired_sorted_error_curve(errs, "ls-cv", "p.png")
+    for fig in figures:
+        for line in fig.axes[0].get_lines():
+            name = line.get_label().split(" ")[0]
+            assert line.get_color() == model_style(name)["color"], line.get_label()
+        labels = [ln.get_label() for ln in fig.axes[0].get_lines()]
+        assert len(labels) == 4
+    sorted_fig = figures[0].axes[0]
+    assert sorted_fig.get_xlabel().startswith("fraction of predictions")
+    assert sorted_fig.get_ylabel() == "error (m)"
+    # above DOTS_UP_TO predictions the other models are median lines with a band, not dots
+    big = figures[3].axes[0]
+    assert all(ln.get_marker() in ("None", None, "") for ln in big.get_lines())
+    assert len(big.collections) == 3  # the three 25-75 % bands
+
+
+def test_paired_density_counts_the_wins_and_marks_the_diagonal(monkeypatch):
+    figures = _captured(monkeypatch)
+    ref = np.arange(1.0, 1001.0) / 100.0  # 0.01 .. 10 m
+    better = ref * 0.5
+    better[:250] = ref[:250] * 2.0  # worse on the first quarter
+    errs = {"ls-cv": ref, "glk-cv": better, "cv": ref.copy()}
+    paired_error_density(errs, "ls-cv", "d.png", label="ADE")
+    fig = figures[0]
+    panels = [ax for ax in fig.axes if ax.get_title() in ("glk-cv", "cv")]
+    assert [ax.get_title() for ax in panels] == ["glk-cv", "cv"]
+    glk, cv = panels
+    assert glk.get_xlabel() == "ls-cv ADE (m)" and glk.get_ylabel() == "glk-cv ADE (m)"
+    assert glk.get_title() and glk.title.get_color() == model_style("glk-cv")["color"]
+    assert "lower on 75 %" in glk.texts[0].get_text()
+    assert "higher on 25 %" in glk.texts[0].get_text()
+    assert "lower on 0 %,\nhigher on 0 %" in cv.texts[0].get_text()  # identical: all ties
+    (diag,) = glk.get_lines()
+    x, y = diag.get_data()
+    np.testing.assert_array_equal(x, y)
+    assert glk.get_xscale() == "log"
+    with pytest.raises(ValueError, match="quantile"):
+        paired_error_density(errs, "ls-cv", "d.png", quantile=0.2)
+    with pytest.raises(ValueError, match="reference model"):
+        paired_error_density(errs, "nope", "d.png")
+
+
+def test_paired_density_writes_a_png_with_nan_and_zero_errors(tmp_path):
+    errs = {"a": np.array([0.0, 1.0, np.nan, 2.0]), "b": np.array([1.0, 0.0, 3.0, np.nan])}
+    path = paired_error_density(errs, "a", tmp_path / "d.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    path = paired_error_density({"a": np.zeros(0), "b": np.zeros(0)}, "a", tmp_path / "e.png",
+                                log=False)
+    assert path.stat().st_size > 1000
+
+
+def _rolling_reference(values, window, q):
+    """Readable reference: np.nanquantile over each centred window."""
+    k = values.size
+    out = np.full(k, np.nan)
+    for i in range(k):
+        lo = i - window // 2
+        part = values[max(lo, 0) : max(lo + window, 0)]
+        part = part[np.isfinite(part)]
+        if part.size:
+            out[i] = np.quantile(part, q)
+    return out
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    arrays(np.float64, st.integers(1, 60),
+           elements=st.one_of(st.floats(0.0, 50.0), st.just(np.nan))),
+    st.integers(1, 12),
+)
+def test_rolling_quantiles_equal_the_window_by_window_reference(values, window):
+    got = rolling_quantiles(values, window, (0.25, 0.5, 0.75))
+    for row, q in zip(got, (0.25, 0.5, 0.75), strict=True):
+        np.testing.assert_allclose(row, _rolling_reference(values, window, q), rtol=1e-12,
+                                   atol=1e-12)
+    with pytest.raises(ValueError, match="window"):
+        rolling_quantiles(values, 0, (0.5,))
