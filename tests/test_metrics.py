@@ -390,6 +390,8 @@ def test_paired_density_counts_the_wins_and_marks_the_diagonal(monkeypatch):
     x, y = diag.get_data()
     np.testing.assert_array_equal(x, y)
     assert glk.get_xscale() == "log"
+    # one colour scale for all panels (a single colour bar)
+    assert glk.collections[0].get_clim() == cv.collections[0].get_clim()
     with pytest.raises(ValueError, match="quantile"):
         paired_error_density(errs, "ls-cv", "d.png", quantile=0.2)
     with pytest.raises(ValueError, match="reference model"):

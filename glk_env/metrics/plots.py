@@ -301,40 +301,60 @@ def paired_error_density(
     if log:
         bottom = float(np.quantile(positive, 1.0 - quantile)) if positive.size else 1e-3
         bottom = min(bottom, 0.1 * top) if bottom > 0 else 1e-3 * top
-    scale = "log" if log else "linear"
-    mappable = None
+    drawn = []
     for ax, name in zip(axes, others, strict=False):
         ys = np.asarray(errors[name], dtype=np.float64).ravel()
-        ok = np.isfinite(ref) & np.isfinite(ys)
-        xr, yr = ref[ok], ys[ok]
-        inside = (xr <= top) & (yr <= top)
-        if np.any(inside):
-            # hexbin's extent is in axis units: log10 of the errors on log axes
-            ext = (np.log10([bottom, top, bottom, top]) if log else (0.0, top, 0.0, top))
-            mappable = ax.hexbin(np.maximum(xr[inside], bottom), np.maximum(yr[inside], bottom),
-                                 gridsize=gridsize, cmap="viridis", extent=tuple(ext),
-                                 mincnt=1, norm=LogNorm(), linewidths=0.0, xscale=scale,
-                                 yscale=scale)
-        ax.plot([bottom, top], [bottom, top], color="black", linestyle="--", linewidth=1.0)
-        ax.set_xscale(scale)
-        ax.set_yscale(scale)
-        ax.set_xlim(bottom, top)
-        ax.set_ylim(bottom, top)
-        ax.set_aspect("equal")
-        ax.set_xlabel(f"{reference} {label} ({unit})")
-        ax.set_ylabel(f"{name} {label} ({unit})")
-        ax.set_title(name, color=model_style(name)["color"], fontweight="bold")
-        n = int(xr.size)
-        lower, higher = (float(np.mean(yr < xr)), float(np.mean(yr > xr))) if n else (0, 0)
-        note = (f"n={n}; {name} lower on {100.0 * lower:.0f} %,\nhigher on "
-                f"{100.0 * higher:.0f} %" if n else "no pairs")
-        if n and not np.all(inside):
-            note += f"\n{int(np.count_nonzero(~inside))} beyond the axes"
-        ax.text(0.03, 0.97, note, ha="left", va="top", fontsize=8, transform=ax.transAxes,
-                bbox={"facecolor": "white", "alpha": 0.8, "linewidth": 0})
+        hexes = _density_panel(ax, ref, ys, (reference, name), (bottom, top),
+                               f"{label} ({unit})", gridsize, log)
+        if hexes is not None:
+            drawn.append(hexes)
     for ax in axes[len(others):]:
         ax.set_axis_off()
-    if mappable is not None:
-        fig.colorbar(mappable, ax=list(axes[: len(others)]), label="predictions per hexagon",
+    if drawn:
+        # one colour scale for every panel, so that the single colour bar reads them all
+        most = max(float(np.max(h.get_array())) for h in drawn)
+        for h in drawn:
+            h.set_clim(1.0, max(most, 2.0))
+        fig.colorbar(drawn[0], ax=list(axes[: len(others)]), label="predictions per hexagon",
                      shrink=0.9)
     return _save(fig, path)
+
+
+def _density_panel(ax: Any, ref: np.ndarray, ys: np.ndarray, names: tuple[str, str],
+                   limits: tuple[float, float], axis_label: str, gridsize: int,
+                   log: bool) -> Any:
+    """One panel of `paired_error_density`: hexbin of `(ref, ys)` [P] m within `limits`,
+    the diagonal, labels and the share of wins; returns the hexbin (None when empty)."""
+    reference, name = names
+    bottom, top = limits
+    scale = "log" if log else "linear"
+    ok = np.isfinite(ref) & np.isfinite(ys)
+    xr, yr = ref[ok], ys[ok]
+    inside = (xr <= top) & (yr <= top)
+    hexes = None
+    if np.any(inside):
+        # hexbin's extent is in axis units: log10 of the errors on log axes
+        ext = np.log10([bottom, top, bottom, top]) if log else np.array([0.0, top, 0.0, top])
+        hexes = ax.hexbin(np.maximum(xr[inside], bottom), np.maximum(yr[inside], bottom),
+                          gridsize=gridsize, cmap="viridis", extent=tuple(ext), mincnt=1,
+                          norm=LogNorm(), linewidths=0.0, xscale=scale, yscale=scale)
+    ax.plot([bottom, top], [bottom, top], color="black", linestyle="--", linewidth=1.0)
+    ax.set_xscale(scale)
+    ax.set_yscale(scale)
+    ax.set_xlim(bottom, top)
+    ax.set_ylim(bottom, top)
+    ax.set_aspect("equal")
+    ax.set_xlabel(f"{reference} {axis_label}")
+    ax.set_ylabel(f"{name} {axis_label}")
+    ax.set_title(name, color=model_style(name)["color"], fontweight="bold")
+    n = int(xr.size)
+    if n:
+        lower, higher = float(np.mean(yr < xr)), float(np.mean(yr > xr))
+        note = f"n={n}; {name} lower on {100.0 * lower:.0f} %,\nhigher on {100.0 * higher:.0f} %"
+        if not np.all(inside):
+            note += f"\n{int(np.count_nonzero(~inside))} beyond the axes"
+    else:
+        note = "no pairs"
+    ax.text(0.03, 0.97, note, ha="left", va="top", fontsize=8, transform=ax.transAxes,
+            bbox={"facecolor": "white", "alpha": 0.8, "linewidth": 0})
+    return hexes
