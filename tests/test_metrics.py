@@ -325,7 +325,8 @@ def test_plots_write_nonempty_png(tmp_path):
 def test_every_registered_model_has_its_own_style_and_others_a_stable_one():
     from glk_env.predictors import available
 
-    assert set(available()) <= set(MODEL_STYLES)
+    shipped = {m for m in available() if not m.startswith("_")}  # tests register "_test-*"
+    assert shipped <= set(MODEL_STYLES)
     colours = [c for c, _ in MODEL_STYLES.values()]
     assert len(set(colours)) == len(colours)  # one colour per model
     for name, (colour, style) in MODEL_STYLES.items():
