@@ -395,26 +395,37 @@ def test_mean_ci_closed_form() -> None:
 
 # ---------------------------------------------------------------------------------- training
 def _tiny(variant: str, tmp_path: Path, *extra: str) -> dict[str, Any]:
-    return load_config(
-        _ROOT / "agents" / "configs" / "highway_fast_ppo.yaml",
-        [
-            f"observation.variant={variant}",
-            "observation.score=[cv]",
-            "env.config={duration: 4, vehicles_count: 8}",
-            "env.n_envs=1",
-            "env.vec_env=dummy",
-            "algo.total_timesteps=32",
-            "algo.kwargs={n_steps: 16, batch_size: 16, n_epochs: 1}",
-            "features.hidden=8",
-            "features.features_dim=16",
-            "algo.net_arch=[16]",
-            "train.checkpoint_freq=16",
-            f"train.run_dir={tmp_path / variant.replace('+', 'plus-')}",
-            "eval.episodes=1",
-            "eval.seeds=[123]",
-            *extra,
-        ],
-    )
+    return load_config(_ROOT / "agents" / "configs" / "highway_fast_ppo.yaml",
+                       _tiny_overrides(variant, tmp_path, *extra))
+
+
+def _tiny_overrides(variant: str, tmp_path: Path, *extra: str) -> list[str]:
+    return [
+        f"observation.variant={variant}",
+        "observation.score=[cv]",
+        "env.config={duration: 4, vehicles_count: 8}",
+        "env.n_envs=1",
+        "env.vec_env=dummy",
+        "algo.total_timesteps=32",
+        "algo.kwargs={n_steps: 16, batch_size: 16, n_epochs: 1}",
+        "features.hidden=8",
+        "features.features_dim=16",
+        "algo.net_arch=[16]",
+        "train.checkpoint_freq=16",
+        f"train.run_dir={tmp_path / variant.replace('+', 'plus-')}",
+        "eval.episodes=1",
+        "eval.seeds=[123]",
+        *extra,
+    ]
+
+
+def test_train_cli_quiet_prints_the_run_directory_only(tmp_path: Path, capsys) -> None:
+    # the README's command, by the shipped config's name, with a tiny budget
+    argv = ["--config", "highway_fast_ppo", "--quiet", *_tiny_overrides("+cv", tmp_path)]
+    assert train_main(argv) == 0
+    run_dir = tmp_path / "plus-cv"
+    assert capsys.readouterr().out == f"{run_dir}\n"
+    assert (run_dir / "model.zip").is_file()
 
 
 def _need_models(variant: str) -> None:
