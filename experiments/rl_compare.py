@@ -417,8 +417,8 @@ def plot(rows: Sequence[Mapping[str, Any]], summary: Sequence[Mapping[str, Any]]
     from glk_env.metrics.plots import model_style
 
     def style(variant: str) -> dict[str, Any]:
-        """A "+model" variant in that model's colour (as in every glk_env plot); base black."""
-        return {"color": "black", "linestyle": "-"} if variant == "base" else model_style(
+        """A "+model" variant in that model's colour (as in every glk_env plot); base grey."""
+        return {"color": "#a0a0a0", "linestyle": "-"} if variant == "base" else model_style(
             variant.lstrip("+"))
 
     envs = list(dict.fromkeys(r["env"] for r in rows))
