@@ -7,14 +7,15 @@ change of numbers on purpose (a protocol fix) re-pins in a commit of its own tha
 
 from __future__ import annotations
 
+import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent / "pinned"))
-from pins import PINS, compute_pins
+HERE = Path(__file__).resolve().parent
+PINS = HERE / "pinned" / "numbers.npz"
 
 EXACT = 1e-9
 
@@ -26,8 +27,13 @@ def pinned() -> dict[str, np.ndarray]:
 
 
 @pytest.fixture(scope="module")
-def now() -> dict[str, np.ndarray]:
-    return compute_pins()
+def now(tmp_path_factory) -> dict[str, np.ndarray]:
+    # a fresh process: what other tests left in highway-env's module state cannot leak in
+    out = tmp_path_factory.mktemp("pins") / "now.npz"
+    subprocess.run([sys.executable, str(HERE / "pinned" / "pins.py"), str(out)], check=True,
+                   cwd=HERE.parent, capture_output=True)
+    with np.load(out) as f:
+        return {k: f[k] for k in f.files}
 
 
 def test_the_same_arrays_are_computed(pinned, now):

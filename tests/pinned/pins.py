@@ -1,8 +1,10 @@
 """What the pinned-numbers test compares: every model on the shipped data, offline and online.
 
-`compute_pins()` returns flat `{name: array}`; `python tests/pinned/pins.py` writes them to
-`tests/pinned/numbers.npz` (only when the numbers change on purpose, in a commit of its own
-that says why). `tests/test_pinned_numbers.py` recomputes them and compares to 1e-9.
+`compute_pins()` returns flat `{name: array}`; `python tests/pinned/pins.py [OUT.npz]` writes
+them, by default to `tests/pinned/numbers.npz` (only when the numbers change on purpose, in a
+commit of its own that says why). `tests/test_pinned_numbers.py` recomputes them in a fresh
+process (other tests change highway-env's process-wide state, which changes its episodes)
+and compares to 1e-9.
 
 - glk-bench (`evaluate_recording`, the paper's protocol) on the embedded default recording and
   on the Argoverse 2 scenario: per-prediction errors, minADE and NLL of every model.
@@ -97,6 +99,7 @@ def compute_pins() -> dict[str, np.ndarray]:
 
 if __name__ == "__main__":
     sys.path.insert(0, str(REPO))
+    out = Path(sys.argv[1]) if len(sys.argv) > 1 else PINS
     pins = compute_pins()
-    np.savez_compressed(PINS, **pins)
-    print(f"wrote {len(pins)} arrays to {PINS}")
+    np.savez_compressed(out, **pins)
+    print(f"wrote {len(pins)} arrays to {out}")
