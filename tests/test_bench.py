@@ -119,12 +119,16 @@ def straight() -> Recording:
 
 @pytest.mark.parametrize(
     ("ignore_first", "expected"),
-    # issue instants 0, 0.5, ..., 14 (t0 + 6 <= 20); agent 1 from 5 s; agent 2 never
-    [(0.0, 29 + 19), (2.0, 25 + 15), (5.0, 19 + 9)],
-    ids=["table1", "ignore-2s", "ignore-5s"],
+    # issue instants 0, 0.5, ..., 14 (t0 + 6 <= 20); agent 1 from 5 s; agent 2 never; the
+    # default 0.5 s of history drops t0 = 0 (agent 0) and t0 = 5 (agent 1)
+    [(0.0, 29 + 19), (None, 28 + 18), (2.0, 25 + 15), (5.0, 19 + 9)],
+    ids=["no-history", "table1", "ignore-2s", "ignore-5s"],
 )
 def test_exact_cv_scores_zero_and_counts_match_hand_count(straight, ignore_first, expected):
-    res = evaluate_recording(straight, [ExactCV()], Protocol(ignore_first_s=ignore_first))
+    protocol = Protocol() if ignore_first is None else Protocol(ignore_first_s=ignore_first,
+                                                                 min_history_s=0.0)
+    ignore_first = protocol.ignore_first_s
+    res = evaluate_recording(straight, [ExactCV()], protocol)
     m = res.record["models"]["test-cv"]
     assert m["n_predictions"] == expected == res.agent.size
     assert m["ade"] == pytest.approx(0.0, abs=1e-9)
@@ -142,10 +146,12 @@ def test_exact_cv_scores_zero_and_counts_match_hand_count(straight, ignore_first
     spans=st.lists(st.tuples(st.integers(0, 150), st.integers(0, 150)), min_size=1, max_size=4),
     ignore_tenths=st.integers(0, 30),
     duration=st.sampled_from([3.0, 7.5, 100.0]),
+    history=st.sampled_from([0.0, 0.5, 1.2]),
 )
-def test_prediction_count_matches_the_closed_form(spans, ignore_tenths, duration):
+def test_prediction_count_matches_the_closed_form(spans, ignore_tenths, duration, history):
     # agent i lives on [a, b] (tenths of a second); it is scored at t0 = 0.5 k when
-    # t0 >= a + ignore, t0 + 6 <= b, t0 < start + duration; start = first frame of all.
+    # t0 >= a + ignore, t0 >= a + min history, t0 + 6 <= b, t0 < start + duration;
+    # start = first frame of all.
     tracks = [_track(i, min(a, b) / 10, max(a, b) / 10, "straight")
               for i, (a, b) in enumerate(spans)]
     rec = _recording(*tracks)
@@ -156,22 +162,23 @@ def test_prediction_count_matches_the_closed_form(spans, ignore_tenths, duration
         lo, hi = min(a, b) / 10, max(a, b) / 10
         for k in range(400):
             t0 = start + 0.5 * k
-            if t0 >= lo - 1e-9 and t0 >= lo + ignore - 1e-9 and t0 + 6 <= hi + 1e-9 \
-                    and t0 < start + duration - 1e-9:
+            if t0 >= lo - 1e-9 and t0 >= lo + max(ignore, history) - 1e-9 \
+                    and t0 + 6 <= hi + 1e-9 and t0 < start + duration - 1e-9:
                 expected += 1
-    res = evaluate_recording(rec, [ExactCV()],
-                             Protocol(ignore_first_s=ignore, duration_s=duration))
+    res = evaluate_recording(rec, [ExactCV()], Protocol(
+        ignore_first_s=ignore, duration_s=duration, min_history_s=history))
     assert res.record["models"]["test-cv"]["n_predictions"] == expected
     assert np.nanmax(np.abs(res.models["test-cv"].errors), initial=0.0) < 1e-9
 
 
 def test_duration_and_interval_limit_issue_instants(straight):
     # window [0, 3) with interval 1 s: t0 = 0, 1, 2 for agent 0 only
-    res = evaluate_recording(straight, [ExactCV()], Protocol(duration_s=3.0, interval_s=1.0))
+    res = evaluate_recording(straight, [ExactCV()], Protocol(duration_s=3.0, interval_s=1.0,
+                                                             min_history_s=0.0))
     assert sorted(res.t0.tolist()) == [0.0, 1.0, 2.0] and set(res.agent.tolist()) == {0}
     # agent 0 on a frame grid: errors at 0.5 s steps with predict_dt 0.25 still exact
     res = evaluate_recording(straight, [ExactCV()], Protocol(duration_s=3.0, predict_dt=0.25))
-    assert res.models["test-cv"].errors.shape == (6, 12)
+    assert res.models["test-cv"].errors.shape == (5, 12)  # t0 = 0.5 .. 2.5 (0.5 s history)
 
 
 def test_agent_types_filter(straight):
@@ -359,7 +366,8 @@ def test_cli_on_a_small_csv(tmp_path, capsys):
                  "--models", "cv,glk-cv", "--out", str(out), "--npz"]) == 0
     doc = json.loads((out / "results.json").read_text())
     _check_doc(doc, {"cv", "glk-cv"})
-    assert doc["models"]["cv"]["n_predictions"] == 3 * 20  # t0 = 0 .. 9.5 s, 3 cars
+    # t0 = 0.5 .. 9.5 s (t0 = 0 lacks the default 0.5 s of history), 3 cars
+    assert doc["models"]["cv"]["n_predictions"] == 3 * 19
     assert doc["models"]["cv"]["fde"] > doc["models"]["cv"]["ade"] > 0  # the circle car
     md = (out / "results.md").read_text()
     assert "| cv |" in md and "hand ADE" in md
@@ -426,7 +434,8 @@ def test_cli_reports_broken_gzip_and_bool_cells(tmp_path, capsys):
     [
         (["--models", "cv,cv"], "--models names ['cv'] more than once"),
         (["--models", ", ,"], "--models ', ,' names no model"),
-        (["--lanes", "a.json", "b.json"], "one --lanes for the default recording, got 2"),
+        (["--lanes", "a.json", "b.json"],
+         "one --lanes for all recordings or one per recording (1), got 2"),
         (["--lanes", "nope.json"], "nope.json: lanes file not found"),
     ],
 )
@@ -527,7 +536,7 @@ def test_evaluate_path_is_a_self_contained_task(tmp_path):
                         tmp_path / "lanes.json")
     res = evaluate_path(csv, ["cv"], Protocol(duration_s=2.0), lanes=lanes)
     assert res.record["path"] == str(csv)
-    assert res.record["models"]["cv"]["n_predictions"] == 3 * 4
+    assert res.record["models"]["cv"]["n_predictions"] == 3 * 3  # t0 = 0.5, 1, 1.5
 
 
 def test_paper_tables_script_smoke(tmp_path):

@@ -52,8 +52,16 @@ def test_track_ids_are_stable_indices(rec):
     sl = rec.track_slice(av)
     truth = raw[raw.track_id == "AV"].sort_values("timestep")
     np.testing.assert_array_equal(rec.x[sl], truth.position_x.to_numpy())
-    np.testing.assert_array_equal(rec.vy[sl], truth.velocity_y.to_numpy())
     np.testing.assert_array_equal(rec.heading[sl], truth.heading.to_numpy())
+    own = read_av2(SCENARIO, estimator="dataset")
+    np.testing.assert_array_equal(own.vy[sl], truth.velocity_y.to_numpy())
+    # the causal estimate (a line over the last 0.7 s of positions) agrees with the file's
+    # velocities once it has a full window, within the lag of a line fit (the file's come
+    # from AV2's own tracker; the AV accelerates and brakes by up to ~2 m/s^2 here)
+    causal = np.hypot(rec.vx[sl], rec.vy[sl])[7:]
+    file_speed = np.hypot(truth.velocity_x, truth.velocity_y).to_numpy()[7:]
+    assert np.median(np.abs(causal - file_speed)) < 0.5
+    assert np.mean(causal) == pytest.approx(np.mean(file_speed), rel=0.05)
     # the same id whatever the type filter
     peds = read_av2(SCENARIO, object_types=("pedestrian",), with_map=False)
     assert not set(peds.agent_ids.tolist()) & set(rec.agent_ids.tolist())
@@ -85,7 +93,8 @@ def test_lane_graph(rec):
     assert np.all((lanes.widths > 2.0) & (lanes.widths < 6.0))
 
 
-def test_moving_vehicles_are_near_lanes(rec):
+def test_moving_vehicles_are_near_lanes():
+    rec = read_av2(SCENARIO, estimator="dataset")  # "moving" by the file's own speeds
     lanes = rec.lanes
     xy = np.stack([rec.x, rec.y], axis=1)
     x0, y0, x1, y1 = lanes.bounds()

@@ -16,7 +16,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from glk_env.data import read_citysim
-from glk_env.data.citysim import FEET_TO_M, _held_heading
+from glk_env.data.citysim import FEET_TO_M
+from glk_env.data.state_estimation import causal_heading
 
 FPS = 30.0
 
@@ -142,11 +143,14 @@ def test_units_fps_and_sizes(basic_csv):
     np.testing.assert_allclose(rec.x, rows["carCenterXft"].to_numpy() * 0.3048, rtol=0, atol=1e-9)
     np.testing.assert_allclose(rec.y, rows["carCenterYft"].to_numpy() * 0.3048, rtol=0, atol=1e-9)
     np.testing.assert_allclose(rec.time[rec.track_slice(100)][:3], [0, 1 / 30, 2 / 30])
-    # per-track medians of noisy per-frame values: within a few cm of the truth
-    many = rec.agent != 103  # the one-row track has a single noisy measurement
+    # running medians of noisy per-frame values: within a few cm of the truth once a second
+    # of the track is seen, within the noise of a few measurements before
+    seen = np.concatenate([np.arange(s.stop - s.start) for s in map(rec.track_slice,
+                                                                     rec.agent_ids)])
+    many = (rec.agent != 103) & (seen >= 30)
     np.testing.assert_allclose(rec.length[many], 4.5, atol=0.03)
     np.testing.assert_allclose(rec.width[many], 1.8, atol=0.03)
-    np.testing.assert_allclose(rec.length[~many], 4.5, atol=0.2)
+    np.testing.assert_allclose(rec.length, 4.5, atol=0.2)
     assert np.all(rec.agent_type == "vehicle")
     assert np.all(rec.lane_id == -1)
 
@@ -162,11 +166,12 @@ def test_fps_override(basic_csv):
 
 def test_straight_constant_speed_velocity(basic_csv):
     t = track(read_citysim(basic_csv[0]), 100)
-    err = np.hypot(t["vx"] - 10 * np.cos(0.3), t["vy"] - 10 * np.sin(0.3))
-    assert np.mean(err) < 0.06  # noise 3 cm per coordinate at 30 fps
-    assert abs(np.mean(t["vx"]) - 10 * np.cos(0.3)) < 0.02
-    assert abs(np.mean(t["vy"]) - 10 * np.sin(0.3)) < 0.02
-    np.testing.assert_allclose(t["heading"], 0.3, atol=0.02)
+    err = np.hypot(t["vx"] - 10 * np.cos(0.3), t["vy"] - 10 * np.sin(0.3))[20:]
+    # full causal window (a line over 0.7 s): noise 3 cm per coordinate -> 0.03 m/s per axis
+    assert np.mean(err) < 0.06
+    assert abs(np.mean(t["vx"][20:]) - 10 * np.cos(0.3)) < 0.03
+    assert abs(np.mean(t["vy"][20:]) - 10 * np.sin(0.3)) < 0.03
+    np.testing.assert_allclose(t["heading"][20:], 0.3, atol=0.02)
 
 
 def test_circle_heading_follows_tangent(basic_csv):
@@ -174,17 +179,19 @@ def test_circle_heading_follows_tangent(basic_csv):
     phi = np.arctan2(t["y"] - 0.0, t["x"] - 50.0)
     tangent = phi + np.pi / 2
     diff = (t["heading"] - tangent + np.pi) % (2 * np.pi) - np.pi
-    assert np.max(np.abs(diff)) < 0.03
+    # a line over the last 0.7 s lags the turn by ~0.33 s x yaw rate 0.53 rad/s = 0.18 rad
+    lag = 0.5 * 20 / FPS * 8.0 / 15.0
+    assert np.max(np.abs(diff[20:] + lag)) < 0.03
     speed = np.hypot(t["vx"], t["vy"])
-    np.testing.assert_allclose(speed[10:-10], 8.0, atol=0.15)  # interior: full window
-    np.testing.assert_allclose(speed, 8.0, atol=0.4)  # ends: one-sided polynomial fit
+    # the chord of the arc is a bit shorter than the arc
+    np.testing.assert_allclose(speed[20:], 8.0, atol=0.15)
 
 
 def test_stopped_car_keeps_heading_and_zero_speed(basic_csv):
     t = track(read_citysim(basic_csv[0]), 102)
-    assert np.max(np.hypot(t["vx"], t["vy"])) < 0.2
+    assert np.max(np.hypot(t["vx"], t["vy"])[20:]) < 0.2  # full window: noise only
     diff = (t["heading"] - 2.0 + np.pi) % (2 * np.pi) - np.pi
-    assert np.max(np.abs(diff)) < 0.05
+    assert np.max(np.abs(diff)) < 0.05  # from head-tail, frame by frame
 
 
 def test_stopped_car_without_head_tail_holds_last_moving_heading(tmp_path):
@@ -200,8 +207,8 @@ def test_stopped_car_without_head_tail_holds_last_moving_heading(tmp_path):
     })
     rec = read_citysim(write_csv(df, tmp_path / "stop.csv"))
     tr = track(rec, 7)
-    np.testing.assert_allclose(tr["heading"], np.pi / 2, atol=0.05)
-    assert np.all(np.hypot(tr["vx"], tr["vy"])[t > 2.5] < 0.2)
+    np.testing.assert_allclose(tr["heading"][20:], np.pi / 2, atol=0.05)
+    assert np.all(np.hypot(tr["vx"], tr["vy"])[t > 2.8] < 0.3)
     assert np.all(np.isnan(tr["length"])) and np.all(np.isnan(tr["width"]))
 
 
@@ -228,9 +235,11 @@ def test_short_track_and_gap(tmp_path):
     assert t.shape == (60,)
     rec = read_citysim(write_csv(df, tmp_path / "gap.csv"))
     a = track(rec, 1)
-    np.testing.assert_allclose(a["vx"], 10.0, atol=1e-6)
+    # each run restarts the estimate: zero at its first frame, exact after
+    np.testing.assert_array_equal(a["vx"][[0, 30]], 0.0)
+    np.testing.assert_allclose(np.delete(a["vx"], [0, 30]), 10.0, atol=1e-6)
     b = track(rec, 2)
-    np.testing.assert_allclose(b["vx"], 3.0, atol=1e-6)
+    np.testing.assert_allclose(b["vx"], [0.0, 3.0, 3.0], atol=1e-6)
 
 
 def test_lane_id_and_gzip(tmp_path):
@@ -386,15 +395,15 @@ def test_synthetic_round_trip(synthetic_csv):
 
 
 # ------------------------------------------------------------------------- held heading
-def _held_reference(values, moving, track_start):
-    """Plain-loop reference of the per-track hold (forward fill, back fill at the start)."""
+def _held_reference(values, moving, track_start, fallback):
+    """Plain-loop reference of the causal per-track hold: the last moving value so far, else
+    the row's own fallback."""
     out = np.zeros(len(values))
     starts = [*np.flatnonzero(track_start).tolist(), len(values)]
     for a, b in itertools.pairwise(starts):
-        idx = [i for i in range(a, b) if moving[i]]
         for i in range(a, b):
-            before = [j for j in idx if j <= i]
-            out[i] = values[before[-1]] if before else (values[idx[0]] if idx else 0.0)
+            before = [j for j in range(a, i + 1) if moving[j]]
+            out[i] = values[before[-1]] if before else fallback[i]
     return out
 
 
@@ -407,12 +416,14 @@ def test_held_heading_matches_reference(flags):
     track_start = np.array([s for _, s in flags])
     track_start[0] = True
     values = np.linspace(-3.0, 3.0, len(flags))
-    got = _held_heading(values, moving, track_start)
-    np.testing.assert_array_equal(got, _held_reference(values, moving, track_start))
+    fallback = np.linspace(10.0, 20.0, len(flags))
+    got = causal_heading(values, moving, track_start, fallback)
+    np.testing.assert_array_equal(got, _held_reference(values, moving, track_start, fallback))
 
 
-def test_stopped_at_start_takes_first_moving_heading(tmp_path):
-    # waits 1 s, then drives along -y; and a car that never moves (no head/tail): heading 0
+def test_stopped_at_start_has_no_heading_from_the_future(tmp_path):
+    # waits 1 s, then drives along -y; and a car that never moves (no head/tail): while a car
+    # has not moved yet nothing tells its heading (0), the later motion must not leak back
     t = np.arange(90) / FPS
     y = np.where(t < 1.0, 0.0, -8.0 * (t - 1.0))
     df = pd.DataFrame({
@@ -422,5 +433,6 @@ def test_stopped_at_start_takes_first_moving_heading(tmp_path):
         "carCenterYft": np.concatenate([y, np.zeros(30)]) / FEET_TO_M,
     })
     rec = read_citysim(write_csv(df, tmp_path / "wait.csv"))
-    np.testing.assert_allclose(track(rec, 1)["heading"][:20], -np.pi / 2, atol=1e-6)
+    np.testing.assert_array_equal(track(rec, 1)["heading"][:30], 0.0)
+    np.testing.assert_allclose(track(rec, 1)["heading"][40:], -np.pi / 2, atol=1e-6)
     np.testing.assert_array_equal(track(rec, 2)["heading"], 0.0)

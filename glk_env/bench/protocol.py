@@ -14,6 +14,9 @@ The protocol (paper defaults; `Protocol` documents every choice):
 - each prediction covers horizon_s; errors are taken at step_s, 2 step_s, ..., horizon_s
   (12 points for 6 s / 0.5 s) and only for agents of `agent_types` whose ground truth exists
   at all of those points ("complete future");
+- an agent is predicted only once it has min_history_s of contiguous history (present at every
+  frame step of the last min_history_s, the issue frame included): before that the causal
+  state estimate (`glk_env.data.state_estimation`) rests on a few frames only;
 - predictions issued less than ignore_first_s after an agent first appears
   (`Recording.first_time`) are dropped (Table 2 uses 2 s);
 - ground truth at t0 + j step_s is the recording's nearest frame (`Recording.positions_at`;
@@ -72,6 +75,8 @@ __all__ = [
     "drop_first_seconds",
     "evaluate_path",
     "evaluate_recording",
+    "frame_step",
+    "has_history",
     "is_stateful",
     "resolve_models",
 ]
@@ -110,6 +115,9 @@ class Protocol:
             frame. Matched to the nearest frame.
         history_dt: spacing of that history, s; None: one frame (a replay env at
             `policy_frequency` f gives 1 / f).
+        min_history_s: an agent is predicted only when it has been present at every frame
+            step of the last min_history_s before the issue instant, s (0.5: the state
+            estimate then rests on 0.5 s of track; 0 predicts from the first frame).
     """
 
     horizon_s: float = 6.0
@@ -124,6 +132,7 @@ class Protocol:
     history_s: float = 1.0
     start_s: float | None = None
     history_dt: float | None = None
+    min_history_s: float = 0.5
 
     def validate(self) -> None:
         """Raise ValueError naming the parameter when the protocol is inconsistent."""
@@ -132,7 +141,7 @@ class Protocol:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"Protocol.{name} must be a finite number > 0, got {value!r}")
-        for name in ("ignore_first_s", "miss_threshold_m", "history_s"):
+        for name in ("ignore_first_s", "miss_threshold_m", "history_s", "min_history_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"Protocol.{name} must be a finite number >= 0, got {value!r}")
@@ -324,13 +333,40 @@ def _observe_frames(recording: Recording, protocol: Protocol, issue: np.ndarray)
     return np.union1d(np.intersect1d(grid, recording.frames), issue)
 
 
+def frame_step(recording: Recording) -> int:
+    """The recording's frame step: the most common frame difference inside tracks (1 if none)."""
+    same = recording.agent[1:] == recording.agent[:-1]
+    diffs = np.diff(recording.frame)[same]
+    diffs = diffs[diffs > 0]
+    if diffs.size == 0:
+        return 1
+    values, counts = np.unique(diffs, return_counts=True)
+    return int(values[np.argmax(counts)])
+
+
+def has_history(
+    recording: Recording, ids: np.ndarray, frame: int, min_history_s: float, step: int
+) -> np.ndarray:
+    """`[n]` bool: agent present at frame, frame - step, ..., back over min_history_s.
+
+    Uses only frames up to `frame` (the past)."""
+    n_back = round(min_history_s * recording.fps / step)
+    if n_back <= 0 or ids.size == 0:
+        return np.ones(ids.shape[0], dtype=bool)
+    back = frame - step * np.arange(n_back + 1, dtype=np.int64)
+    _, found = recording.rows_at(ids[:, None], back[None, :])
+    return np.asarray(found.all(axis=1))
+
+
 def _eligible(
-    recording: Recording, scene_ids: np.ndarray, frame: int, protocol: Protocol
+    recording: Recording, scene_ids: np.ndarray, frame: int, protocol: Protocol,
+    step: int = 1,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(index into the scene `[n]`, truth `[n, T, 2]`) of the agents scored at `frame`."""
+    """(index into the scene `[n]`, truth `[n, T, 2]`) of the agents scored at `frame`;
+    `step` is the recording's `frame_step`."""
     t0 = frame / recording.fps
     ids = scene_ids
-    keep = np.ones(ids.shape[0], dtype=bool)
+    keep = has_history(recording, ids, frame, protocol.min_history_s, step)
     if protocol.agent_types is not None and ids.size:
         rows, _ = recording.rows_at(ids, np.full(ids.shape, frame))
         keep &= np.isin(recording.agent_type[rows], np.asarray(protocol.agent_types))
@@ -456,7 +492,9 @@ def evaluate_recording(
         "n_predictions", "ade_per_horizon" [T], "nll", "num_modes", "predict_s", "observe_s",
         and for multimodal models "min_ade", "min_fde", "weighted_ade", "weighted_fde",
         "miss_rate"}}, "skipped_models": [...], "n_issue_times": int, "n_predictions": int,
-        "fps": float, "start_time_s": float, "end_time_s": float, "num_agents": int}`.
+        "fps": float, "start_time_s": float, "end_time_s": float, "num_agents": int,
+        "provenance": {how the file was read: "fps_source", "lanes_source", "estimator", ...}}`;
+        the protocol dict also holds "state_estimator" (the recording's estimator).
     """
     protocol = protocol or Protocol()
     protocol.validate()
@@ -468,6 +506,7 @@ def evaluate_recording(
     issue = _issue_frames(recording, protocol)
     frames = _observe_frames(recording, protocol, issue) if stateful else issue
     is_issue = np.isin(frames, issue)
+    step = frame_step(recording)
     t_count = protocol.score_times.shape[0]
     pred_times = time_grid(protocol.horizon_s, protocol.predict_dt)
     sample = np.array([int(np.argmin(np.abs(pred_times - s))) for s in protocol.score_times])
@@ -492,7 +531,7 @@ def evaluate_recording(
             observe_seconds[name] += _time.perf_counter() - tic
         if not issuing:
             continue
-        idx, truth = _eligible(recording, scene.ids, int(frame), protocol)
+        idx, truth = _eligible(recording, scene.ids, int(frame), protocol, step)
         if idx.size == 0:
             continue
         ids = scene.ids[idx]
@@ -522,7 +561,10 @@ def evaluate_recording(
                                     observe_s=observe_seconds[name])
     record: dict[str, Any] = {
         "recording": recording.name,
-        "protocol": protocol.to_dict(),
+        # the state estimator is the reader's choice; recorded with the protocol it belongs to
+        "protocol": {**protocol.to_dict(),
+                     "state_estimator": recording.provenance.get("estimator", "unknown")},
+        "provenance": dict(recording.provenance),
         "models": {n: _summary(m, t_count) for n, m in results.items()},
         "skipped_models": skipped,
         "n_issue_times": int(issue.size),

@@ -20,7 +20,9 @@ from glk_env.bench.protocol import BenchResult
 
 __all__ = [
     "PAIRED_REFERENCE",
+    "SCORED_LANES_WARNING",
     "console_summary",
+    "data_notes",
     "json_ready",
     "results_json",
     "results_markdown",
@@ -86,6 +88,37 @@ def _label(result: BenchResult, index: int, results: Sequence[BenchResult]) -> s
     return f"{name} #{index + 1}" if dupes > 1 else name
 
 
+SCORED_LANES_WARNING = (
+    "lanes derived from the scored tracks themselves: this flatters every lane model (use a "
+    "lane map, --lanes-from another recording or --lanes-split)"
+)
+
+
+def _fps_text(record: dict[str, Any]) -> str:
+    prov = record.get("provenance", {})
+    text = f"{record['fps']:g} fps ({prov.get('fps_source', 'as given')}"
+    data = prov.get("fps_from_data")
+    if prov.get("fps_source") == "given" and isinstance(data, float) and math.isfinite(data):
+        text += f"; the file's {prov.get('fps_data_source')} says {data:g}"
+    return text + ")"
+
+
+def data_notes(record: dict[str, Any]) -> list[str]:
+    """Plain lines on how a recording was read: fps, lanes, state estimate (and a warning
+    when the lanes come from the scored tracks)."""
+    prov = record.get("provenance", {})
+    proto = record["protocol"]
+    lines = [f"frame rate {_fps_text(record)}",
+             f"lanes: {prov.get('lanes_source', 'the recording’s own')}",
+             f"state estimator {proto.get('state_estimator', 'unknown')}, predicted after "
+             f"{proto.get('min_history_s', 0)} s of history"]
+    if proto.get("start_s") is not None:
+        lines.append(f"scored from {proto['start_s']:.2f} s")
+    if prov.get("lanes_from_scored_tracks"):
+        lines.append(f"WARNING: {SCORED_LANES_WARNING}")
+    return lines
+
+
 def results_markdown(results: Sequence[BenchResult]) -> str:
     """Table-1-like markdown: rows = models, an ADE/FDE column pair per recording (m), then a
     table of counts, NLL and, for multimodal models, minADE/minFDE/miss rate."""
@@ -101,6 +134,9 @@ def results_markdown(results: Sequence[BenchResult]) -> str:
     )
     lines.append("")
     labels = [_label(r, i, results) for i, r in enumerate(results)]
+    for lab, r in zip(labels, results, strict=True):
+        lines.append(f"- {lab}: " + "; ".join(data_notes(r.record)) + ".")
+    lines.append("")
     models = _model_order(results)
     head = "| Model | " + " | ".join(f"{lab} ADE | {lab} FDE" for lab in labels) + " |"
     lines += [head, "|---|" + "---:|---:|" * len(results)]
@@ -171,6 +207,7 @@ def console_summary(results: Sequence[BenchResult], out_dir: str | Path | None =
         rec = r.record
         lines.append(f"{lab}: {rec['n_predictions']} predictions at {rec['n_issue_times']} "
                      f"instants, {rec['num_agents']} agents")
+        lines += [f"  {note}" for note in data_notes(rec)]
         lines.append(f"  {'model':<12} {'ADE':>7} {'FDE':>7} {'NLL':>8} {'n':>6} "
                      f"{'pred s':>7} {'obs s':>6}")
         for name, m in rec["models"].items():

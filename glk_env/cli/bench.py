@@ -3,6 +3,8 @@
     glk-bench                                  # the embedded default recording, paper's models
     glk-bench --recording a.csv --recording b.csv --lanes lanes.json --ignore-first 2
     glk-bench --recording scenario_x.parquet --models cv,glk-cv --duration 20 --out results/av2
+    glk-bench --recording a10hz.csv b.csv --fps 10 30 --lanes-from other.csv
+    glk-bench --recording mine.csv --lanes-split 0.5   # lanes of the first half, score the rest
 
 Thin: options -> `Protocol`, files -> `Recording` (`glk_env.data.io.load_recording`),
 evaluation in `glk_env.bench.protocol`, output in `glk_env.bench.report`.
@@ -11,13 +13,17 @@ evaluation in `glk_env.bench.protocol`, output in `glk_env.bench.report`.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import math
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from glk_env.bench.protocol import PAPER_MODELS, Protocol, evaluate_recording
 from glk_env.bench.report import console_summary, write_results
+from glk_env.data.state_estimation import DEFAULT_ESTIMATOR, ESTIMATORS
 
 __all__ = ["build_parser", "main"]
 
@@ -37,7 +43,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="glk-lanes/1 JSON, or 'from_tracks' to derive the lanes; one for all "
                    "recordings or one per recording. Default: the recording's own map, else "
                    "lanes derived from the tracks.")
-    p.add_argument("--fps", type=float, default=None, help="override the file's frame rate")
+    p.add_argument("--lanes-from", action="extend", nargs="+", type=Path, metavar="PATH",
+                   help="derive the lanes from the tracks of another recording (not the scored "
+                   "one); one for all recordings or one per recording")
+    p.add_argument("--lanes-split", type=float, default=None, metavar="FRACTION",
+                   help="derive the lanes from the first FRACTION of each recording's time "
+                   "span and score only after it (the evaluated window starts there)")
+    p.add_argument("--fps", action="extend", nargs="+", type=float, metavar="FPS",
+                   help="frame rate of a CSV; one for all recordings or one per recording. "
+                   "Default: from the file's time or speed column, else 30 (with a warning)")
+    p.add_argument("--estimator", choices=ESTIMATORS, default=DEFAULT_ESTIMATOR,
+                   help="state estimate from the positions: causal (default; a fit over the "
+                   "last 0.7 s, uses no future frame), centred (the old centred "
+                   "Savitzky-Golay filter: looks 0.35 s ahead) or dataset (the file's own "
+                   "speed/heading columns)")
+    p.add_argument("--min-history", type=float, default=d.min_history_s, metavar="S",
+                   help="s of contiguous track before an agent is predicted (default "
+                   "%(default)s)")
     p.add_argument("--horizon", type=float, default=d.horizon_s, help="s (default %(default)s)")
     p.add_argument("--interval", type=float, default=d.interval_s,
                    help="s between predictions (default %(default)s)")
@@ -66,34 +88,57 @@ def _lanes_arg(value: str) -> str | Path:
     return FROM_TRACKS if value == FROM_TRACKS else Path(value)
 
 
-def _inputs(
-    args: argparse.Namespace, parser: argparse.ArgumentParser
-) -> list[tuple[Path, str | Path | None]]:
+def _per_recording(
+    values: list[Any] | None, n: int, option: str, parser: argparse.ArgumentParser
+) -> list[Any]:
+    """One value per recording: `values` of length 1 (for all) or n; None when not given."""
+    if not values:
+        return [None] * n
+    if len(values) == 1:
+        return list(values) * n
+    if len(values) != n:
+        parser.error(f"give one {option} for all recordings or one per recording ({n}), got "
+                     f"{len(values)}")
+    return list(values)
+
+
+def _inputs(args: argparse.Namespace, parser: argparse.ArgumentParser) -> list[dict[str, Any]]:
+    """Per recording: {"path", "lanes", "lanes_from", "fps"} (lanes/lanes_from/fps may be None)."""
     lanes: list[str | Path] = [_lanes_arg(v) for v in (args.lanes or [])]
     if args.recording:
         recordings = list(args.recording)
-        if len(lanes) == 1:
-            lanes = lanes * len(recordings)
-        elif lanes and len(lanes) != len(recordings):
-            parser.error(f"give one --lanes for all recordings or one per recording "
-                         f"({len(recordings)}), got {len(lanes)}")
-        per_rec: list[str | Path | None] = list(lanes) if lanes else [None] * len(recordings)
-        pairs: list[tuple[Path, str | Path | None]] = list(
-            zip(recordings, per_rec, strict=True)
-        )
     else:
         from glk_env.data.synthetic import default_recording_paths
 
-        if len(lanes) > 1:
-            parser.error(f"one --lanes for the default recording, got {len(lanes)}")
         csv_path, default_lanes = default_recording_paths()
-        pairs = [(csv_path, lanes[0] if lanes else default_lanes)]
+        recordings = [csv_path]
+        if not (lanes or args.lanes_from or args.lanes_split is not None):
+            lanes = [default_lanes]
+    n = len(recordings)
+    given = [o for o, v in (("--lanes", lanes), ("--lanes-from", args.lanes_from),
+                            ("--lanes-split", args.lanes_split)) if v]
+    if len(given) > 1:
+        parser.error(f"give only one of {' / '.join(given)}")
+    if args.lanes_split is not None and not 0.0 < args.lanes_split < 1.0:
+        parser.error(f"--lanes-split must be a fraction in (0, 1), got {args.lanes_split!r}")
+    for fps in args.fps or []:
+        if not (math.isfinite(fps) and fps > 0):
+            parser.error(f"--fps must be > 0, got {fps!r}")
+    items = [
+        {"path": path, "lanes": lane, "lanes_from": other, "fps": fps}
+        for path, lane, other, fps in zip(
+            recordings, _per_recording(lanes, n, "--lanes", parser),
+            _per_recording(args.lanes_from, n, "--lanes-from", parser),
+            _per_recording(args.fps, n, "--fps", parser), strict=True)
+    ]
     # every input file exists before the first (maybe long) evaluation starts
-    for rec_path, lanes_path in pairs:
-        for path, what in ((rec_path, "recording"), (lanes_path, "lanes")):
-            if isinstance(path, Path) and not path.is_file():
-                parser.error(f"{path}: {what} file not found")
-    return pairs
+    for item in items:
+        for key, what in (("path", "recording"), ("lanes", "lanes"),
+                          ("lanes_from", "--lanes-from recording")):
+            value = item[key]
+            if isinstance(value, Path) and not value.is_file():
+                parser.error(f"{value}: {what} file not found")
+    return items
 
 
 def _output_dir(out: Path, parser: argparse.ArgumentParser) -> None:
@@ -109,7 +154,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     protocol = Protocol(horizon_s=args.horizon, interval_s=args.interval, step_s=args.step,
                         duration_s=args.duration, ignore_first_s=args.ignore_first,
-                        predict_dt=args.predict_dt)
+                        predict_dt=args.predict_dt, min_history_s=args.min_history)
     try:
         protocol.validate()
     except ValueError as exc:
@@ -134,15 +179,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     _output_dir(args.out, parser)
     tic = time.perf_counter()
     results = []
-    for rec_path, lanes_path in inputs:
+    for item in inputs:
         try:
-            recording = load_recording(rec_path, fps=args.fps, lanes=lanes_path)
+            recording = load_recording(item["path"], fps=item["fps"], lanes=item["lanes"],
+                                       estimator=args.estimator,
+                                       lanes_from=item["lanes_from"],
+                                       lanes_split=args.lanes_split)
         except (OSError, ValueError, EOFError) as exc:
             # bad input files are the user's to fix: their message, not a traceback
             parser.exit(2, f"{parser.prog}: error: {exc}\n")
-        result = evaluate_recording(recording, models, protocol, progress=not args.quiet)
-        result.record["path"] = str(rec_path)
-        result.record["lanes_path"] = None if lanes_path is None else str(lanes_path)
+        proto = protocol
+        split_s = recording.provenance.get("lanes_split_s")
+        if split_s is not None:  # score only what the lanes were not derived from
+            proto = dataclasses.replace(protocol, start_s=float(split_s))
+        result = evaluate_recording(recording, models, proto, progress=not args.quiet)
+        result.record["path"] = str(item["path"])
+        result.record["lanes_path"] = None if item["lanes"] is None else str(item["lanes"])
         results.append(result)
     written = write_results(results, args.out, plots=not args.no_plots, npz=args.npz)
     if not args.quiet:

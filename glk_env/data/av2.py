@@ -7,7 +7,9 @@ a `log_map_archive_*.json` beside it. No Argoverse package is needed.
   ALL track ids of the scenario (`av2_track_ids(path)[k]` is the string of agent `k`), so an id
   does not depend on `object_types`. The ego vehicle (`"AV"`, object_type "vehicle") is an agent
   like any other.
-- Frames: `timestep` (fps = 10). Positions, velocities and headings are taken from the file.
+- Frames: `timestep` (fps = 10). Positions and headings are taken from the file; velocities
+  are estimated causally from the positions by default (`estimator`, see `state_estimation`;
+  `"dataset"` takes the file's `velocity_x/y`).
 - Sizes: AV2 has none; `AV2_AGENT_SIZES` gives per-object-type defaults (length, width) m:
   vehicle 4.5 x 2.0, bus 12.0 x 2.6, motorcyclist 2.0 x 0.8, cyclist and riderless_bicycle
   1.8 x 0.6, pedestrian 0.5 x 0.5; other types NaN.
@@ -27,6 +29,14 @@ import pandas as pd
 import pyarrow.parquet as pq
 
 from glk_env.data.recording import Recording
+from glk_env.data.state_estimation import (
+    CAUSAL_ORDER,
+    CENTRED_ORDER,
+    DEFAULT_ESTIMATOR,
+    causal_poly_velocity,
+    check_estimator,
+    savgol_velocity,
+)
 from glk_env.geometry.lane_map import LaneMap
 
 __all__ = [
@@ -117,7 +127,7 @@ def read_av2_map(
     if not path.is_file():
         raise FileNotFoundError(f"{path}: AV2 map file not found")
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
+        doc = json.loads(path.read_text(encoding="utf-8-sig"))  # a BOM is accepted, as in CSVs
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path}: not valid JSON ({exc})") from None
     segments = doc.get("lane_segments") if isinstance(doc, dict) else None
@@ -150,6 +160,31 @@ def read_av2_map(
         raise ValueError(f"{path}: {exc}") from None
 
 
+_WINDOW_S = 0.7
+
+
+def _velocity(
+    estimator: str, cols: dict[str, np.ndarray], agent: np.ndarray, frame: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """`[R]` vx, vy m/s (rows in file order) by `estimator`."""
+    if estimator == "dataset":
+        return cols["velocity_x"], cols["velocity_y"]
+    order = np.lexsort((frame, agent))
+    a, f = agent[order], frame[order]
+    new = np.ones(a.shape[0], dtype=bool)
+    new[1:] = (a[1:] != a[:-1]) | (np.diff(f) != 1)  # AV2 is sampled at every timestep
+    starts = np.flatnonzero(new)
+    xy = np.stack([cols["position_x"], cols["position_y"]], axis=1)[order]
+    dt, window = 1.0 / AV2_FPS, round(_WINDOW_S * AV2_FPS)
+    if estimator == "centred":
+        vel = savgol_velocity(xy, starts, dt, window, CENTRED_ORDER)
+    else:
+        vel = causal_poly_velocity(xy, starts, dt, window, CAUSAL_ORDER)
+    out = np.empty_like(vel)
+    out[order] = vel
+    return out[:, 0], out[:, 1]
+
+
 def av2_track_ids(scenario_path: str | Path) -> tuple[str, ...]:
     """The scenario's track id strings, sorted: agent id `k` of `read_av2` is entry `k`."""
     path = Path(scenario_path)
@@ -165,6 +200,7 @@ def read_av2(
     object_types: tuple[str, ...] | None = ("vehicle",),
     lane_types: tuple[str, ...] = ("VEHICLE", "BUS"),
     with_map: bool = True,
+    estimator: str = DEFAULT_ESTIMATOR,
 ) -> Recording:
     """Read an AV2 scenario parquet (and its map) into a `Recording`.
 
@@ -174,6 +210,10 @@ def read_av2(
         object_types: AV2 `object_type` values to keep (None keeps all).
         lane_types: AV2 `lane_type` values kept in the lane map.
         with_map: False skips the map (`Recording.lanes` is None).
+        estimator: the velocity (`state_estimation`): "causal" (default; from the positions,
+            a linear fit over the last 0.7 s), "centred" (centred Savitzky-Golay,
+            looks ahead) or "dataset" (the file's `velocity_x/y`). The heading is the file's
+            per-frame box heading in every case.
 
     Returns:
         A `Recording` at 10 fps: frame = timestep, agent = index into `av2_track_ids`,
@@ -183,11 +223,13 @@ def read_av2(
     Raises:
         FileNotFoundError: when the scenario or map file is missing.
         ValueError: naming the file, on an unreadable parquet, missing columns (named),
-            non-numeric or non-finite values, or duplicated (track, timestep) rows.
+            non-numeric or non-finite values, null track ids or object types, no agent of
+            `object_types`, or duplicated (track, timestep) rows.
     """
     path = Path(scenario_path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: AV2 scenario file not found")
+    check_estimator(estimator, where=f"{path}: ")
     try:
         names = pq.read_schema(path).names
     except Exception as exc:  # any pyarrow failure means "not a parquet file"
@@ -198,6 +240,12 @@ def read_av2(
     df = pd.read_parquet(path, columns=list(AV2_REQUIRED))
     if len(df) == 0:
         raise ValueError(f"{path}: no rows")
+    for name in ("track_id", "object_type"):
+        null = df[name].isna().to_numpy()
+        if null.any():
+            i = int(np.flatnonzero(null)[0])
+            raise ValueError(f"{path}: column {name!r} has a missing (null) value at row {i} "
+                             f"({int(null.sum())} rows in all)")
     track = df["track_id"].astype(str).to_numpy()
     uniq, agent = np.unique(track, return_inverse=True)
     obj = df["object_type"].astype(str).to_numpy()
@@ -216,9 +264,18 @@ def read_av2(
     timestep = num("timestep")
     if np.any(timestep != np.rint(timestep)):
         raise ValueError(f"{path}: column 'timestep' must hold integers")
+    if np.any(np.abs(timestep) >= 2.0**62):
+        i = int(np.flatnonzero(np.abs(timestep) >= 2.0**62)[0])
+        raise ValueError(f"{path}: column 'timestep' has {timestep[i]!r} at row {i}, beyond "
+                         "the 64-bit integer range")
     cols = {c: num(c) for c in AV2_REQUIRED[3:]}
     keep = np.ones(len(df), dtype=bool) if object_types is None else np.isin(
         obj, np.asarray(object_types, dtype=str))
+    if not keep.any():
+        raise ValueError(
+            f"{path}: no agent of the kept object types {list(object_types or [])} (the "
+            f"scenario has {sorted(set(obj.tolist()))}); nothing to evaluate"
+        )
     types, type_index = np.unique(obj, return_inverse=True)
     sizes = np.array([AV2_AGENT_SIZES.get(t, (np.nan, np.nan)) for t in types]).reshape(-1, 2)
     lanes = None
@@ -226,16 +283,20 @@ def read_av2(
         lanes = read_av2_map(map_path if map_path is not None else find_av2_map(path),
                              lane_types=lane_types)
     frame = timestep.astype(np.int64)
-    key = agent.astype(np.int64) * (1 << 32) + frame
+    f0 = int(frame.min())
+    key = agent.astype(np.int64) * (1 << 32) + (frame - f0)
     if np.unique(key).shape[0] != key.shape[0]:
         srt = np.sort(key)
         k = int(srt[np.flatnonzero(np.diff(srt) == 0)[0]])
         raise ValueError(
-            f"{path}: duplicated rows for track {uniq[k >> 32]!r} at timestep {k & 0xFFFFFFFF}"
+            f"{path}: duplicated rows for track {uniq[k >> 32]!r} at timestep "
+            f"{(k & 0xFFFFFFFF) + f0}"
         )
+    vx, vy = _velocity(estimator, cols, agent, frame)
     return Recording.from_columns(
         path.name, AV2_FPS, frame[keep], agent[keep].astype(np.int64),
         cols["position_x"][keep], cols["position_y"][keep],
-        cols["velocity_x"][keep], cols["velocity_y"][keep], cols["heading"][keep],
+        vx[keep], vy[keep], cols["heading"][keep],
         sizes[type_index, 0][keep], sizes[type_index, 1][keep], obj[keep], None, lanes=lanes,
+        provenance={"fps_source": "AV2 (10 Hz by definition)", "estimator": estimator},
     )

@@ -5,30 +5,38 @@ pixel and feet coordinates. The reader needs only `frameNum`, `carId`, `carCente
 `carCenterYft`; it uses, when present:
 
 - `headXft, headYft, tailXft, tailYft`: vehicle length (head-tail distance) and the heading of a
-  stopped vehicle;
+  vehicle that has not moved yet;
 - `boundingBox1Xft .. boundingBox4Yft`: vehicle width, the side of the box perpendicular to the
   head-tail axis (without head/tail: the shorter side is the width, the longer the length);
-- `laneId`: the lane zone of the car centre, stored as `Recording.lane_id` (-1 where empty).
+- `laneId`: the lane zone of the car centre, stored as `Recording.lane_id` (-1 where empty);
+- `speed` (mph): the frame rate (see below) and, with `course` (degrees from the x axis towards
+  the y axis), the `"dataset"` state estimator;
+- a time column (`frame_rate.TIME_COLUMNS`, e.g. `timestamp`): the frame rate.
 
-Everything else (pixels, lat/lon, `speed`, `heading`, `course`) is not read: the direction
-columns are not trusted, velocities are re-estimated from positions.
+Header names are compared after stripping whitespace; two names equal after stripping
+(`carCenterXft` and `carCenterXft `) are refused when the reader needs that column.
 
-Units and frame: feet -> metres (x 0.3048); time = frameNum / fps (30 fps by default). The
-CitySim feet frame is used as is (no axis flip); headings are `atan2(dy, dx)` in that frame.
+Units and frame: feet -> metres (x 0.3048); time = frameNum / fps. CitySim files state no frame
+rate: with `fps=None` it is taken from a time column, else from the `speed` column against the
+positions, else 30 is assumed with a warning (`frame_rate.resolve_fps`; a given fps the data
+contradicts is warned about). The CitySim feet frame is used as is (no axis flip); headings are
+`atan2(dy, dx)` in that frame.
 
-Velocities: per track and per contiguous run of frames (a gap in `frameNum` starts a new run),
-a Savitzky-Golay differentiator (`scipy.signal.savgol_filter(deriv=1)`, window
-`smoothing_window_s`, polynomial order `polyorder`) on the raw positions. The window is clipped
-to the run's length (largest odd number <= the run length); runs too short for a polynomial fit
-of that order use `np.gradient`, a single-frame run gets zero velocity. Positions themselves are
-kept as recorded (they are the ground truth of the benchmarks).
+State estimates (`state_estimation`): per track and per contiguous run of frames (a gap in
+`frameNum` starts a new run), the velocity is estimated from the raw positions by `estimator`:
+`"causal"` (default; a one-sided local linear fit over the last `smoothing_window_s`: nothing
+after a row influences it), `"centred"` (the old centred Savitzky-Golay
+filter, which looks ahead) or `"dataset"` (the file's `speed`/`course`). Positions themselves
+are kept as recorded (they are the ground truth of the benchmarks).
 
-Heading: the velocity direction where speed > `moving_speed` (0.5 m/s); otherwise the head-tail
-direction when those columns are present, otherwise the last moving value of the track held
-forward (the first moving value before the track first moves; 0 for a car that never moves).
+Heading: the velocity direction where speed > `moving_speed` (0.5 m/s); otherwise the last
+moving value of the track held forward; before a track first moves, the direction of the slow
+velocity estimate. The head-tail direction, when those columns are present, replaces the
+velocity's where the car is slow and in a run's first window (a velocity from a few noisy
+frames points anywhere).
 
-Sizes are per-track medians of the per-frame values (the box is re-detected every frame, a car's
-size does not change).
+Sizes are per-track running medians of the per-frame values seen so far (the box is
+re-detected every frame; a median over the whole track would look ahead).
 """
 
 from __future__ import annotations
@@ -39,9 +47,25 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.signal import savgol_filter
 
+from glk_env.data.frame_rate import (
+    TIME_COLUMNS,
+    FrameRate,
+    fps_from_speed,
+    fps_from_time,
+    resolve_fps,
+)
 from glk_env.data.recording import Recording
+from glk_env.data.state_estimation import (
+    CAUSAL_ORDER,
+    CENTRED_ORDER,
+    DEFAULT_ESTIMATOR,
+    causal_heading,
+    causal_median,
+    causal_poly_velocity,
+    check_estimator,
+    savgol_velocity,
+)
 from glk_env.geometry.lane_map import LaneMap
 
 __all__ = [
@@ -49,7 +73,6 @@ __all__ = [
     "CITYSIM_REQUIRED",
     "FEET_TO_M",
     "read_citysim",
-    "savgol_velocity",
 ]
 
 FEET_TO_M = 0.3048
@@ -58,6 +81,9 @@ CITYSIM_REQUIRED = ("frameNum", "carId", "carCenterXft", "carCenterYft")
 _HEAD_TAIL = ("headXft", "headYft", "tailXft", "tailYft")
 _BOX = tuple(f"boundingBox{i}{c}ft" for i in range(1, 5) for c in "XY")
 _LANE = "laneId"
+_SPEED, _COURSE = "speed", "course"
+MPH_TO_MPS = 0.44704
+_INT64_LIMIT = 2.0**63
 
 
 # a truncated or fake .gz: gzip/zlib raise these, naming neither the file nor the cause
@@ -133,7 +159,29 @@ def _integral(path: Path, name: str, values: np.ndarray) -> np.ndarray:
         raise ValueError(
             f"{path}: column {name!r} must hold integers, got {values[i]!r} at data row {i + 1}"
         )
+    big = np.abs(values) >= _INT64_LIMIT  # the int64 cast would wrap around
+    if big.any():
+        i = int(np.flatnonzero(big)[0])
+        raise ValueError(
+            f"{path}: column {name!r} has {values[i]!r} at data row {i + 1} (line {i + 2}), "
+            "beyond the 64-bit integer range"
+        )
     return values.astype(np.int64)
+
+
+def _header_map(path: Path, raw_header: list[str], needed: tuple[str, ...]) -> dict[str, str]:
+    """Stripped name -> raw name; ValueError naming the raw names when two of them strip to a
+    name in `needed` (which of them is meant cannot be told)."""
+    by_stripped: dict[str, list[str]] = {}
+    for c in raw_header:
+        by_stripped.setdefault(c.strip(), []).append(c)
+    for name, raws in by_stripped.items():
+        if len(raws) > 1 and name in needed:
+            raise ValueError(
+                f"{path}: ambiguous header: columns {raws} are all {name!r} after stripping "
+                "whitespace; rename or drop all but one"
+            )
+    return {k: v[0] for k, v in by_stripped.items()}
 
 
 def _run_starts(agent: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, int]:
@@ -151,115 +199,26 @@ def _run_starts(agent: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, int]:
     return np.flatnonzero(new), step
 
 
-def savgol_velocity(
-    xy: np.ndarray,
-    run_starts: np.ndarray,
-    dt: float,
-    window: int,
-    polyorder: int,
-) -> np.ndarray:
-    """Velocity of packed tracks by Savitzky-Golay differentiation, run by run.
-
-    Args:
-        xy: `[R, 2]` m, positions of all runs, each run contiguous and evenly sampled.
-        run_starts: `[K]` int, first row of each run (sorted, starting with 0).
-        dt: s, sampling interval inside runs.
-        window: samples, the Savitzky-Golay window (made odd; clipped to each run's length).
-        polyorder: the fitted polynomial's order.
-
-    Returns:
-        `[R, 2]` m/s. Runs shorter than `polyorder + 2` samples use `np.gradient`; runs of one
-        sample get zero velocity.
-    """
-    r = xy.shape[0]
-    out = np.zeros((r, 2))
-    if r == 0:
-        return out
-    bounds = np.append(run_starts, r)
-    lengths = np.diff(bounds)
-    window = max(1, int(window)) | 1
-    for start, n in zip(bounds[:-1], lengths, strict=True):
-        if n < 2:
-            continue
-        seg = xy[start : start + n]
-        w = min(window, n if n % 2 else n - 1)
-        if w > polyorder and w >= 3:
-            out[start : start + n] = savgol_filter(
-                seg, w, polyorder, deriv=1, delta=dt, axis=0, mode="interp"
-            )
-        else:
-            out[start : start + n] = np.gradient(seg, dt, axis=0)
-    return out
+def _time_column(header: list[str]) -> str | None:
+    return next((c for c in header if c.lower() in TIME_COLUMNS), None)
 
 
-def _per_track_median(values: np.ndarray, agent: np.ndarray) -> np.ndarray:
-    return pd.Series(values).groupby(agent).transform("median").to_numpy(dtype=np.float64)
+def _wanted(header: list[str]) -> list[str]:
+    """The columns to read, the required ones first."""
+    wanted = list(CITYSIM_REQUIRED)
+    wanted += list(_HEAD_TAIL) if all(c in header for c in _HEAD_TAIL) else []
+    wanted += list(_BOX) if all(c in header for c in _BOX) else []
+    wanted += [c for c in (_LANE, _SPEED, _COURSE) if c in header]
+    time_col = _time_column(header)
+    return wanted + ([time_col] if time_col else [])
 
 
-def _held_heading(
-    moving_heading: np.ndarray, moving: np.ndarray, track_start: np.ndarray
-) -> np.ndarray:
-    """Forward-fill `moving_heading` over rows where `moving` is False, per track; rows before a
-    track's first moving row take that first moving value; tracks never moving get 0."""
-    r = moving.shape[0]
-    idx = np.where(moving, np.arange(r), -1)
-    # per-track forward fill of the last moving row index: reset at each track start
-    track_id = np.cumsum(track_start) - 1
-    offset = np.flatnonzero(track_start)
-    ffill = np.maximum.accumulate(np.where(idx >= 0, idx, -1))
-    ffill = np.where(ffill >= offset[track_id], ffill, -1)
-    # backward fill (next moving row) for the rows before the first moving row
-    rev = np.where(moving, np.arange(r), r)[::-1]
-    bfill = np.minimum.accumulate(rev)[::-1]
-    ends = np.append(offset[1:], r)
-    bfill = np.where(bfill < ends[track_id], bfill, -1)
-    src = np.where(ffill >= 0, ffill, bfill)
-    return np.where(src >= 0, moving_heading[np.clip(src, 0, max(r - 1, 0))], 0.0)
-
-
-def read_citysim(
-    path: str | Path,
-    fps: float = CITYSIM_FPS,
-    smoothing_window_s: float = 0.7,
-    polyorder: int = 2,
-    agent_types: tuple[str, ...] | None = None,
-    moving_speed: float = 0.5,
-    lanes: LaneMap | None = None,
-) -> Recording:
-    """Read a CitySim CSV (or .csv.gz) file into a `Recording` in metres and seconds.
-
-    Args:
-        path: the CSV file.
-        fps: frames per second of `frameNum` (CitySim: 30).
-        smoothing_window_s: s, Savitzky-Golay window for the velocity (21 frames at 30 fps).
-        polyorder: Savitzky-Golay polynomial order.
-        agent_types: keep only these types; CitySim tracks are all `"vehicle"`, so this either
-            keeps everything (None or containing "vehicle") or nothing.
-        moving_speed: m/s, below this the heading is not taken from the velocity.
-        lanes: lane map to attach to the recording (None: none).
-
-    Returns:
-        A `Recording` named after the file: x, y `[R]` m, vx, vy `[R]` m/s, heading `[R]` rad,
-        length, width `[R]` m (NaN without head/tail and box columns), lane_id `[R]` (-1 where
-        unknown), agent_type "vehicle".
-
-    Raises:
-        FileNotFoundError: when the file does not exist.
-        ValueError: naming the file, on an empty or header-only file, a missing required column,
-            a non-numeric value (column, row, value), non-integer frame/car ids, or duplicated
-            (frameNum, carId) rows.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: CitySim file not found")
-    if not (np.isfinite(fps) and fps > 0):
-        raise ValueError(f"{path}: fps must be > 0, got {fps!r}")
-    if not (np.isfinite(smoothing_window_s) and smoothing_window_s > 0):
-        raise ValueError(f"{path}: smoothing_window_s must be > 0, got {smoothing_window_s!r}")
-    if polyorder < 1:
-        raise ValueError(f"{path}: polyorder must be >= 1 (a derivative is taken), got {polyorder}")
+def _read_sorted(path: Path) -> dict[str, np.ndarray]:
+    """Every used column as float64 (feet columns in metres, speed in m/s), rows sorted by
+    (carId, frameNum); "frameNum"/"carId" as int64. ValueError naming the file on any problem."""
     raw_header = _read_header(path)
-    by_stripped = {c.strip(): c for c in raw_header}
+    every = (*CITYSIM_REQUIRED, *_HEAD_TAIL, *_BOX, _LANE, _SPEED, _COURSE, *TIME_COLUMNS)
+    by_stripped = _header_map(path, raw_header, every)
     header = list(by_stripped)
     missing = [c for c in CITYSIM_REQUIRED if c not in header]
     if missing:
@@ -267,29 +226,23 @@ def read_citysim(
             f"{path}: missing required column(s) {missing}; CitySim files need "
             f"{list(CITYSIM_REQUIRED)}"
         )
-    has_ht = all(c in header for c in _HEAD_TAIL)
-    has_box = all(c in header for c in _BOX)
-    has_lane = _LANE in header
-    wanted = list(CITYSIM_REQUIRED)
-    wanted += list(_HEAD_TAIL) if has_ht else []
-    wanted += list(_BOX) if has_box else []
-    wanted += [_LANE] if has_lane else []
+    wanted = _wanted(header)
     df = _read_columns(path, [by_stripped[c] for c in wanted])
     df.columns = [str(c).strip() for c in df.columns]
     if len(df) == 0:
         raise ValueError(f"{path}: no data rows (header only)")
-
-    frame = _integral(path, "frameNum", _numeric(path, df, "frameNum", True))
-    car = _integral(path, "carId", _numeric(path, df, "carId", True))
-    x = _numeric(path, df, "carCenterXft", True) * FEET_TO_M
-    y = _numeric(path, df, "carCenterYft", True) * FEET_TO_M
-    extra = {c: _numeric(path, df, c, False) * FEET_TO_M for c in wanted[4:] if c != _LANE}
-    lane_raw = _numeric(path, df, _LANE, False) if has_lane else None
+    cols: dict[str, np.ndarray] = {
+        "frameNum": _integral(path, "frameNum", _numeric(path, df, "frameNum", True)),
+        "carId": _integral(path, "carId", _numeric(path, df, "carId", True)),
+    }
+    for c in wanted[2:]:
+        values = _numeric(path, df, c, c in CITYSIM_REQUIRED)
+        cols[c] = values * (FEET_TO_M if c.endswith("ft") else
+                            MPH_TO_MPS if c == _SPEED else 1.0)
     del df
-
-    order = np.lexsort((frame, car))
-    frame, car, x, y = frame[order], car[order], x[order], y[order]
-    extra = {k: v[order] for k, v in extra.items()}
+    order = np.lexsort((cols["frameNum"], cols["carId"]))
+    cols = {k: v[order] for k, v in cols.items()}
+    frame, car = cols["frameNum"], cols["carId"]
     dup = (np.diff(frame) == 0) & (np.diff(car) == 0)
     if dup.any():
         i = int(np.flatnonzero(dup)[0])
@@ -298,38 +251,56 @@ def read_citysim(
             f"{path}: duplicated rows for (frameNum={frame[i]}, carId={car[i]}) at data rows "
             f"{rows}"
         )
+    return cols
 
-    starts, step = _run_starts(car, frame)
-    dt = step / fps
-    window = max(3, round(smoothing_window_s / dt))
-    xy = np.stack([x, y], axis=1)
-    vel = savgol_velocity(xy, starts, dt, window, polyorder)
-    vx, vy = vel[:, 0], vel[:, 1]
 
-    track_start = np.ones(car.shape[0], dtype=bool)
-    track_start[1:] = car[1:] != car[:-1]
-    speed = np.hypot(vx, vy)
-    moving = speed > moving_speed
-    heading = _held_heading(np.arctan2(vy, vx), moving, track_start)
+def _frame_rate(path: Path, cols: dict[str, np.ndarray], fps: float | None) -> FrameRate:
+    car, frame = cols["carId"], cols["frameNum"]
+    time_col = next((c for c in cols if c.lower() in TIME_COLUMNS), None)
+    from_time = None
+    if time_col is not None:
+        seconds = cols[time_col] * TIME_COLUMNS[time_col.lower()]
+        from_time = (time_col, fps_from_time(car, frame, seconds))
+    from_speed = float("nan")
+    if _SPEED in cols:
+        from_speed = fps_from_speed(car, frame, cols["carCenterXft"], cols["carCenterYft"],
+                                    cols[_SPEED])
+    return resolve_fps(str(path), fps, from_time, from_speed, CITYSIM_FPS)
 
-    length = np.full(car.shape[0], np.nan)
-    width = np.full(car.shape[0], np.nan)
-    axis = None
-    if has_ht:
-        hx = extra["headXft"] - extra["tailXft"]
-        hy = extra["headYft"] - extra["tailYft"]
-        length = np.hypot(hx, hy)
-        ok = ~moving & np.isfinite(length) & (length > 0)
-        heading = np.where(ok, np.arctan2(hy, hx), heading)
-        axis = np.stack([hx, hy], axis=1)
-    if has_box:
+
+def _velocity(
+    path: Path, cols: dict[str, np.ndarray], estimator: str, dt: float, window: int,
+    polyorder: int, starts: np.ndarray,
+) -> np.ndarray:
+    """`[R, 2]` m/s by `estimator` (see `state_estimation`)."""
+    if estimator == "dataset":
+        check_estimator(estimator, _SPEED in cols and _COURSE in cols, f"{path}: ")
+        speed = np.nan_to_num(cols[_SPEED])
+        course = np.radians(np.nan_to_num(cols[_COURSE]))
+        return np.stack([speed * np.cos(course), speed * np.sin(course)], axis=1)
+    xy = np.stack([cols["carCenterXft"], cols["carCenterYft"]], axis=1)
+    if estimator == "centred":
+        return savgol_velocity(xy, starts, dt, window | 1, polyorder)
+    return causal_poly_velocity(xy, starts, dt, window, polyorder)
+
+
+def _sizes(
+    cols: dict[str, np.ndarray], track_start: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(length, width `[R]` m as running medians, head-tail axis `[R, 2]` or None)."""
+    r = track_start.shape[0]
+    length, width, axis = np.full(r, np.nan), np.full(r, np.nan), None
+    if _HEAD_TAIL[0] in cols:
+        axis = np.stack([cols["headXft"] - cols["tailXft"], cols["headYft"] - cols["tailYft"]],
+                        axis=1)
+        length = np.hypot(axis[:, 0], axis[:, 1])
+    if _BOX[0] in cols:
         c = np.stack(
-            [np.stack([extra[f"boundingBox{i}Xft"], extra[f"boundingBox{i}Yft"]], axis=1)
+            [np.stack([cols[f"boundingBox{i}Xft"], cols[f"boundingBox{i}Yft"]], axis=1)
              for i in range(1, 5)],
             axis=1,
         )  # [R, 4, 2] corners in order around the box
-        side_a = c[:, 1] - c[:, 0]
-        side_b = c[:, 2] - c[:, 1]
+        side_a, side_b = c[:, 1] - c[:, 0], c[:, 2] - c[:, 1]
         len_a = np.hypot(side_a[:, 0], side_a[:, 1])
         len_b = np.hypot(side_b[:, 0], side_b[:, 1])
         if axis is not None:
@@ -343,19 +314,98 @@ def read_citysim(
         else:
             width = np.minimum(len_a, len_b)
             length = np.maximum(len_a, len_b)
-    length = _per_track_median(length, car)
-    width = _per_track_median(width, car)
+    return causal_median(length, track_start), causal_median(width, track_start), axis
+
+
+def read_citysim(
+    path: str | Path,
+    fps: float | None = None,
+    smoothing_window_s: float = 0.7,
+    polyorder: int | None = None,
+    agent_types: tuple[str, ...] | None = None,
+    moving_speed: float = 0.5,
+    lanes: LaneMap | None = None,
+    estimator: str = DEFAULT_ESTIMATOR,
+) -> Recording:
+    """Read a CitySim CSV (or .csv.gz) file into a `Recording` in metres and seconds.
+
+    Args:
+        path: the CSV file.
+        fps: frames per second of `frameNum`; None: from the file's time or speed column,
+            else 30 (CitySim's) with a warning. A given fps the data contradicts is warned about.
+        smoothing_window_s: s, window of the velocity estimate (21 frames at 30 fps).
+        polyorder: order of the local polynomial fitted to the positions; None: 1 for
+            "causal" (`state_estimation.CAUSAL_ORDER`), 2 for "centred" (as before).
+        agent_types: keep only these types; CitySim tracks are all `"vehicle"`, so this either
+            keeps everything (None or containing "vehicle") or nothing.
+        moving_speed: m/s, below this the heading is not taken from the velocity.
+        lanes: lane map to attach to the recording (None: none).
+        estimator: "causal" (default), "centred" or "dataset" (`state_estimation`).
+
+    Returns:
+        A `Recording` named after the file: x, y `[R]` m, vx, vy `[R]` m/s, heading `[R]` rad,
+        length, width `[R]` m (NaN without head/tail and box columns), lane_id `[R]` (-1 where
+        unknown), agent_type "vehicle"; `provenance` holds "fps_source", "fps_from_data",
+        "estimator".
+
+    Raises:
+        FileNotFoundError: when the file does not exist.
+        ValueError: naming the file, on an empty or header-only file, a missing required column,
+            ambiguous headers, a non-numeric value (column, row, value), non-integer or
+            out-of-range frame/car ids, duplicated (frameNum, carId) rows, or "dataset" without
+            `speed` and `course` columns.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: CitySim file not found")
+    if fps is not None and not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"{path}: fps must be > 0, got {fps!r}")
+    if not (np.isfinite(smoothing_window_s) and smoothing_window_s > 0):
+        raise ValueError(f"{path}: smoothing_window_s must be > 0, got {smoothing_window_s!r}")
+    check_estimator(estimator, where=f"{path}: ")
+    if polyorder is None:
+        polyorder = CENTRED_ORDER if estimator == "centred" else CAUSAL_ORDER
+    if polyorder < 1:
+        raise ValueError(f"{path}: polyorder must be >= 1 (a derivative is taken), got {polyorder}")
+    cols = _read_sorted(path)
+    rate = _frame_rate(path, cols, fps)
+    frame, car = cols["frameNum"], cols["carId"]
+    starts, step = _run_starts(car, frame)
+    dt = step / rate.fps
+    window = max(3, round(smoothing_window_s / dt))
+    vel = _velocity(path, cols, estimator, dt, window, polyorder, starts)
+    vx, vy = vel[:, 0], vel[:, 1]
+
+    track_start = np.ones(car.shape[0], dtype=bool)
+    track_start[1:] = car[1:] != car[:-1]
+    length, width, axis = _sizes(cols, track_start)
+    moving = np.hypot(vx, vy) > moving_speed
+    fallback = np.arctan2(vy, vx)
+    axis_ok = np.zeros(car.shape[0], dtype=bool)
+    if axis is not None:  # a slow car's own head-tail axis, measured in this very frame
+        axis_ok = np.isfinite(axis).all(axis=1) & (np.hypot(axis[:, 0], axis[:, 1]) > 0)
+        fallback = np.where(axis_ok, np.arctan2(axis[:, 1], axis[:, 0]), fallback)
+    if estimator == "dataset":
+        heading = np.radians(np.nan_to_num(cols[_COURSE]))
+    else:
+        heading = causal_heading(np.arctan2(vy, vx), moving, track_start, fallback)
+        # the head-tail axis also where the velocity rests on less than a full window yet
+        lengths = np.diff(np.append(starts, car.shape[0]))
+        unsettled = np.arange(car.shape[0]) - np.repeat(starts, lengths) < window - 1
+        heading = np.where((~moving | unsettled) & axis_ok, fallback, heading)
 
     lane_id = None
-    if lane_raw is not None:
-        lane_raw = lane_raw[order]
-        finite = np.isfinite(lane_raw)
-        lane_id = np.where(finite, lane_raw, -1.0)
-        lane_id = _integral(path, _LANE, lane_id)
+    if _LANE in cols:
+        lane_raw = cols[_LANE]
+        lane_id = _integral(path, _LANE, np.where(np.isfinite(lane_raw), lane_raw, -1.0))
 
+    provenance = {"fps_source": rate.source, "fps_from_data": rate.from_data,
+                  "fps_data_source": rate.data_source, "fps_raw_estimate": rate.raw,
+                  "estimator": estimator}
     rec = Recording.from_columns(
-        path.name, fps, frame, car, x, y, vx, vy, heading, length, width,
-        np.full(car.shape[0], "vehicle"), lane_id, lanes=lanes,
+        path.name, rate.fps, frame, car, cols["carCenterXft"], cols["carCenterYft"], vx, vy,
+        heading, length, width, np.full(car.shape[0], "vehicle"), lane_id, lanes=lanes,
+        provenance=provenance,
     )
     if agent_types is not None and "vehicle" not in agent_types:
         return rec.select_types(tuple(agent_types))

@@ -1,6 +1,7 @@
 """`load_recording`: one entry point for every recording file the package reads.
 
-- `.csv` / `.csv.gz`: a CitySim(-format) CSV (`read_citysim`), 30 fps unless `fps` is given.
+- `.csv` / `.csv.gz`: a CitySim(-format) CSV (`read_citysim`); its fps from the file (time or
+  speed column) unless `fps` is given, else 30 with a warning.
 - `.parquet`: an Argoverse 2 scenario (`read_av2`) with the `log_map_archive_*.json` beside it.
 
 Lanes, in this order:
@@ -10,20 +11,26 @@ Lanes, in this order:
 2. The recording's own map (AV2).
 3. For a CSV, a `glk-lanes/1` file beside it with the same stem: `x.csv[.gz]` -> `x.lanes.json`
    (how the synthetic default ships).
-4. Otherwise centre lines derived from the tracks (`lanes_from_tracks` with its defaults);
-   `Recording.lanes` is None when no path has enough tracks.
+4. Otherwise centre lines derived from the tracks (`lanes_from_tracks` with its defaults):
+   of another recording (`lanes_from`), of the first part of this one (`lanes_split`, scoring
+   the rest), or, by default and with a warning, of the very tracks being scored (which
+   flatters every lane model). `Recording.lanes` is None when no path has enough tracks.
+
+`Recording.provenance` records "lanes_source" (and the reader's "fps_source", "estimator").
 """
 
 from __future__ import annotations
 
 import warnings
 from pathlib import Path
+from typing import Any
 
 from glk_env.data.av2 import AV2_FPS, read_av2
-from glk_env.data.citysim import CITYSIM_FPS, read_citysim
+from glk_env.data.citysim import read_citysim
 from glk_env.data.lanes_from_tracks import lanes_from_tracks
 from glk_env.data.lanes_json import read_lanes
 from glk_env.data.recording import Recording
+from glk_env.data.state_estimation import DEFAULT_ESTIMATOR
 from glk_env.geometry.lane_map import LaneMap
 
 __all__ = ["FROM_TRACKS", "lanes_sidecar", "load_recording", "with_lanes"]
@@ -47,8 +54,42 @@ def with_lanes(recording: Recording, lanes: LaneMap | None) -> Recording:
     r = recording
     return Recording.from_columns(
         r.name, r.fps, r.frame, r.agent, r.x, r.y, r.vx, r.vy, r.heading, r.length, r.width,
-        r.agent_type, r.lane_id, lanes=lanes,
+        r.agent_type, r.lane_id, lanes=lanes, provenance=r.provenance,
     )
+
+
+def _provenance(rec: Recording, **extra: Any) -> Recording:
+    r = rec
+    return Recording.from_columns(
+        r.name, r.fps, r.frame, r.agent, r.x, r.y, r.vx, r.vy, r.heading, r.length, r.width,
+        r.agent_type, r.lane_id, lanes=r.lanes, provenance={**r.provenance, **extra},
+    )
+
+
+def _check_split(path: Path, lanes_split: float | None) -> None:
+    if lanes_split is not None and not (
+        isinstance(lanes_split, (int, float)) and 0.0 < lanes_split < 1.0
+    ):
+        raise ValueError(f"{path}: lanes_split must be a fraction in (0, 1), got {lanes_split!r}")
+
+
+def _derived(rec: Recording, lanes_from: str | Path | None, lanes_split: float | None,
+             estimator: str) -> tuple[LaneMap | None, dict[str, Any]]:
+    """Lanes derived from tracks: of another file, of the first part, or of the scored ones."""
+    if lanes_from is not None:
+        other = load_recording(lanes_from, lanes=FROM_TRACKS, estimator=estimator)
+        return other.lanes, {"lanes_source": f"derived from the tracks of {lanes_from}",
+                             "lanes_from": str(lanes_from)}
+    if lanes_split is not None:
+        split_s = rec.start_time + lanes_split * rec.duration
+        derived = lanes_from_tracks(rec.select_time(rec.start_time, split_s))
+        return derived if derived.num_lanes else None, {
+            "lanes_source": f"derived from the tracks before {split_s:.2f} s (time split "
+                            f"{lanes_split:g}); scored after",
+            "lanes_split": float(lanes_split), "lanes_split_s": float(split_s)}
+    derived = lanes_from_tracks(rec)
+    return derived if derived.num_lanes else None, {
+        "lanes_source": "derived from the scored tracks", "lanes_from_scored_tracks": True}
 
 
 def load_recording(
@@ -56,38 +97,58 @@ def load_recording(
     fps: float | None = None,
     lanes: LaneMap | str | Path | None = None,
     agent_types: tuple[str, ...] | None = None,
+    *,
+    estimator: str = DEFAULT_ESTIMATOR,
+    lanes_from: str | Path | None = None,
+    lanes_split: float | None = None,
 ) -> Recording:
     """Read a recording file and attach its lanes (see the module docstring for the rules).
 
     Args:
         path: `.csv`, `.csv.gz` (CitySim format) or `.parquet` (AV2 scenario).
-        fps: frames per second of a CSV (default 30); for AV2 only None or 10 is accepted.
+        fps: frames per second of a CSV (default: what the file says, else 30 with a
+            warning; `frame_rate`); for AV2 only None or 10 is accepted.
         lanes: a `LaneMap`, a `glk-lanes/1` path, `"from_tracks"`, or None (automatic).
         agent_types: keep only these agent types; None keeps the reader's default (all
             CitySim vehicles; AV2 "vehicle").
+        estimator: the state estimator, "causal" (default), "centred" or "dataset"
+            (`glk_env.data.state_estimation`).
+        lanes_from: derive the lanes from the tracks of this other recording file instead.
+        lanes_split: derive the lanes from the first `lanes_split` (a fraction in (0, 1)) of
+            the recording's time span; `provenance["lanes_split_s"]` is where scoring should
+            start (`Protocol.start_s`).
+
+    Returns:
+        The recording; `provenance["lanes_source"]` says where its lanes came from
+        (`"derived from the scored tracks"` comes with a warning: it flatters lane models).
 
     Raises:
         FileNotFoundError: when the recording (or a named lanes file) does not exist.
         ValueError: on an unknown file type (naming the path and the accepted suffixes), an
-            fps given for AV2 other than 10, or any reader error.
+            fps given for AV2 other than 10, more than one of lanes/lanes_from/lanes_split,
+            or any reader error.
     """
     path = Path(path)
     low = path.name.lower()
+    _check_split(path, lanes_split)
+    if sum(x is not None for x in (lanes, lanes_from, lanes_split)) > 1:
+        raise ValueError(f"{path}: give at most one of lanes, lanes_from and lanes_split")
     given: LaneMap | None = None
-    derive = isinstance(lanes, str) and lanes == FROM_TRACKS
+    derive = (isinstance(lanes, str) and lanes == FROM_TRACKS) or lanes_from is not None or (
+        lanes_split is not None)
+    source: dict[str, Any] = {}
     if isinstance(lanes, LaneMap):
-        given = lanes
+        given, source = lanes, {"lanes_source": "given (a LaneMap)"}
     elif lanes is not None and not derive:
-        given = read_lanes(lanes)
+        given, source = read_lanes(lanes), {"lanes_source": f"given: {lanes}"}
 
     if low.endswith(".csv") or low.endswith(".csv.gz"):
         if given is None and not derive:
             sidecar = lanes_sidecar(path)
             if sidecar.is_file():
-                given = read_lanes(sidecar)
-        rec = read_citysim(
-            path, fps=CITYSIM_FPS if fps is None else fps, agent_types=agent_types, lanes=given
-        )
+                given, source = read_lanes(sidecar), {"lanes_source": f"lanes file {sidecar}"}
+        rec = read_citysim(path, fps=fps, agent_types=agent_types, lanes=given,
+                           estimator=estimator)
     elif low.endswith(".parquet"):
         if fps is not None and fps != AV2_FPS:
             raise ValueError(f"{path}: AV2 scenarios are {AV2_FPS:g} Hz, got fps={fps!r}")
@@ -95,21 +156,34 @@ def load_recording(
             path,
             object_types=("vehicle",) if agent_types is None else agent_types,
             with_map=given is None and not derive,
+            estimator=estimator,
         )
         if given is not None:
             rec = with_lanes(rec, given)
+        elif rec.lanes is not None:
+            source = {"lanes_source": "the scenario's AV2 map"}
     else:
         raise ValueError(
             f"{path}: unknown recording type; expected .csv, .csv.gz or .parquet"
         )
 
     if rec.lanes is None and given is None:
-        derived = lanes_from_tracks(rec)
-        rec = with_lanes(rec, derived if derived.num_lanes else None)
-    if rec.lanes is not None and rec.lanes.num_segments == 0:
+        derived, source = _derived(rec, lanes_from, lanes_split, estimator)
+        rec = with_lanes(rec, derived)
+        if source.get("lanes_from_scored_tracks"):
+            warnings.warn(
+                f"{path}: lanes derived from the very tracks being scored: this flatters every "
+                "lane model; use a lane map (--lanes), lanes of another recording "
+                "(--lanes-from) or a time split (--lanes-split)",
+                stacklevel=2,
+            )
+    if rec.lanes is None:
+        source = {**source, "lanes_source": source.get("lanes_source", "none")
+                  + " (no lane found: lane models fall back to CV)"}
+    elif rec.lanes.num_segments == 0:
         warnings.warn(
             f"{path}: its lane map has no lane with two or more vertices; every lane model "
             "falls back to CV on it",
             stacklevel=2,
         )
-    return rec
+    return _provenance(rec, **source)

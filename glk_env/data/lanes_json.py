@@ -69,7 +69,7 @@ def read_lanes(path: str | Path) -> LaneMap:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: lanes file not found")
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
+        doc = json.loads(path.read_text(encoding="utf-8-sig"))  # a BOM is accepted, as in CSVs
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path}: not valid JSON ({exc})") from None
     if not isinstance(doc, dict):

@@ -7,7 +7,9 @@ Rows are kept sorted by (agent, frame), so one agent's track is a contiguous sli
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -35,6 +37,8 @@ class Recording:
         agent_type: `[R]` str, e.g. "vehicle", "pedestrian".
         lane_id: `[R]` int64, the dataset's lane/zone id, -1 where unknown.
         lanes: the recording's lane map, or None.
+        provenance: how the file was read, for the results (JSON-ready values), e.g.
+            "fps_source", "estimator", "lanes_source"; empty for hand-made recordings.
     """
 
     name: str
@@ -51,12 +55,14 @@ class Recording:
     agent_type: np.ndarray
     lane_id: np.ndarray
     lanes: LaneMap | None = None
+    provenance: Mapping[str, Any] = field(default_factory=dict)
     agent_ids: np.ndarray = field(init=False, repr=False)
     agent_offsets: np.ndarray = field(init=False, repr=False)
     _key: np.ndarray = field(init=False, repr=False)
     _by_frame: np.ndarray = field(init=False, repr=False)
     _frame_values: np.ndarray = field(init=False, repr=False)
     _frame_offsets: np.ndarray = field(init=False, repr=False)
+    _frame0: int = field(init=False, repr=False)
 
     @staticmethod
     def from_columns(
@@ -74,6 +80,7 @@ class Recording:
         agent_type: np.ndarray | None = None,
         lane_id: np.ndarray | None = None,
         lanes: LaneMap | None = None,
+        provenance: Mapping[str, Any] | None = None,
     ) -> Recording:
         """Sort rows by (agent, frame) and check them.
 
@@ -116,7 +123,7 @@ class Recording:
                                agent_type, lane_id)
         )
         rec = Recording(name, float(fps), frame, agent, x, y, vx, vy, heading, length, width,
-                        agent_type, lane_id, lanes=lanes)
+                        agent_type, lane_id, lanes=lanes, provenance=dict(provenance or {}))
         rec._index()
         return rec
 
@@ -124,16 +131,19 @@ class Recording:
         set_ = object.__setattr__
         ids, starts = np.unique(self.agent, return_index=True)
         # (dense agent index, frame offset) as one int64: any int64 ids, frames spanning < 2^32
-        f0 = self.frame.min(initial=0)
-        span = int(self.frame.max(initial=0)) - int(f0)
+        # counted from the first frame (frame numbers may start anywhere)
+        f0 = int(self.frame.min()) if self.frame.size else 0
+        span = int(self.frame.max()) - f0 if self.frame.size else 0
         if span >= int(_FRAME_SPAN):
-            raise ValueError(f"{self.name}: frames span {span} frames, more than 2^32")
+            raise ValueError(f"{self.name}: frames span {span} frames (from {f0}), more than "
+                             "2^32")
         key = np.searchsorted(ids, self.agent) * _FRAME_SPAN + (self.frame - f0)
         if key.shape[0] > 1 and np.any(np.diff(key) == 0):
             i = int(np.flatnonzero(np.diff(key) == 0)[0])
             raise ValueError(
                 f"{self.name}: duplicated row for agent {self.agent[i]} at frame {self.frame[i]}"
             )
+        set_(self, "_frame0", f0)
         set_(self, "agent_ids", ids)
         set_(self, "agent_offsets", np.append(starts, self.agent.shape[0]).astype(np.int64))
         set_(self, "_key", key)
@@ -210,7 +220,7 @@ class Recording:
         if self.num_rows == 0:
             return np.zeros(ids.shape, dtype=np.int64), np.zeros(ids.shape, dtype=bool)
         k = np.clip(np.searchsorted(self.agent_ids, ids), 0, self.agent_ids.shape[0] - 1)
-        offset = frames - self.frame.min(initial=0)
+        offset = frames - self._frame0
         known = (self.agent_ids[k] == ids) & (offset >= 0) & (offset < _FRAME_SPAN)
         key = k * _FRAME_SPAN + np.where(known, offset, 0)  # the keys of `_index`
         rows = np.clip(np.searchsorted(self._key, key), 0, self.num_rows - 1)
@@ -307,5 +317,5 @@ class Recording:
             self.name, self.fps, self.frame[keep], self.agent[keep], self.x[keep],
             self.y[keep], self.vx[keep], self.vy[keep], self.heading[keep],
             self.length[keep], self.width[keep], self.agent_type[keep], self.lane_id[keep],
-            lanes=self.lanes,
+            lanes=self.lanes, provenance=self.provenance,
         )
