@@ -556,3 +556,104 @@ def test_paper_tables_script_smoke(tmp_path):
     for a, b in zip(t1["recordings"], t2["recordings"], strict=True):
         assert b["models"]["cv"]["n_predictions"] <= a["models"]["cv"]["n_predictions"]
         assert b["protocol"]["ignore_first_s"] == 2.0
+
+
+# ------------------------------------------------ frame rate, lanes and state (18.1, 18.2, 15.1)
+def _subsampled(src: Path, dst: Path, every: int) -> Path:
+    """`src` (30 fps) at 30 / every fps: every `every`-th frame, renumbered."""
+    import pandas as pd
+
+    df = pd.read_csv(src)
+    df = df[df.frameNum % every == 0].copy()
+    df["frameNum"] //= every
+    df.to_csv(dst, index=False)
+    return dst
+
+
+def test_cli_fps_per_recording_is_used_and_reported(tmp_path, capsys):
+    from glk_env.cli.bench import main
+    from glk_env.data.synthetic import default_recording_paths
+
+    csv, lanes = default_recording_paths()
+    ten = _subsampled(csv, tmp_path / "ten.csv", 3)
+    out = tmp_path / "fps"
+    assert main(["--recording", str(ten), str(csv), "--lanes", str(lanes), "--fps", "10", "30",
+                 "--duration", "10", "--models", "cv", "--out", str(out), "--no-plots"]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert [r["fps"] for r in doc["recordings"]] == [10.0, 30.0]
+    assert [r["provenance"]["fps_source"] for r in doc["recordings"]] == ["given", "given"]
+    text = capsys.readouterr().out
+    assert "frame rate 10 fps (given; the file's speed column says 10)" in text
+    assert "frame rate 30 fps (given; the file's speed column says 30)" in text
+    assert "frame rate 10 fps (given" in (out / "results.md").read_text()
+    # without --fps the 10 fps file is read at 10 fps (its speed column says so), and the
+    # 1 s of predictions per 0.5 s interval come out as at 30 fps (same traffic)
+    out2 = tmp_path / "inferred"
+    assert main(["--recording", str(ten), "--lanes", str(lanes), "--duration", "10",
+                 "--models", "cv", "--out", str(out2), "--quiet", "--no-plots"]) == 0
+    inferred = json.loads((out2 / "results.json").read_text())
+    assert inferred["fps"] == 10.0
+    assert inferred["provenance"]["fps_source"] == "speed column"
+    assert inferred["n_predictions"] == doc["recordings"][0]["n_predictions"]
+
+
+def test_cli_refuses_a_wrong_number_of_fps(tmp_path, capsys):
+    from glk_env.cli.bench import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--recording", str(AV2_SCENARIO), str(AV2_SCENARIO), "--fps", "10", "10", "10",
+              "--out", str(tmp_path), "--quiet"])
+    assert exc.value.code == 2
+    assert "give one --fps for all recordings or one per recording (2), got 3" in \
+        capsys.readouterr().err
+
+
+def test_cli_says_where_the_lanes_came_from(tmp_path, capsys):
+    from glk_env.cli.bench import main
+    from glk_env.data.synthetic import default_recording_paths
+
+    csv, _ = default_recording_paths()
+    out = tmp_path / "scored"
+    with pytest.warns(UserWarning, match="lanes derived from the very tracks being scored"):
+        assert main(["--lanes", "from_tracks", "--duration", "10", "--models", "cv",
+                     "--out", str(out), "--no-plots"]) == 0
+    assert "WARNING: lanes derived from the scored tracks" in capsys.readouterr().out
+    assert "WARNING: lanes derived from the scored tracks" in (out / "results.md").read_text()
+    # lanes of another recording: no warning, the source named
+    other = _subsampled(csv, tmp_path / "other.csv", 1)
+    out = tmp_path / "other"
+    assert main(["--lanes-from", str(other), "--duration", "10", "--models", "cv",
+                 "--out", str(out), "--no-plots", "--quiet"]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["provenance"]["lanes_source"] == f"derived from the tracks of {other}"
+    assert "WARNING" not in (out / "results.md").read_text()
+
+
+def test_cli_time_split_scores_only_after_the_split(tmp_path):
+    from glk_env.cli.bench import main
+
+    out = tmp_path / "split"
+    assert main(["--lanes-split", "0.5", "--models", "cv", "--out", str(out), "--no-plots",
+                 "--quiet"]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    split = doc["provenance"]["lanes_split_s"]
+    assert doc["protocol"]["start_s"] == split > 0
+    assert doc["n_predictions"] > 0
+    assert "time split 0.5" in doc["provenance"]["lanes_source"]
+    assert "scored from" in (out / "results.md").read_text()
+    with pytest.raises(SystemExit):
+        main(["--lanes-split", "0.5", "--lanes", "from_tracks", "--out", str(out), "--quiet"])
+
+
+def test_results_record_the_estimator_and_min_history(tmp_path):
+    from glk_env.cli.bench import main
+
+    out = tmp_path / "est"
+    assert main(["--estimator", "centred", "--min-history", "1.5", "--duration", "10",
+                 "--models", "cv", "--out", str(out), "--no-plots", "--quiet"]) == 0
+    proto = json.loads((out / "results.json").read_text())["protocol"]
+    assert proto["state_estimator"] == "centred" and proto["min_history_s"] == 1.5
+    assert main(["--duration", "10", "--models", "cv", "--out", str(out), "--no-plots",
+                 "--quiet"]) == 0
+    proto = json.loads((out / "results.json").read_text())["protocol"]
+    assert proto["state_estimator"] == "causal" and proto["min_history_s"] == 0.5

@@ -165,3 +165,75 @@ def test_not_parquet_and_bad_map(tmp_path):
     bad_map.write_text("{")
     with pytest.raises(ValueError, match=r"log_map_archive_bad\.json.*JSON"):
         read_av2_map(bad_map)
+
+
+# ------------------------------------------------------------ fuzz findings (issue 18.7)
+@pytest.mark.parametrize("column", ["object_type", "track_id"])
+def test_null_type_or_track_is_a_clear_error(tmp_path, column):
+    path = tmp_path / "scenario_null.parquet"
+    df = pd.read_parquet(SCENARIO)
+    df[column] = df[column].astype(object)
+    df.loc[df.index[5], column] = None
+    df.to_parquet(path)
+    with pytest.raises(ValueError, match=rf"scenario_null\.parquet: column '{column}' has a "
+                       r"missing \(null\) value at row 5"):
+        read_av2(path, with_map=False)
+
+
+def test_cli_reports_a_null_column_as_a_usage_error(tmp_path, capsys):
+    from glk_env.cli.bench import main
+
+    path = tmp_path / "scenario_null.parquet"
+    df = pd.read_parquet(SCENARIO)
+    df["object_type"] = df["object_type"].astype(object)
+    df.loc[df.index[0], "object_type"] = None
+    df.to_parquet(path)
+    with pytest.raises(SystemExit) as exc:
+        main(["--recording", str(path), "--lanes", "from_tracks", "--models", "cv",
+              "--out", str(tmp_path / "o"), "--quiet"])
+    assert exc.value.code == 2
+    assert "column 'object_type' has a missing (null) value" in capsys.readouterr().err
+
+
+def test_a_scenario_without_vehicles_says_so(tmp_path, capsys):
+    from glk_env.cli.bench import main
+
+    path = tmp_path / "scenario_peds.parquet"
+    df = pd.read_parquet(SCENARIO)
+    df[df.object_type == "pedestrian"].to_parquet(path)
+    with pytest.raises(ValueError, match=r"scenario_peds\.parquet: no agent of the kept "
+                       r"object types \['vehicle'\].*pedestrian"):
+        read_av2(path, with_map=False)
+    with pytest.raises(SystemExit) as exc:
+        main(["--recording", str(path), "--lanes", "from_tracks", "--models", "cv",
+              "--out", str(tmp_path / "o"), "--quiet"])
+    assert exc.value.code == 2
+    assert "no agent of the kept object types" in capsys.readouterr().err
+
+
+def test_timesteps_with_a_large_offset_read_like_the_original(tmp_path):
+    path = tmp_path / "scenario_offset.parquet"
+    df = pd.read_parquet(SCENARIO)
+    offset = (1 << 33) + 7
+    df["timestep"] = df["timestep"] + offset
+    df.to_parquet(path)
+    a = read_av2(SCENARIO, with_map=False)
+    b = read_av2(path, with_map=False)
+    np.testing.assert_array_equal(b.frame, a.frame + offset)
+    for col in ("x", "y", "vx", "vy", "heading"):
+        np.testing.assert_array_equal(getattr(b, col), getattr(a, col))
+    rows, found = b.rows_at(b.agent[:3], b.frame[:3])
+    assert found.all() and np.array_equal(rows, [0, 1, 2])
+
+
+def test_estimators_and_their_provenance():
+    causal = read_av2(SCENARIO, with_map=False)
+    own = read_av2(SCENARIO, with_map=False, estimator="dataset")
+    centred = read_av2(SCENARIO, with_map=False, estimator="centred")
+    assert causal.provenance["estimator"] == "causal"
+    assert own.provenance["estimator"] == "dataset"
+    assert not np.array_equal(causal.vx, own.vx)
+    assert not np.array_equal(causal.vx, centred.vx)
+    np.testing.assert_array_equal(causal.heading, own.heading)  # the file's box heading
+    with pytest.raises(ValueError, match="estimator must be one of"):
+        read_av2(SCENARIO, with_map=False, estimator="kalman")

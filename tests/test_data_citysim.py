@@ -436,3 +436,115 @@ def test_stopped_at_start_has_no_heading_from_the_future(tmp_path):
     np.testing.assert_array_equal(track(rec, 1)["heading"][:30], 0.0)
     np.testing.assert_allclose(track(rec, 1)["heading"][40:], -np.pi / 2, atol=1e-6)
     np.testing.assert_array_equal(track(rec, 2)["heading"], 0.0)
+
+
+# ------------------------------------------------------------ fuzz findings (issue 18.7)
+def test_headers_equal_after_stripping_are_refused_by_name(basic_csv, tmp_path):
+    _, df = basic_csv
+    df = df.copy()
+    df["carCenterXft "] = df["carCenterXft"] + 100.0
+    path = write_csv(df, tmp_path / "ambiguous.csv")
+    with pytest.raises(ValueError, match=r"ambiguous\.csv: ambiguous header: columns "
+                       r"\['carCenterXft', 'carCenterXft '\] are all 'carCenterXft'"):
+        read_citysim(path)
+    # an unused column may be doubled: nothing depends on it
+    df = df.drop(columns=["carCenterXft "])
+    df["carCenterX "] = df["carCenterX"]
+    assert read_citysim(write_csv(df, tmp_path / "unused.csv")).num_rows == len(df)
+
+
+@pytest.mark.parametrize("first", [1 << 32, (1 << 40) + 3])
+def test_frames_starting_high_are_legal(basic_csv, tmp_path, first):
+    path, df = basic_csv
+    df = df.copy()
+    df["frameNum"] = df["frameNum"] + first
+    rec = read_citysim(write_csv(df, tmp_path / "high.csv"), fps=30.0)
+    low = read_citysim(path, fps=30.0)
+    np.testing.assert_array_equal(rec.frame, low.frame + first)
+    np.testing.assert_array_equal(rec.vx, low.vx)
+    xy, found = rec.positions_at(np.array([100]), np.array([first / 30.0 + 1.0]))
+    assert found.all() and np.allclose(xy[0, 0], [low.x[30], low.y[30]])
+
+
+def test_a_real_span_beyond_2_32_frames_is_still_refused(basic_csv, tmp_path):
+    _, df = basic_csv
+    df = df.copy()
+    df.loc[df.index[0], "frameNum"] = 1 << 33
+    with pytest.raises(ValueError, match=r"frames span .* more than 2\^32"):
+        read_citysim(write_csv(df, tmp_path / "span.csv"), fps=30.0)
+
+
+def test_frame_numbers_beyond_int64_name_column_and_row(basic_csv, tmp_path):
+    _, df = basic_csv
+    df = df.copy()
+    df["frameNum"] = df["frameNum"].astype(float)
+    df.loc[df.index[4], "frameNum"] = 1e19
+    path = write_csv(df, tmp_path / "huge.csv", shuffle=False)
+    with pytest.raises(ValueError, match=r"huge\.csv: column 'frameNum' has 1e\+19 at data "
+                       r"row 5 \(line 6\), beyond the 64-bit integer range"):
+        read_citysim(path, fps=30.0)
+
+
+# ------------------------------------------------------------ frame rate (issue 18.1)
+def _with_speed(df: pd.DataFrame, every: int) -> pd.DataFrame:
+    """Every `every`-th frame of a 30 fps table, renumbered: a 30 / every fps recording, its
+    `speed` column (mph) the true speed of each car."""
+    out = df[df.frameNum % every == 0].copy()
+    out["frameNum"] //= every
+    speeds = {100: 10.0, 101: 8.0, 102: 0.0, 103: 5.0}
+    out["speed"] = out["carId"].map(speeds) / 0.44704
+    return out
+
+
+@pytest.mark.parametrize("every", [1, 3])
+def test_fps_from_the_speed_column(basic_csv, tmp_path, every):
+    import warnings
+
+    _, df = basic_csv
+    path = write_csv(_with_speed(df, every), tmp_path / "speed.csv")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing to warn about: the file says it
+        rec = read_citysim(path)
+    assert rec.fps == 30.0 / every
+    assert rec.provenance["fps_source"] == "speed column"
+    speed = np.hypot(rec.vx, rec.vy)[rec.agent == 100][25:]
+    np.testing.assert_allclose(np.median(speed), 10.0, atol=0.05)
+    with pytest.warns(UserWarning, match=rf"fps={30 // every + 5}.*speed column says "
+                      rf"{30 // every:g} fps"):
+        wrong = read_citysim(path, fps=30.0 / every + 5)
+    assert wrong.fps == 30.0 / every + 5 and wrong.provenance["fps_source"] == "given"
+
+
+def test_fps_from_a_time_column(basic_csv, tmp_path):
+    _, df = basic_csv
+    df = df.drop(columns=["speed"]).copy()
+    df["timestamp_ms"] = df["frameNum"] * 40.0  # 25 fps
+    rec = read_citysim(write_csv(df, tmp_path / "time.csv"))
+    assert rec.fps == 25.0
+    assert rec.provenance["fps_source"] == "time column 'timestamp_ms'"
+
+
+def test_no_rate_in_the_file_warns_and_assumes_30(basic_csv, tmp_path):
+    _, df = basic_csv
+    path = write_csv(df.drop(columns=["speed"]), tmp_path / "plain.csv")
+    with pytest.warns(UserWarning, match=r"plain\.csv: the file states no frame rate.*assuming "
+                      r"30 fps"):
+        rec = read_citysim(path)
+    assert rec.fps == 30.0 and rec.provenance["fps_source"] == "assumed"
+    # a speed column that measures something else (here a constant) is not believed
+    with pytest.warns(UserWarning, match=r"no frame rate|no common frame rate"):
+        assert read_citysim(basic_csv[0]).fps == 30.0
+
+
+def test_dataset_estimator_takes_speed_and_course(basic_csv, tmp_path):
+    _, df = basic_csv
+    df = _with_speed(df, 1)
+    df["course"] = np.degrees(0.3)
+    rec = read_citysim(write_csv(df, tmp_path / "own.csv"), estimator="dataset")
+    t = track(rec, 100)
+    np.testing.assert_allclose(t["vx"], 10.0 * np.cos(0.3), atol=1e-9)
+    np.testing.assert_allclose(t["heading"], 0.3, atol=1e-12)
+    assert rec.provenance["estimator"] == "dataset"
+    with pytest.raises(ValueError, match=r"estimator 'dataset' needs the file's own"):
+        read_citysim(write_csv(df.drop(columns=["course"]), tmp_path / "no.csv"),
+                     estimator="dataset")

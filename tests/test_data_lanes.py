@@ -352,10 +352,56 @@ def test_partial_tracks_support_but_do_not_make_lanes(tmp_path):
 
 def test_load_recording_derives_lanes(generated):
     path, _ = generated
-    rec = load_recording(path)
+    with pytest.warns(UserWarning, match=r"gen\.csv: lanes derived from the very tracks being "
+                      r"scored: this flatters every lane model"):
+        rec = load_recording(path)
     assert rec.lanes is not None and set(rec.lanes.ids) == {"1-2-3", "1-5-6", "7"}
+    assert rec.provenance["lanes_source"] == "derived from the scored tracks"
+    assert rec.provenance["lanes_from_scored_tracks"] is True
     assert rec.fps == 30.0
     assert load_recording(path, fps=15.0).fps == 15.0
+
+
+def test_lanes_from_another_recording(generated, tmp_path):
+    path, _ = generated
+    other = tmp_path / "other.csv"
+    other.write_bytes(Path(path).read_bytes())
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=".*very tracks being scored.*")
+        rec = load_recording(path, lanes_from=other)
+    assert set(rec.lanes.ids) == {"1-2-3", "1-5-6", "7"}
+    assert rec.provenance["lanes_source"] == f"derived from the tracks of {other}"
+    assert "lanes_from_scored_tracks" not in rec.provenance
+
+
+def test_lanes_from_the_first_part_only(generated):
+    path, _ = generated
+    full = load_recording(path, lanes="from_tracks")
+    rec = load_recording(path, lanes_split=0.5)
+    split = rec.provenance["lanes_split_s"]
+    assert split == pytest.approx(full.start_time + 0.5 * full.duration)
+    want = lanes_from_tracks(full.select_time(full.start_time, split))
+    assert rec.lanes.ids == want.ids
+    for k in range(want.num_lanes):
+        np.testing.assert_array_equal(rec.lanes.centerline(k), want.centerline(k))
+    assert "time split 0.5" in rec.provenance["lanes_source"]
+    with pytest.raises(ValueError, match=r"lanes_split must be a fraction in \(0, 1\)"):
+        load_recording(path, lanes_split=1.0)
+    with pytest.raises(ValueError, match="at most one of lanes, lanes_from and lanes_split"):
+        load_recording(path, lanes="from_tracks", lanes_split=0.5)
+
+
+def test_lanes_json_with_a_bom_reads_like_without(tmp_path):
+    m = sample_map()
+    plain = write_lanes(m, tmp_path / "plain.lanes.json")
+    bom = tmp_path / "bom.lanes.json"
+    bom.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())
+    a, b = read_lanes(plain), read_lanes(bom)
+    assert a.ids == b.ids
+    for k in range(a.num_lanes):
+        np.testing.assert_array_equal(a.centerline(k), b.centerline(k))
 
 
 def test_load_recording_lanes_argument(generated, tmp_path):

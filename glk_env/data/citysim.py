@@ -157,13 +157,14 @@ def _integral(path: Path, name: str, values: np.ndarray) -> np.ndarray:
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise ValueError(
-            f"{path}: column {name!r} must hold integers, got {values[i]!r} at data row {i + 1}"
+            f"{path}: column {name!r} must hold integers, got {float(values[i])!r} at data row "
+            f"{i + 1}"
         )
     big = np.abs(values) >= _INT64_LIMIT  # the int64 cast would wrap around
     if big.any():
         i = int(np.flatnonzero(big)[0])
         raise ValueError(
-            f"{path}: column {name!r} has {values[i]!r} at data row {i + 1} (line {i + 2}), "
+            f"{path}: column {name!r} has {float(values[i])!r} at data row {i + 1} (line {i + 2}), "
             "beyond the 64-bit integer range"
         )
     return values.astype(np.int64)

@@ -77,7 +77,9 @@ def _derived(rec: Recording, lanes_from: str | Path | None, lanes_split: float |
              estimator: str) -> tuple[LaneMap | None, dict[str, Any]]:
     """Lanes derived from tracks: of another file, of the first part, or of the scored ones."""
     if lanes_from is not None:
-        other = load_recording(lanes_from, lanes=FROM_TRACKS, estimator=estimator)
+        with warnings.catch_warnings():  # its tracks are not the scored ones: no warning
+            warnings.filterwarnings("ignore", message=".*very tracks being scored")
+            other = load_recording(lanes_from, lanes=FROM_TRACKS, estimator=estimator)
         return other.lanes, {"lanes_source": f"derived from the tracks of {lanes_from}",
                              "lanes_from": str(lanes_from)}
     if lanes_split is not None:
