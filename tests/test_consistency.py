@@ -56,7 +56,7 @@ def _protocol(t_first: float, t_last: float) -> Protocol:
     return Protocol(horizon_s=HORIZON_S, interval_s=INTERVAL_S, step_s=INTERVAL_S,
                     start_s=t_first, duration_s=last_issue - t_first + 0.5 * INTERVAL_S,
                     observe_dt=1.0 / POLICY_FREQUENCY, history_s=1.0,
-                    history_dt=1.0 / POLICY_FREQUENCY)
+                    history_dt=1.0 / POLICY_FREQUENCY, min_history_s=0.0)
 
 
 @pytest.fixture(scope="module")

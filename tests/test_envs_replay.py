@@ -563,3 +563,29 @@ def test_default_recording_without_config() -> None:
     by_path.reset(seed=0)
     assert by_path.lanes is not None and by_path.lanes.num_lanes > 0
     assert by_path.recording.fps / 5 == by_path._frames_per_step
+
+
+def test_a_10fps_file_replays_at_10fps_without_being_told(tmp_path) -> None:
+    # issue 18.1: read at an assumed 30 fps, the ego of a 10 fps file crawled at a third of
+    # its speed; the replay env reads through load_recording and gets the file's own rate
+    import pandas as pd
+
+    from glk_env.data.synthetic import default_recording_paths
+
+    csv, lanes = default_recording_paths()
+    df = pd.read_csv(csv)
+    df = df[df.frameNum % 3 == 0].copy()
+    df["frameNum"] //= 3
+    ten = tmp_path / "ten.csv"
+    df.to_csv(ten, index=False)
+    env = CitySimReplayEnv({"recording": str(ten), "lanes": str(lanes), "duration": 2.0,
+                            "ego": 1, "start": "first"})
+    env.reset(seed=0)
+    assert env.recording.fps == 10.0
+    assert env.recording.provenance["fps_source"] == "speed column"
+    full = CitySimReplayEnv({"recording": str(csv), "lanes": str(lanes), "duration": 2.0,
+                             "ego": 1, "start": "first"})
+    full.reset(seed=0)
+    assert env.recording.duration == pytest.approx(full.recording.duration, abs=0.1)
+    env.close()
+    full.close()

@@ -585,15 +585,25 @@ def evaluate_path(
     lanes: str | Path | None = None,
     fps: float | None = None,
     progress: bool = False,
+    estimator: str = "causal",
+    lanes_from: str | Path | None = None,
+    lanes_split: float | None = None,
 ) -> BenchResult:
     """Load a recording file with `glk_env.data.io.load_recording` and evaluate it.
 
     The task form for spreading recordings over workers: only paths, names and a frozen
-    `Protocol` cross the boundary. The record gets an extra key "path".
+    `Protocol` cross the boundary. The record gets an extra key "path". With `lanes_split`
+    the evaluated window starts at the split (`Protocol.start_s`): nothing scored went into
+    the lanes.
     """
     from glk_env.data.io import load_recording  # the loaders pull in pandas/pyarrow
 
-    recording = load_recording(path, fps=fps, lanes=lanes)
+    recording = load_recording(path, fps=fps, lanes=lanes, estimator=estimator,
+                               lanes_from=lanes_from, lanes_split=lanes_split)
+    protocol = protocol or Protocol()
+    split_s = recording.provenance.get("lanes_split_s")
+    if split_s is not None:
+        protocol = dataclasses.replace(protocol, start_s=float(split_s))
     result = evaluate_recording(recording, models, protocol, progress=progress)
     result.record["path"] = str(path)
     return result
