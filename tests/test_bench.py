@@ -625,7 +625,7 @@ def test_cli_says_where_the_lanes_came_from(tmp_path, capsys):
     assert main(["--lanes-from", str(other), "--duration", "10", "--models", "cv",
                  "--out", str(out), "--no-plots", "--quiet"]) == 0
     doc = json.loads((out / "results.json").read_text())
-    assert doc["provenance"]["lanes_source"] == f"derived from the tracks of {other}"
+    assert doc["provenance"]["lanes_source"] == f"derived from the tracks of {other.name}"
     assert "WARNING" not in (out / "results.md").read_text()
 
 

@@ -372,7 +372,7 @@ def test_lanes_from_another_recording(generated, tmp_path):
         warnings.filterwarnings("error", message=".*very tracks being scored.*")
         rec = load_recording(path, lanes_from=other)
     assert set(rec.lanes.ids) == {"1-2-3", "1-5-6", "7"}
-    assert rec.provenance["lanes_source"] == f"derived from the tracks of {other}"
+    assert rec.provenance["lanes_source"] == f"derived from the tracks of {other.name}"
     assert "lanes_from_scored_tracks" not in rec.provenance
 
 

@@ -298,5 +298,5 @@ def read_av2(
         cols["position_x"][keep], cols["position_y"][keep],
         vx[keep], vy[keep], cols["heading"][keep],
         sizes[type_index, 0][keep], sizes[type_index, 1][keep], obj[keep], None, lanes=lanes,
-        provenance={"fps_source": "AV2 (10 Hz by definition)", "estimator": estimator},
+        provenance={"fps_source": "AV2: 10 Hz by definition", "estimator": estimator},
     )

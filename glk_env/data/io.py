@@ -80,7 +80,7 @@ def _derived(rec: Recording, lanes_from: str | Path | None, lanes_split: float |
         with warnings.catch_warnings():  # its tracks are not the scored ones: no warning
             warnings.filterwarnings("ignore", message=".*very tracks being scored")
             other = load_recording(lanes_from, lanes=FROM_TRACKS, estimator=estimator)
-        return other.lanes, {"lanes_source": f"derived from the tracks of {lanes_from}",
+        return other.lanes, {"lanes_source": f"derived from the tracks of {Path(lanes_from).name}",
                              "lanes_from": str(lanes_from)}
     if lanes_split is not None:
         split_s = rec.start_time + lanes_split * rec.duration
@@ -142,13 +142,13 @@ def load_recording(
     if isinstance(lanes, LaneMap):
         given, source = lanes, {"lanes_source": "given (a LaneMap)"}
     elif lanes is not None and not derive:
-        given, source = read_lanes(lanes), {"lanes_source": f"given: {lanes}"}
+        given, source = read_lanes(lanes), {"lanes_source": f"given: {Path(lanes).name}"}
 
     if low.endswith(".csv") or low.endswith(".csv.gz"):
         if given is None and not derive:
             sidecar = lanes_sidecar(path)
             if sidecar.is_file():
-                given, source = read_lanes(sidecar), {"lanes_source": f"lanes file {sidecar}"}
+                given, source = read_lanes(sidecar), {"lanes_source": f"lanes file {sidecar.name}"}
         rec = read_citysim(path, fps=fps, agent_types=agent_types, lanes=given,
                            estimator=estimator)
     elif low.endswith(".parquet"):
