@@ -284,17 +284,20 @@ def test_empty_road_gives_an_empty_finite_scene() -> None:
 
 
 def test_equal_roads_share_one_lane_map_and_different_ones_do_not() -> None:
-    # a reset builds a new road with the same lanes: the earlier map (and its caches) is reused
+    # a reset builds a new road with the same lanes: the earlier map (and the map index its
+    # holders built on it) is reused, through a memo the caller owns
+    known: dict = {}
     net_a, _, _ = _line_and_arc()
     net_b, _, _ = _line_and_arc()
-    lm_a, _ = lane_map_from_road(net_a)
-    lm_b, _ = lane_map_from_road(net_b)
+    lm_a, _ = lane_map_from_road(net_a, known_maps=known)
+    lm_b, _ = lane_map_from_road(net_b, known_maps=known)
     assert lm_b is lm_a
-    lm_coarse, _ = lane_map_from_road(net_b, spacing_m=2.0)  # other vertices: another map
+    assert lane_map_from_road(net_b)[0] is not lm_a  # without a memo: always a new map
+    lm_coarse, _ = lane_map_from_road(net_b, spacing_m=2.0, known_maps=known)  # other vertices
     assert lm_coarse is not lm_a
     net_c, _, _ = _line_and_arc()
     net_c.add_lane("x", "y", StraightLane([0.0, 40.0], [30.0, 40.0]))
-    lm_c, _ = lane_map_from_road(net_c)
+    lm_c, _ = lane_map_from_road(net_c, known_maps=known)
     assert lm_c is not lm_a and lm_c.num_lanes == lm_a.num_lanes + 1
 
 

@@ -132,6 +132,7 @@ def lane_map_from_road(
     straight_spacing_m: float | None = None,
     max_gap_m: float = 8.0,
     max_heading_change_rad: float = 0.5 * np.pi,
+    known_maps: dict[tuple[object, ...], LaneMap] | None = None,
 ) -> tuple[LaneMap, dict[LaneIndex, int]]:
     """Sample a highway-env `RoadNetwork` (or a `Road`) into a `LaneMap`.
 
@@ -156,11 +157,13 @@ def lane_map_from_road(
             keeps very long straight roads (highway-env uses 10 km) cheap to project onto.
         max_gap_m: largest end-to-start distance of a kept successor, m.
         max_heading_change_rad: largest heading change of a kept successor, rad.
+        known_maps: the caller's maps made before (see `reuse_equal_map`); when one has the
+            same ids, vertices, widths and successors (the same road after a reset), that
+            earlier `LaneMap` object is returned, so what its holders built on it (a
+            `MapIndex`) stays valid. None: always a new map.
 
     Returns:
         `(lane_map, index)` where `index[(a, b, i)]` is that lane's index in `lane_map`.
-        When a map with the same ids, vertices, widths and successors was made before (the
-        same road after a reset), that earlier `LaneMap` object is returned, with its caches.
 
     Raises:
         ValueError: naming the parameter, on a non-positive spacing or negative tolerance.
@@ -213,14 +216,12 @@ def lane_map_from_road(
         widths=widths,
         successors=successors,
     )
-    return _reuse_equal_map(lane_map), index
+    if known_maps is None:
+        return lane_map, index
+    return reuse_equal_map(lane_map, known_maps), index
 
 
-# highway-env builds a new road at every reset, mostly with the very same lanes. Handing out
-# the earlier, equal LaneMap object keeps what is cached on it (KD tree, routes, packed
-# segments, association tables) across episodes. Maps are immutable, so sharing is safe.
-_KNOWN_MAPS: dict[tuple[object, ...], LaneMap] = {}
-_KNOWN_MAPS_MAX = 8
+KNOWN_MAPS_MAX = 8  # equal-map memo size of one adapter (roads it alternates between)
 
 
 def _map_key(lane_map: LaneMap) -> tuple[object, ...]:
@@ -233,16 +234,20 @@ def _map_key(lane_map: LaneMap) -> tuple[object, ...]:
     )
 
 
-def _reuse_equal_map(lane_map: LaneMap) -> LaneMap:
-    """`lane_map`, or an equal map (same ids, vertices, widths, successors) made before."""
+def reuse_equal_map(lane_map: LaneMap, known: dict[tuple[object, ...], LaneMap]) -> LaneMap:
+    """`lane_map`, or an equal map (same ids, vertices, widths, successors) from `known`, a
+    memo its owner keeps (at most `KNOWN_MAPS_MAX`, least recent dropped first).
+
+    highway-env builds a new road at every reset, mostly with the very same lanes; handing
+    out the earlier, equal (immutable) map keeps the holders' map indexes valid."""
     key = _map_key(lane_map)
-    known = _KNOWN_MAPS.pop(key, None)  # re-inserted: most recent last
-    if known is None:
-        if len(_KNOWN_MAPS) >= _KNOWN_MAPS_MAX:
-            del _KNOWN_MAPS[next(iter(_KNOWN_MAPS))]
-        known = lane_map
-    _KNOWN_MAPS[key] = known
-    return known
+    hit = known.pop(key, None)  # re-inserted: most recent last
+    if hit is None:
+        if len(known) >= KNOWN_MAPS_MAX:
+            del known[next(iter(known))]
+        hit = lane_map
+    known[key] = hit
+    return hit
 
 
 class HighwaySceneAdapter:
@@ -283,6 +288,7 @@ class HighwaySceneAdapter:
         self._road: Any = None
         self._lanes: LaneMap | None = None
         self._lane_index: dict[LaneIndex, int] = {}
+        self._known_maps: dict[tuple[object, ...], LaneMap] = {}  # the roads seen so far
         self._reset_tracking()
 
     # ------------------------------------------------------------------ state
@@ -311,7 +317,8 @@ class HighwaySceneAdapter:
         if road is not self._road:
             self._road = road
             self._lanes, self._lane_index = lane_map_from_road(
-                road.network, self.spacing_m, straight_spacing_m=self.straight_spacing_m
+                road.network, self.spacing_m, straight_spacing_m=self.straight_spacing_m,
+                known_maps=self._known_maps,
             )
             self._reset_tracking()
         return road
@@ -511,23 +518,16 @@ class HighwaySceneAdapter:
 
 
 _STATE_DIM = 5  # x, y (m), vx, vy (m/s), heading (rad)
-_PLAIN_KINEMATICS: dict[type, bool] = {}
-
-
 def _plain_kinematics(cls: type) -> bool:
     """Whether vehicles of `cls` have highway-env's own `velocity`, `speed * (cos heading,
-    sin heading)` (`RoadObject.direction`); cached per class."""
-    hit = _PLAIN_KINEMATICS.get(cls)
-    if hit is None:
-        from highway_env.vehicle.kinematics import Vehicle
-        from highway_env.vehicle.objects import RoadObject
+    sin heading)` (`RoadObject.direction`): a few attribute look-ups per class and step."""
+    from highway_env.vehicle.kinematics import Vehicle
+    from highway_env.vehicle.objects import RoadObject
 
-        velocity = getattr(cls, "velocity", None)
-        hit = (velocity is Vehicle.velocity or velocity is RoadObject.velocity) and (
-            getattr(cls, "direction", None) is RoadObject.direction
-        )
-        _PLAIN_KINEMATICS[cls] = hit
-    return hit
+    velocity = getattr(cls, "velocity", None)
+    return (velocity is Vehicle.velocity or velocity is RoadObject.velocity) and (
+        getattr(cls, "direction", None) is RoadObject.direction
+    )
 
 
 def _vehicle_states(vehicles: list[Any]) -> tuple[np.ndarray, np.ndarray]:
