@@ -32,8 +32,11 @@ Definitions of the numbers (see `glk_env.metrics`): "ade"/"fde" use each predict
 probable mode (the only one for unimodal models); "min_ade"/"min_fde" the best mode (the paper:
 "the prediction closest to the ground truth is used"); "miss_rate" is the fraction with
 minFDE > miss_threshold_m; "nll" is the Gaussian-mixture NLL of the true positions, averaged over
-the step points and then over predictions. A model with no prediction has count 0 and NaN
-values (written as null in JSON).
+the step points and then over predictions; "coverage" gives, at `coverage_horizons_s`, the
+fraction of true positions inside the p-ellipse of the most probable mode ("mode_68" for
+p = 0.68) and, for multimodal models, inside the mixture's p highest-density region
+("mixture_68"; `glk_env.metrics.calibration` defines both). A model with no prediction has
+count 0 and NaN values (written as null in JSON).
 """
 
 from __future__ import annotations
@@ -51,6 +54,13 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from glk_env.data.recording import Recording
+from glk_env.metrics.calibration import (
+    DEFAULT_HDR_SAMPLES,
+    DEFAULT_HDR_SEED,
+    coverage,
+    ellipse_level,
+    mixture_hdr_level,
+)
 from glk_env.metrics.displacement import (
     DEFAULT_MISS_THRESHOLD_M,
     ade,
@@ -110,6 +120,14 @@ class Protocol:
             frame. Matched to the nearest frame.
         history_dt: spacing of that history, s; None: one frame (a replay env at
             `policy_frequency` f gives 1 / f).
+        coverage_horizons_s: times after the issue instant at which the calibration of the
+            predicted distributions is reported, s ((1, 3, 6)); each a multiple of step_s,
+            those beyond horizon_s are left out.
+        coverage_levels: probabilities p of the reported regions ((0.68, 0.95)): the
+            fraction of truths inside the p-ellipse of the most probable mode and inside the
+            mixture's p highest-density region (`glk_env.metrics.calibration`).
+        hdr_samples: Monte Carlo draws per component for the mixture's HDR level (1000).
+        hdr_seed: seed of those draws (0).
     """
 
     horizon_s: float = 6.0
@@ -124,6 +142,10 @@ class Protocol:
     history_s: float = 1.0
     start_s: float | None = None
     history_dt: float | None = None
+    coverage_horizons_s: tuple[float, ...] = (1.0, 3.0, 6.0)
+    coverage_levels: tuple[float, ...] = (0.68, 0.95)
+    hdr_samples: int = DEFAULT_HDR_SAMPLES
+    hdr_seed: int = DEFAULT_HDR_SEED
 
     def validate(self) -> None:
         """Raise ValueError naming the parameter when the protocol is inconsistent."""
@@ -151,11 +173,35 @@ class Protocol:
             time_grid(self.horizon_s, self.step_s)
         except ValueError as exc:
             raise ValueError(f"Protocol: horizon_s must be a multiple of step_s ({exc})") from None
+        self._validate_coverage()
         ratio = self.step_s / self.predict_dt
         if abs(ratio - round(ratio)) > 1e-6 * max(1.0, ratio) or round(ratio) < 1:
             raise ValueError(
                 f"Protocol.predict_dt={self.predict_dt} must divide step_s={self.step_s}"
             )
+
+    def _validate_coverage(self) -> None:
+        for h in self.coverage_horizons_s:
+            ok = isinstance(h, (int, float)) and math.isfinite(h) and h > 0
+            k = h / self.step_s if ok else math.nan
+            if not (ok and abs(k - round(k)) <= 1e-6 * max(1.0, k)):
+                raise ValueError(f"Protocol.coverage_horizons_s: {h!r} is not a positive "
+                                 f"multiple of step_s={self.step_s}")
+        for p in self.coverage_levels:
+            if not (isinstance(p, (int, float)) and 0 < p < 1):
+                raise ValueError(f"Protocol.coverage_levels: {p!r} is not a probability in "
+                                 "(0, 1)")
+        for name, lo in (("hdr_samples", 1), ("hdr_seed", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+                raise ValueError(f"Protocol.{name} must be an integer >= {lo}, got {value!r}")
+
+    @property
+    def coverage_index(self) -> np.ndarray:
+        """`[H]` indices into `score_times` of the coverage horizons within horizon_s."""
+        times = self.score_times
+        wanted = [h for h in self.coverage_horizons_s if h <= self.horizon_s + _EPS]
+        return np.array([int(np.argmin(np.abs(times - h))) for h in wanted], dtype=np.int64)
 
     @property
     def score_times(self) -> np.ndarray:
@@ -165,6 +211,8 @@ class Protocol:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["agent_types"] = None if self.agent_types is None else list(self.agent_types)
+        d["coverage_horizons_s"] = [float(h) for h in self.coverage_horizons_s]
+        d["coverage_levels"] = [float(p) for p in self.coverage_levels]
         return d
 
 
@@ -179,6 +227,11 @@ class ModelErrors:
         weighted_ade, weighted_fde: `[P]` m, probability-weighted over modes.
         miss: `[P]` 1.0 / 0.0, minFDE > threshold.
         nll: `[P]` nats, mixture NLL averaged over the score points.
+        mode_level: `[P, H]` level u = 1 - exp(-r2 / 2) of the truth in the most probable
+            mode's Gaussian at the protocol's coverage horizons (inside the p-ellipse iff
+            u <= p).
+        mixture_level: `[P, H]` the truth's level in the mixture's highest-density regions
+            (equal to mode_level for a single mode).
         num_modes: the largest number of modes the model returned.
         predict_s: wall time spent in `predict`, s.
         observe_s: wall time spent in `observe`, s (0 for stateless models).
@@ -194,6 +247,8 @@ class ModelErrors:
     weighted_fde: np.ndarray
     miss: np.ndarray
     nll: np.ndarray
+    mode_level: np.ndarray
+    mixture_level: np.ndarray
     num_modes: int
     predict_s: float
     observe_s: float = 0.0
@@ -259,7 +314,7 @@ def drop_first_seconds(
     proto = dict(result.record["protocol"], ignore_first_s=float(ignore_first_s))
     t_count = round(proto["horizon_s"] / proto["step_s"])
     record = dict(result.record, protocol=proto, n_predictions=int(keep.sum()),
-                  models={n: _summary(m, t_count) for n, m in models.items()})
+                  models={n: _summary(m, t_count, proto) for n, m in models.items()})
     return BenchResult(record=record, agent=result.agent[keep], t0=result.t0[keep],
                        models=models)
 
@@ -370,6 +425,7 @@ def _score(
     per_mode_ade = ade(xy, truth)  # [n, M]
     best = np.argmax(np.where(mode_valid, prob, -1.0), axis=1)  # most probable valid mode
     has = mode_valid.any(axis=1)
+    cov = np.where(mode_valid[:, :, None, None, None], cov, 0.0)
     diff = np.take_along_axis(xy, best[:, None, None, None], axis=1)[:, 0] - truth
     errors = np.where(has[:, None], np.hypot(diff[..., 0], diff[..., 1]), np.nan)
     take = np.take_along_axis
@@ -383,16 +439,53 @@ def _score(
         "weighted_ade": weighted_ade(xy, truth, prob, None, mode_valid),
         "weighted_fde": weighted_fde(xy, truth, prob, None, mode_valid),
         "miss": np.where(np.isfinite(mfde), (mfde > protocol.miss_threshold_m) * 1.0, np.nan),
-        "nll": mixture_nll(xy, np.where(mode_valid[:, :, None, None, None], cov, 0.0), truth,
-                           prob, None, mode_valid),
+        "nll": mixture_nll(xy, cov, truth, prob, None, mode_valid),
+        **_levels(xy, cov, truth, prob, mode_valid, best, has, protocol),
     }
 
 
+def _levels(
+    xy: np.ndarray,
+    cov: np.ndarray,
+    truth: np.ndarray,
+    prob: np.ndarray,
+    mode_valid: np.ndarray,
+    best: np.ndarray,
+    has: np.ndarray,
+    protocol: Protocol,
+) -> dict[str, np.ndarray]:
+    """`mode_level`, `mixture_level` `[n, H]` at the coverage horizons (NaN: no prediction)."""
+    h = protocol.coverage_index
+    take = np.take_along_axis
+    mean_b = take(xy[:, :, h], best[:, None, None, None], axis=1)[:, 0]  # [n, H, 2]
+    cov_b = take(cov[:, :, h], best[:, None, None, None, None], axis=1)[:, 0]
+    mode = np.where(has[:, None], ellipse_level(mean_b, cov_b, truth[:, h]), np.nan)
+    if xy.shape[1] == 1:
+        return {"mode_level": mode, "mixture_level": mode.copy()}
+    mixture = mixture_hdr_level(xy[:, :, h], cov[:, :, h], truth[:, h], prob, None, mode_valid,
+                                samples=protocol.hdr_samples, seed=protocol.hdr_seed)
+    return {"mode_level": mode, "mixture_level": mixture}
+
+
 _FIELDS = ("errors", "ade", "fde", "min_ade", "min_fde", "weighted_ade", "weighted_fde", "miss",
-           "nll")
+           "nll", "mode_level", "mixture_level")
 
 
-def _summary(m: ModelErrors, t: int) -> dict[str, Any]:
+def _coverage_summary(m: ModelErrors, protocol: dict[str, Any]) -> dict[str, Any]:
+    """`{"horizons_s": [H], "mode_68": [H], "mode_95": [H], ...}`: fractions of truths inside
+    the p-regions (p from the protocol; "mixture_*" only for multimodal models)."""
+    horizon = float(protocol["horizon_s"])
+    hs = [float(h) for h in protocol["coverage_horizons_s"] if h <= horizon + _EPS]
+    out: dict[str, Any] = {"horizons_s": hs}
+    kinds = ("mode", "mixture") if m.num_modes > 1 else ("mode",)
+    for kind in kinds:
+        levels = getattr(m, f"{kind}_level")
+        for p in protocol["coverage_levels"]:
+            out[f"{kind}_{100 * p:g}"] = [coverage(levels[:, j], p) for j in range(len(hs))]
+    return out
+
+
+def _summary(m: ModelErrors, t: int, protocol: dict[str, Any]) -> dict[str, Any]:
     mean_ade, count = masked_mean(m.ade)
     out: dict[str, Any] = {
         "ade": mean_ade,
@@ -403,6 +496,7 @@ def _summary(m: ModelErrors, t: int) -> dict[str, Any]:
         "num_modes": m.num_modes,
         "predict_s": m.predict_s,
         "observe_s": m.observe_s,
+        "coverage": _coverage_summary(m, protocol),
     }
     if m.num_modes > 1:
         out["min_ade"] = masked_mean(m.min_ade)[0]
@@ -411,6 +505,14 @@ def _summary(m: ModelErrors, t: int) -> dict[str, Any]:
         out["weighted_fde"] = masked_mean(m.weighted_fde)[0]
         out["miss_rate"] = masked_mean(m.miss)[0]
     return out
+
+
+def _empty_shape(field_name: str, t: int, protocol: Protocol) -> tuple[int, ...]:
+    if field_name == "errors":
+        return (0, t)
+    if field_name.endswith("_level"):
+        return (0, protocol.coverage_index.shape[0])
+    return (0,)
 
 
 def _warn_about_timing(recording: Recording, protocol: Protocol) -> None:
@@ -454,9 +556,11 @@ def evaluate_recording(
         A `BenchResult` whose `record` is
         `{"recording": name, "protocol": {...}, "models": {name: {"ade", "fde",
         "n_predictions", "ade_per_horizon" [T], "nll", "num_modes", "predict_s", "observe_s",
-        and for multimodal models "min_ade", "min_fde", "weighted_ade", "weighted_fde",
-        "miss_rate"}}, "skipped_models": [...], "n_issue_times": int, "n_predictions": int,
-        "fps": float, "start_time_s": float, "end_time_s": float, "num_agents": int}`.
+        "coverage" {"horizons_s" [H], "mode_68" [H], "mode_95" [H], and for multimodal
+        models "mixture_68", "mixture_95"}, and for multimodal models "min_ade", "min_fde",
+        "weighted_ade", "weighted_fde", "miss_rate"}}, "skipped_models": [...],
+        "n_issue_times": int, "n_predictions": int, "fps": float, "start_time_s": float,
+        "end_time_s": float, "num_agents": int}`.
     """
     protocol = protocol or Protocol()
     protocol.validate()
@@ -515,7 +619,7 @@ def evaluate_recording(
     results: dict[str, ModelErrors] = {}
     for name in parts:
         arrays = {
-            f: (np.concatenate(v) if v else np.zeros((0, t_count) if f == "errors" else 0))
+            f: (np.concatenate(v) if v else np.zeros(_empty_shape(f, t_count, protocol)))
             for f, v in parts[name].items()
         }
         results[name] = ModelErrors(**arrays, num_modes=modes[name], predict_s=seconds[name],
@@ -523,7 +627,7 @@ def evaluate_recording(
     record: dict[str, Any] = {
         "recording": recording.name,
         "protocol": protocol.to_dict(),
-        "models": {n: _summary(m, t_count) for n, m in results.items()},
+        "models": {n: _summary(m, t_count, protocol.to_dict()) for n, m in results.items()},
         "skipped_models": skipped,
         "n_issue_times": int(issue.size),
         "n_predictions": int(agent.size),

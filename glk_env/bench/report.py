@@ -119,6 +119,7 @@ def results_markdown(results: Sequence[BenchResult]) -> str:
                 f"{_fmt(m.get('min_ade'))} | {_fmt(m.get('min_fde'))} | "
                 f"{_fmt(m.get('miss_rate'), 3)} |"
             )
+    lines += _coverage_markdown(labels, results)
     skipped = sorted({s for r in results for s in r.record.get("skipped_models", [])})
     lines.append("")
     if skipped:
@@ -127,6 +128,32 @@ def results_markdown(results: Sequence[BenchResult]) -> str:
                  f"{proto['miss_threshold_m']} m) only for multimodal models.")
     lines.append("")
     return "\n".join(lines)
+
+
+def _coverage_markdown(labels: Sequence[str], results: Sequence[BenchResult]) -> list[str]:
+    """The calibration table: per recording and model, the fraction of true positions inside
+    the p-regions at each coverage horizon (the mode's ellipse; the mixture's HDR for -mm)."""
+    proto = results[0].record["protocol"]
+    levels = [f"{100 * p:g}" for p in proto.get("coverage_levels", [])]
+    horizons: list[float] = next((m["coverage"]["horizons_s"] for r in results
+                     for m in r.record["models"].values() if "coverage" in m), [])
+    if not levels or not horizons:
+        return []
+    cols = [f"{lev} % @ {h:g} s" for lev in levels for h in horizons]
+    lines = ["", "Coverage: fraction of true positions inside the most probable mode's p-ellipse "
+             "(\"mode\") and, for multimodal models, the mixture's p highest-density region "
+             "(\"mixture\"); calibrated = p.", "",
+             "| Recording | Model | region | " + " | ".join(cols) + " |",
+             "|---|---|---|" + "---:|" * len(cols)]
+    for lab, r in zip(labels, results, strict=True):
+        for name, m in r.record["models"].items():
+            cov = m.get("coverage", {})
+            for kind in ("mode", "mixture"):
+                if f"{kind}_{levels[0]}" not in cov:
+                    continue
+                cells = [_fmt(v, 3) for lev in levels for v in cov[f"{kind}_{lev}"]]
+                lines.append(f"| {lab} | {name} | {kind} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def _slug(text: str) -> str:

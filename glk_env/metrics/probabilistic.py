@@ -30,7 +30,14 @@ from scipy.special import logsumexp
 
 from glk_env.metrics.displacement import _require_finite
 
-__all__ = ["COV_FLOOR_M2", "gaussian_nll", "mixture_nll", "mixture_nll_per_step"]
+__all__ = [
+    "COV_FLOOR_M2",
+    "gaussian_nll",
+    "mixture_nll",
+    "mixture_nll_per_step",
+    "mixture_weights",
+    "regularised_mahalanobis",
+]
 
 COV_FLOOR_M2 = 1e-2  # m^2, added to every covariance's diagonal (bench and online scorer)
 _LOG_2PI = float(np.log(2.0 * np.pi))
@@ -47,6 +54,23 @@ def gaussian_nll(
     `mean`, `cov` and `truth` broadcast together over the leading axes. The covariance is
     symmetrised, negative eigenvalues are clipped to 0 and `floor_m2` (m^2, > 0) is added.
     NaN where mean, cov or truth is not finite.
+    """
+    r2, logdet, finite = regularised_mahalanobis(mean, cov, truth, floor_m2)
+    # 1/2 d^T S^-1 d + 1/2 log det S + log 2pi
+    nll = 0.5 * r2 + 0.5 * logdet + _LOG_2PI
+    return np.where(finite, nll, np.nan)
+
+
+def regularised_mahalanobis(
+    mean: np.ndarray,
+    cov: np.ndarray,
+    truth: np.ndarray,
+    floor_m2: float = COV_FLOOR_M2,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`(r2, logdet, finite)`, each `[...]`: r2 = d^T S'^-1 d (m^2 / m^2), log det S' and the
+    mask of finite inputs, for d = truth - mean and S' = sym(cov) clipped at 0, + floor_m2 I.
+
+    Shapes as `gaussian_nll`; where `finite` is False, r2 and logdet hold placeholders.
     """
     if not (np.isfinite(floor_m2) and floor_m2 > 0):
         raise ValueError(f"floor_m2 must be a finite number > 0, got {floor_m2!r}")
@@ -77,9 +101,8 @@ def gaussian_nll(
     phi = 0.5 * np.arctan2(2.0 * b, a - d)
     u = np.cos(phi) * dx + np.sin(phi) * dy  # component along the lam1 eigenvector
     v = -np.sin(phi) * dx + np.cos(phi) * dy
-    # 1/2 d^T S^-1 d + 1/2 log det S + log 2pi
-    nll = 0.5 * (u * u / lam1 + v * v / lam2) + 0.5 * (np.log(lam1) + np.log(lam2)) + _LOG_2PI
-    return np.where(finite, nll, np.nan)
+    r2 = u * u / lam1 + v * v / lam2
+    return r2, np.log(lam1) + np.log(lam2), finite
 
 
 def _check(
@@ -118,6 +141,17 @@ def _check(
     return pred, cov, truth, prob, valid, mode_valid
 
 
+def mixture_weights(prob: np.ndarray, mode_valid: np.ndarray) -> np.ndarray:
+    """`[N, M]` mixture weights w_m: `prob [N, M]` renormalised over the usable modes (valid,
+    finite, >= 0); equal over the usable modes where their probabilities sum to 0; 0 elsewhere.
+    """
+    usable = mode_valid & np.isfinite(prob) & (prob >= 0)
+    w = np.where(usable, prob, 0.0)
+    total = w.sum(axis=1, keepdims=True)
+    equal = usable / np.maximum(usable.sum(axis=1, keepdims=True), 1)
+    return np.where(total > 0, w / np.where(total > 0, total, 1.0), equal)
+
+
 def mixture_nll_per_step(
     pred: np.ndarray,
     cov: np.ndarray,
@@ -141,11 +175,7 @@ def mixture_nll_per_step(
     """
     pred, cov, truth, prob, valid, mode_valid = _check(pred, cov, truth, prob, valid, mode_valid)
     comp = gaussian_nll(pred, cov, truth[:, None], floor_m2)  # [N, M, T]
-    usable = mode_valid & np.isfinite(prob) & (prob >= 0)
-    w = np.where(usable, prob, 0.0)
-    total = w.sum(axis=1, keepdims=True)
-    equal = usable / np.maximum(usable.sum(axis=1, keepdims=True), 1)
-    w = np.where(total > 0, w / np.where(total > 0, total, 1.0), equal)  # [N, M]
+    w = mixture_weights(prob, mode_valid)  # [N, M]
     # log sum_m w_m exp(-nll_m) = logsumexp_m(log w_m - nll_m)
     with np.errstate(divide="ignore"):
         logw = np.log(w)
