@@ -79,11 +79,13 @@ __all__ = [
     "BenchResult",
     "ModelErrors",
     "Protocol",
+    "aligned_prediction",
     "drop_first_seconds",
     "evaluate_path",
     "evaluate_recording",
     "is_stateful",
     "resolve_models",
+    "score_sample_index",
 ]
 
 PAPER_MODELS: tuple[str, ...] = ("cv", "ls-cv", "glk-cv", "ls-idm", "glk-idm")
@@ -397,12 +399,21 @@ def _eligible(
     return idx, truth[idx]
 
 
-def _score(
-    pred: Prediction, ids: np.ndarray, truth: np.ndarray, sample: np.ndarray, protocol: Protocol
-) -> dict[str, np.ndarray]:
-    """Per-prediction numbers of `pred` for agents `ids [n]` against `truth [n, T, 2]`."""
-    n, t = truth.shape[:2]
-    # match by id: a model may return its agents in any order, or leave some out
+def score_sample_index(protocol: Protocol) -> np.ndarray:
+    """`[T]` indices into the predictions' time grid (`predict_dt` steps) of the score points."""
+    pred_times = time_grid(protocol.horizon_s, protocol.predict_dt)
+    return np.array([int(np.argmin(np.abs(pred_times - s))) for s in protocol.score_times])
+
+
+def aligned_prediction(
+    pred: Prediction, ids: np.ndarray, sample: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`pred` matched to the scored agents `ids [n]` and sampled at the score points
+    `sample [T]` (indices into `pred.times`): `(xy [n, M, T, 2], cov [n, M, T, 2, 2],
+    prob [n, M], mode_valid [n, M])`, with zeros in the modes that are not valid (a model may
+    return its agents in any order, leave some out, or give non-finite padding)."""
+    n, t = ids.shape[0], sample.shape[0]
+    # match by id
     if pred.ids.size:
         order = np.argsort(pred.ids, kind="stable")
         pos = np.clip(np.searchsorted(pred.ids[order], ids), 0, pred.ids.size - 1)
@@ -422,10 +433,18 @@ def _score(
     finite = np.isfinite(xy).all(axis=(2, 3))
     mode_valid = mode_valid & finite
     xy = np.where(mode_valid[:, :, None, None], xy, 0.0)
+    cov = np.where(mode_valid[:, :, None, None, None], cov, 0.0)
+    return xy, cov, prob, mode_valid
+
+
+def _score(
+    pred: Prediction, ids: np.ndarray, truth: np.ndarray, sample: np.ndarray, protocol: Protocol
+) -> dict[str, np.ndarray]:
+    """Per-prediction numbers of `pred` for agents `ids [n]` against `truth [n, T, 2]`."""
+    xy, cov, prob, mode_valid = aligned_prediction(pred, ids, sample)
     per_mode_ade = ade(xy, truth)  # [n, M]
     best = np.argmax(np.where(mode_valid, prob, -1.0), axis=1)  # most probable valid mode
-    has = mode_valid.any(axis=1)
-    cov = np.where(mode_valid[:, :, None, None, None], cov, 0.0)
+    has = np.any(mode_valid, axis=1)
     diff = np.take_along_axis(xy, best[:, None, None, None], axis=1)[:, 0] - truth
     errors = np.where(has[:, None], np.hypot(diff[..., 0], diff[..., 1]), np.nan)
     take = np.take_along_axis
@@ -574,7 +593,7 @@ def evaluate_recording(
     is_issue = np.isin(frames, issue)
     t_count = protocol.score_times.shape[0]
     pred_times = time_grid(protocol.horizon_s, protocol.predict_dt)
-    sample = np.array([int(np.argmin(np.abs(pred_times - s))) for s in protocol.score_times])
+    sample = score_sample_index(protocol)
 
     parts: dict[str, dict[str, list[np.ndarray]]] = {
         n: {f: [] for f in _FIELDS} for n, _ in resolved

@@ -13,11 +13,14 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from collections.abc import Sequence
+import warnings
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from glk_env.bench.protocol import PAPER_MODELS, Protocol, evaluate_recording
 from glk_env.bench.report import console_summary, write_results
+from glk_env.predictors.base import Predictor
 
 __all__ = ["build_parser", "main"]
 
@@ -52,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "those available)")
     p.add_argument("--predict-dt", type=float, default=d.predict_dt,
                    help="s, the models' internal step; must divide --step (default %(default)s)")
+    p.add_argument("--params", type=Path, default=None, metavar="FILE",
+                   help="glk-params/1 JSON (from glk-fit): parameters of the models it names; "
+                   "the others keep their defaults. Recorded in results.json.")
     p.add_argument("--out", type=Path, default=Path("results/bench"),
                    help="output directory (default %(default)s)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
@@ -104,6 +110,37 @@ def _output_dir(out: Path, parser: argparse.ArgumentParser) -> None:
         parser.error(f"--out {out}: cannot create the output directory ({exc.strerror})")
 
 
+def _with_params(
+    args: argparse.Namespace,
+    models: list[str] | None,
+    protocol: Protocol,
+    parser: argparse.ArgumentParser,
+) -> tuple[Callable[[], Sequence[str | Predictor] | None], dict[str, Any] | None]:
+    """(a factory of the models to evaluate, the "params" record) for `--params`.
+
+    Without `--params` the models are the names (fresh defaults per recording) and the record
+    None. With it, every recording gets fresh instances built with the file's parameters."""
+    if args.params is None:
+        return (lambda: models), None
+    from glk_env.predictors import available
+    from glk_env.predictors.param_file import load_params, make_with_params
+
+    try:
+        params = load_params(args.params)
+    except (OSError, ValueError) as exc:
+        parser.error(f"--params: {exc}")
+    if params.predict_dt is not None and abs(params.predict_dt - protocol.predict_dt) > 1e-12:
+        warnings.warn(f"{args.params}: the variances were fitted per {params.predict_dt} s "
+                      f"step, the bench steps the models at {protocol.predict_dt} s",
+                      stacklevel=2)
+    names = models or [m for m in PAPER_MODELS if m in available()]
+    skipped = [] if models else [m for m in PAPER_MODELS if m not in available()]
+    used = {n: params.to_json()["models"][n] for n in names if n in params.models}
+    record = {"path": str(args.params), "predict_dt": params.predict_dt, "models": used,
+              "skipped": skipped}
+    return (lambda: [make_with_params(n, params) for n in names]), record
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -130,6 +167,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from glk_env.data.io import load_recording
 
+    chosen, params_record = _with_params(args, models, protocol, parser)
     inputs = _inputs(args, parser)
     _output_dir(args.out, parser)
     tic = time.perf_counter()
@@ -140,7 +178,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         except (OSError, ValueError, EOFError) as exc:
             # bad input files are the user's to fix: their message, not a traceback
             parser.exit(2, f"{parser.prog}: error: {exc}\n")
-        result = evaluate_recording(recording, models, protocol, progress=not args.quiet)
+        result = evaluate_recording(recording, chosen(), protocol, progress=not args.quiet)
+        if params_record is not None:
+            result.record["skipped_models"] = params_record.pop("skipped", [])
+        result.record["params"] = params_record
         result.record["path"] = str(rec_path)
         result.record["lanes_path"] = None if lanes_path is None else str(lanes_path)
         results.append(result)

@@ -1,0 +1,151 @@
+"""`glk-fit`: choose sigma_cv^2 and sigma_ls^2 by maximum likelihood on one recording.
+
+    glk-fit                                          # the embedded default recording
+    glk-fit --recording scenario.parquet --out params/av2.json --components pos-vel
+    glk-bench --recording other.csv --params params/av2.json
+
+Thin: options -> `Protocol`, the file -> `Recording`, the fit in `glk_env.bench.fit`, the
+parameter file (`glk-params/1`) in `glk_env.predictors.param_file`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from glk_env.bench.fit import COMPONENTS, FIT_PARAMS, fit_recording, fitted_params
+from glk_env.bench.protocol import Protocol
+from glk_env.predictors.param_file import ParamFile, write_params
+
+__all__ = ["DEFAULT_FIT_MODELS", "build_parser", "main"]
+
+DEFAULT_FIT_MODELS = ("cv", "ls-cv", "glk-cv")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = Protocol()
+    p = argparse.ArgumentParser(
+        prog="glk-fit",
+        description="Fit the per-step variances sigma_cv2 and sigma_ls2 (and so the GLK gain "
+        "of Theorem 1) by maximum likelihood: the NLL glk-bench reports, on one recording. "
+        "Writes a glk-params/1 JSON file for glk-bench --params.",
+    )
+    p.add_argument("--recording", type=Path, default=None, metavar="PATH",
+                   help="CitySim CSV(.gz) or AV2 scenario parquet (default: the embedded "
+                   "synthetic recording)")
+    p.add_argument("--lanes", default=None, metavar="PATH",
+                   help="glk-lanes/1 JSON or 'from_tracks' (default: the recording's own map)")
+    p.add_argument("--fps", type=float, default=None, help="override the file's frame rate")
+    p.add_argument("--models", default=",".join(DEFAULT_FIT_MODELS),
+                   help="comma list of stateless models to fit (default %(default)s)")
+    p.add_argument("--components", choices=COMPONENTS, default="scalar",
+                   help="one variance per parameter (scalar, the paper's) or positions and "
+                   "velocities apart (pos-vel) (default %(default)s)")
+    p.add_argument("--start", action="append", default=[], metavar="NAME=VALUE",
+                   help=f"start value of {' or '.join(FIT_PARAMS)} (default: the package "
+                   "defaults); repeatable")
+    p.add_argument("--max-evals", type=int, default=60,
+                   help="objective evaluations per model (default %(default)s)")
+    p.add_argument("--horizon", type=float, default=d.horizon_s, help="s (default %(default)s)")
+    p.add_argument("--interval", type=float, default=d.interval_s,
+                   help="s between predictions (default %(default)s)")
+    p.add_argument("--step", type=float, default=d.step_s,
+                   help="s between scored points (default %(default)s)")
+    p.add_argument("--duration", type=float, default=d.duration_s,
+                   help="s of the recording used from its start (default %(default)s)")
+    p.add_argument("--ignore-first", type=float, default=d.ignore_first_s,
+                   help="s after an agent appears without scored predictions")
+    p.add_argument("--predict-dt", type=float, default=d.predict_dt,
+                   help="s, the models' step; the variances are per step (default %(default)s)")
+    p.add_argument("--out", type=Path, default=Path("params.json"),
+                   help="parameter file to write (default %(default)s)")
+    p.add_argument("--quiet", action="store_true", help="no summary")
+    return p
+
+
+def _start(values: Sequence[str], parser: argparse.ArgumentParser) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for item in values:
+        name, sep, raw = item.partition("=")
+        if not sep or name not in FIT_PARAMS:
+            parser.error(f"--start {item!r}: expected NAME=VALUE with NAME in {list(FIT_PARAMS)}")
+        try:
+            value = float(raw)
+        except ValueError:
+            parser.error(f"--start {item!r}: {raw!r} is not a number")
+        if not value > 0 or value == float("inf"):
+            parser.error(f"--start {item!r}: a variance must be a finite number > 0")
+        out[name] = value
+    return out
+
+
+def _models(text: str, parser: argparse.ArgumentParser) -> list[str]:
+    from glk_env.predictors import available
+
+    models = [m.strip() for m in text.split(",") if m.strip()]
+    if not models:
+        parser.error(f"--models {text!r} names no model")
+    unknown = [m for m in models if m not in available()]
+    if unknown:
+        parser.error(f"unknown model(s) {unknown}; available: {', '.join(available())}")
+    for m in models:
+        try:
+            fitted_params(m)
+        except ValueError as exc:
+            parser.error(str(exc))
+    return list(dict.fromkeys(models))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    protocol = Protocol(horizon_s=args.horizon, interval_s=args.interval, step_s=args.step,
+                        duration_s=args.duration, ignore_first_s=args.ignore_first,
+                        predict_dt=args.predict_dt)
+    try:
+        protocol.validate()
+    except ValueError as exc:
+        parser.error(str(exc))
+    if args.max_evals < 1:
+        parser.error(f"--max-evals must be >= 1, got {args.max_evals}")
+    models = _models(args.models, parser)
+    start = _start(args.start, parser)
+
+    from glk_env.data.io import FROM_TRACKS, load_recording
+    from glk_env.data.synthetic import default_recording_paths
+
+    path, lanes = args.recording, args.lanes
+    if path is None:
+        path, default_lanes = default_recording_paths()
+        lanes = lanes or default_lanes
+    lanes_arg = None if lanes is None else (FROM_TRACKS if lanes == FROM_TRACKS else Path(lanes))
+    try:
+        recording = load_recording(path, fps=args.fps, lanes=lanes_arg)
+        tic = time.perf_counter()
+        fits = fit_recording(recording, models, protocol, start=start,
+                             components=args.components, max_evals=args.max_evals)
+    except (OSError, ValueError, EOFError) as exc:
+        parser.exit(2, f"{parser.prog}: error: {exc}\n")
+    params = ParamFile(
+        models={m: f.params for m, f in fits.items()},
+        predict_dt=protocol.predict_dt,
+        fit={"recording": recording.name, "path": str(path),
+             "lanes_path": None if lanes is None else str(lanes),
+             "protocol": protocol.to_dict(), "objective": "glk-bench nll (nats)",
+             "models": {m: f.to_json() for m, f in fits.items()}},
+    )
+    written = write_params(args.out, params)
+    if not args.quiet:
+        for m, f in fits.items():
+            gain = "" if f.gain is None else f"  K = {[round(k, 4) for k in f.gain]}"
+            print(f"{m:<10} NLL {f.nll_start:8.3f} -> {f.nll:8.3f} nats in {f.evaluations} "
+                  f"evaluations  {f.params}{gain}")
+        print(f"fit {time.perf_counter() - tic:.1f} s; wrote {written}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
