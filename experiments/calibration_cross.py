@@ -1,0 +1,163 @@
+"""Fit the variances on one recording, score on the other: does maximum likelihood transfer?
+
+    python experiments/calibration_cross.py [--out experiments/results] [--duration 100]
+        [--max-evals 80] [--max-evals-pos-vel 200] [--components scalar pos-vel]
+
+`glk-fit` (`glk_env.bench.fit`) on the embedded synthetic recording and on the shipped
+Argoverse 2 scenario, with one variance per model (scalar, the paper's) and with positions and
+velocities apart (pos-vel); then every parameter set, and the package defaults, is scored on
+both recordings under the paper's protocol (Table 1). The -mm model takes glk-cv's fit.
+
+Targets (issue 15, part 4), on the recording a set was *not* fitted on: the 95 % coverage of
+glk-cv at 3 s within 90-98 %, and glk-cv ADE no worse than ls-cv. Writes
+`calibration_cross.json`, `calibration_cross.md` and the fitted parameter files
+`params_<set>.json` (glk-params/1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from glk_env.bench import Protocol, evaluate_recording
+from glk_env.bench.fit import COMPONENTS, fit_recording
+from glk_env.bench.report import json_ready
+from glk_env.data.io import load_recording
+from glk_env.data.recording import Recording
+from glk_env.data.synthetic import default_recording_paths
+from glk_env.predictors.param_file import ParamFile, make_with_params, write_params
+
+REPO = Path(__file__).resolve().parents[1]
+AV2 = REPO / "data" / "av2" / "scenario_0a1e6f0a-1817-4a98-b02e-db8c9327d151.parquet"
+FITTED = ("cv", "ls-cv", "glk-cv")
+SCORED = ("cv", "ls-cv", "glk-cv", "glk-cv-mm")
+TARGET_COVERAGE = (0.90, 0.98)  # 95 % region at 3 s
+
+
+def _params(fits: dict[str, Any], protocol: Protocol, name: str) -> ParamFile:
+    models = {m: f.params for m, f in fits.items()}
+    models["glk-cv-mm"] = dict(models["glk-cv"])  # the multimodal GLK takes glk-cv's fit
+    return ParamFile(models=models, predict_dt=protocol.predict_dt,
+                     fit={"recording": name, "protocol": protocol.to_dict(),
+                          "objective": "glk-bench nll (nats)",
+                          "models": {m: f.to_json() for m, f in fits.items()}})
+
+
+def _score(rec: Recording, params: ParamFile | None, protocol: Protocol) -> dict[str, Any]:
+    models = [make_with_params(m, params) for m in SCORED]
+    res = evaluate_recording(rec, models, protocol)
+    out = {}
+    for m, s in res.record["models"].items():
+        cov = s["coverage"]
+        j = cov["horizons_s"].index(3.0)
+        out[m] = {"ade": s["ade"], "fde": s["fde"], "nll": s["nll"],
+                  "n": s["n_predictions"], "coverage": cov,
+                  "mode_68_3s": cov["mode_68"][j], "mode_95_3s": cov["mode_95"][j]}
+        if "mixture_95" in cov:
+            out[m]["mixture_95_3s"] = cov["mixture_95"][j]
+    return out
+
+
+def _verdict(scores: dict[str, Any]) -> dict[str, Any]:
+    glk, ls = scores["glk-cv"], scores["ls-cv"]
+    lo, hi = TARGET_COVERAGE
+    return {"coverage_95_3s_in_90_98": lo <= glk["mode_95_3s"] <= hi,
+            "glk_ade_le_ls_ade": glk["ade"] <= ls["ade"]}
+
+
+def _fmt(v: Any, digits: int = 3) -> str:
+    return "–" if v is None else (f"{v:.{digits}f}" if isinstance(v, float) else str(v))
+
+
+def _markdown(doc: dict[str, Any]) -> str:
+    lines = ["# Fit on one recording, score on the other", "",
+             "Command: `python experiments/calibration_cross.py` "
+             f"(duration {doc['protocol']['duration_s']} s, paper protocol). Parameter sets: the "
+             "package defaults, and the maximum-likelihood fits (`glk-fit`) on each recording "
+             "with scalar or pos-vel variances. *held out* marks a set scored on the recording "
+             "it was not fitted on.", "",
+             "| set | scored on | held out | ls-cv ADE | glk-cv ADE | glk-cv NLL | "
+             "glk-cv 68 % @ 3 s | glk-cv 95 % @ 3 s | glk-cv-mm mixture 95 % @ 3 s | "
+             "cv NLL | ls-cv NLL | coverage target | ADE target |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|"]
+    for row in doc["rows"]:
+        s, v = row["scores"], row["verdict"]
+        lines.append(
+            f"| {row['set']} | {row['scored_on']} | {'yes' if row['held_out'] else ''} | "
+            f"{_fmt(s['ls-cv']['ade'])} | {_fmt(s['glk-cv']['ade'])} | "
+            f"{_fmt(s['glk-cv']['nll'])} | {_fmt(s['glk-cv']['mode_68_3s'])} | "
+            f"{_fmt(s['glk-cv']['mode_95_3s'])} | {_fmt(s['glk-cv-mm'].get('mixture_95_3s'))} | "
+            f"{_fmt(s['cv']['nll'])} | {_fmt(s['ls-cv']['nll'])} | "
+            f"{'met' if v['coverage_95_3s_in_90_98'] else 'NOT met'} | "
+            f"{'met' if v['glk_ade_le_ls_ade'] else 'NOT met'} |")
+    lines += ["", "Fitted values (per 0.1 s step; K and Sigma of Theorem 1 for glk-cv):", "",
+              "| set | cv sigma_cv2 | ls-cv sigma_cv2 / sigma_ls2 | glk-cv sigma_cv2 | "
+              "glk-cv sigma_ls2 | glk-cv K | glk-cv Sigma | NLL start -> fit (glk-cv) |",
+              "|---|---|---|---|---|---|---|---|"]
+    for name, p in doc["fits"].items():
+        m, f = p["models"], p["fit"]["models"]["glk-cv"]
+
+        def r(v: Any) -> str:
+            return (f"{v:.4g}" if isinstance(v, float)
+                    else "[" + ", ".join(f"{x:.3g}" for x in v) + "]")
+        lines.append(
+            f"| {name} | {r(m['cv']['sigma_cv2'])} | {r(m['ls-cv']['sigma_cv2'])} / "
+            f"{r(m['ls-cv']['sigma_ls2'])} | {r(m['glk-cv']['sigma_cv2'])} | "
+            f"{r(m['glk-cv']['sigma_ls2'])} | {r(f['gain'])} | {r(f['noise'])} | "
+            f"{f['nll_start']:.3f} -> {f['nll']:.3f} |")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=REPO / "experiments" / "results")
+    parser.add_argument("--duration", type=float, default=100.0, help="s of each recording")
+    parser.add_argument("--max-evals", type=int, default=80, help="per model, scalar fits")
+    parser.add_argument("--max-evals-pos-vel", type=int, default=200,
+                        help="per model, pos-vel fits")
+    parser.add_argument("--components", nargs="+", choices=COMPONENTS, default=list(COMPONENTS),
+                        help="variance forms to fit (default: both)")
+    args = parser.parse_args(argv)
+    if not args.duration > 0:
+        parser.error(f"--duration must be > 0 s, got {args.duration}")
+    if args.max_evals < 1 or args.max_evals_pos_vel < 1:
+        parser.error("--max-evals and --max-evals-pos-vel must be >= 1")
+    csv, lanes = default_recording_paths()
+    recordings = {"synthetic": load_recording(csv, lanes=lanes), "av2": load_recording(AV2)}
+    protocol = Protocol(duration_s=args.duration)
+    args.out.mkdir(parents=True, exist_ok=True)
+    sets: dict[str, tuple[str | None, ParamFile | None]] = {"defaults": (None, None)}
+    fits_doc: dict[str, Any] = {}
+    for rec_name, rec in recordings.items():
+        for components in args.components:
+            evals = args.max_evals if components == "scalar" else args.max_evals_pos_vel
+            name = f"fit-{rec_name}-{components}"
+            print(f"fitting {name}", file=sys.stderr)
+            fits = fit_recording(rec, FITTED, protocol, components=components, max_evals=evals)
+            params = _params(fits, protocol, rec.name)
+            write_params(args.out / f"params_{name}.json", params)
+            sets[name] = (rec_name, params)
+            fits_doc[name] = params.to_json()
+    rows = []
+    for set_name, (fitted_on, params) in sets.items():
+        for rec_name, rec in recordings.items():
+            print(f"scoring {set_name} on {rec_name}", file=sys.stderr)
+            scores = _score(rec, params, protocol)
+            rows.append({"set": set_name, "scored_on": rec_name,
+                         "held_out": fitted_on is not None and fitted_on != rec_name,
+                         "scores": scores, "verdict": _verdict(scores)})
+    doc = json_ready({"protocol": protocol.to_dict(), "target_coverage_95_3s": TARGET_COVERAGE,
+                      "fits": fits_doc, "rows": rows})
+    (args.out / "calibration_cross.json").write_text(json.dumps(doc, indent=2) + "\n")
+    md = _markdown(doc)
+    (args.out / "calibration_cross.md").write_text(md)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,41 @@
+"""Smoke test of experiments/calibration_cross.py (a short window, two evaluations per fit)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from test_experiments import _script
+
+from glk_env.predictors.param_file import load_params
+
+
+def test_calibration_cross_smoke(tmp_path: Path):
+    module = _script("calibration_cross")
+    out = tmp_path / "res"
+    assert module.main(["--duration", "4", "--max-evals", "2", "--components", "scalar",
+                        "--out", str(out)]) == 0
+    doc = json.loads((out / "calibration_cross.json").read_text())
+    sets = {r["set"] for r in doc["rows"]}
+    assert sets == {"defaults", "fit-synthetic-scalar", "fit-av2-scalar"}
+    for row in doc["rows"]:
+        fitted_on = None if row["set"] == "defaults" else row["set"].split("-")[1]
+        assert row["held_out"] == (fitted_on is not None and fitted_on != row["scored_on"])
+        glk, ls = row["scores"]["glk-cv"], row["scores"]["ls-cv"]
+        assert row["verdict"]["glk_ade_le_ls_ade"] == (glk["ade"] <= ls["ade"])
+        assert row["verdict"]["coverage_95_3s_in_90_98"] == (0.9 <= glk["mode_95_3s"] <= 0.98)
+        assert "mixture_95_3s" in row["scores"]["glk-cv-mm"]
+    params = load_params(out / "params_fit-av2-scalar.json")
+    assert params.models["glk-cv-mm"] == params.models["glk-cv"]
+    assert params.fit["models"]["glk-cv"]["nll"] <= params.fit["models"]["glk-cv"]["nll_start"]
+    md = (out / "calibration_cross.md").read_text()
+    assert "| fit-av2-scalar | synthetic | yes |" in md
+
+
+def test_calibration_cross_refuses_bad_arguments(tmp_path, capsys):
+    module = _script("calibration_cross")
+    with pytest.raises(SystemExit) as exc:
+        module.main(["--duration", "0", "--out", str(tmp_path / "out")])
+    assert exc.value.code == 2 and "--duration must be > 0 s" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
