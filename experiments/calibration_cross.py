@@ -5,8 +5,9 @@
 
 `glk-fit` (`glk_env.bench.fit`) on the embedded synthetic recording and on the shipped
 Argoverse 2 scenario, with one variance per model (scalar, the paper's) and with positions and
-velocities apart (pos-vel); then every parameter set, and the package defaults, is scored on
-both recordings under the paper's protocol (Table 1). The -mm model takes glk-cv's fit.
+velocities apart (pos-vel); then every parameter set, the package defaults and the former
+hand-set values are scored on both recordings under the paper's protocol (Table 1). The -mm
+model takes glk-cv's fit.
 
 Targets (issue 15, part 4), on the recording a set was *not* fitted on: the 95 % coverage of
 glk-cv at 3 s within 90-98 %, and glk-cv ADE no worse than ls-cv. Writes
@@ -35,6 +36,11 @@ AV2 = REPO / "data" / "av2" / "scenario_0a1e6f0a-1817-4a98-b02e-db8c9327d151.par
 FITTED = ("cv", "ls-cv", "glk-cv")
 SCORED = ("cv", "ls-cv", "glk-cv", "glk-cv-mm")
 TARGET_COVERAGE = (0.90, 0.98)  # 95 % region at 3 s
+HAND_SET = ParamFile(models={  # the hand-set values every model had before glk-fit existed
+    "cv": {"sigma_cv2": 0.2}, "ls-cv": {"sigma_cv2": 0.2, "sigma_ls2": 0.2},
+    "glk-cv": {"sigma_cv2": 0.2, "sigma_ls2": 1.8},
+    "glk-cv-mm": {"sigma_cv2": 0.2, "sigma_ls2": 1.8},
+}, predict_dt=0.1)
 
 
 def _params(fits: dict[str, Any], protocol: Protocol, name: str) -> ParamFile:
@@ -77,7 +83,9 @@ def _markdown(doc: dict[str, Any]) -> str:
              "Command: `python experiments/calibration_cross.py` "
              f"(duration {doc['protocol']['duration_s']} s, paper protocol). Parameter sets: the "
              "package defaults, and the maximum-likelihood fits (`glk-fit`) on each recording "
-             "with scalar or pos-vel variances. *held out* marks a set scored on the recording "
+             "with scalar or pos-vel variances; *hand-set* is what every model had before the "
+             "fit existed (0.2 per step, glk-cv sigma_ls2 1.8), *defaults* the package "
+             "defaults of this run. *held out* marks a set scored on the recording "
              "it was not fitted on.", "",
              "| set | scored on | held out | ls-cv ADE | glk-cv ADE | glk-cv NLL | "
              "glk-cv 68 % @ 3 s | glk-cv 95 % @ 3 s | glk-cv-mm mixture 95 % @ 3 s | "
@@ -130,7 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     recordings = {"synthetic": load_recording(csv, lanes=lanes), "av2": load_recording(AV2)}
     protocol = Protocol(duration_s=args.duration)
     args.out.mkdir(parents=True, exist_ok=True)
-    sets: dict[str, tuple[str | None, ParamFile | None]] = {"defaults": (None, None)}
+    sets: dict[str, tuple[str | None, ParamFile | None]] = {
+        "hand-set": (None, HAND_SET), "defaults": (None, None)}
     fits_doc: dict[str, Any] = {}
     for rec_name, rec in recordings.items():
         for components in args.components:

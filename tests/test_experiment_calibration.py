@@ -18,9 +18,9 @@ def test_calibration_cross_smoke(tmp_path: Path):
                         "--out", str(out)]) == 0
     doc = json.loads((out / "calibration_cross.json").read_text())
     sets = {r["set"] for r in doc["rows"]}
-    assert sets == {"defaults", "fit-synthetic-scalar", "fit-av2-scalar"}
+    assert sets == {"hand-set", "defaults", "fit-synthetic-scalar", "fit-av2-scalar"}
     for row in doc["rows"]:
-        fitted_on = None if row["set"] == "defaults" else row["set"].split("-")[1]
+        fitted_on = None if row["set"] in ("defaults", "hand-set") else row["set"].split("-")[1]
         assert row["held_out"] == (fitted_on is not None and fitted_on != row["scored_on"])
         glk, ls = row["scores"]["glk-cv"], row["scores"]["ls-cv"]
         assert row["verdict"]["glk_ade_le_ls_ade"] == (glk["ade"] <= ls["ade"])

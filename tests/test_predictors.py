@@ -114,7 +114,7 @@ def test_cv_exact_mean_and_recursive_covariance():
 def test_cv_predictor_matches_moments():
     scene = Scene.create([[0.0, 0.0], [5.0, 5.0]], [[10.0, 0.0], [0.0, -1.0]], lanes=STRAIGHT)
     pred = make("cv").predict(scene, 2.0, 0.5)
-    mean, cov = cv_moments(scene.state, 0.5, 4, 0.2)
+    mean, cov = cv_moments(scene.state, 0.5, 4, 0.11)  # the cv model's fitted default
     np.testing.assert_allclose(pred.mean[:, 0], mean)
     np.testing.assert_allclose(pred.cov[:, 0], cov)
     assert pred.lane.tolist() == [[-1], [-1]]

@@ -18,6 +18,7 @@ import numpy as np
 
 from glk_env.predictors.base import Prediction, Predictor, register, time_grid
 from glk_env.predictors.cv import (
+    CV_MODEL_SIGMA_CV2,
     DEFAULT_SIGMA_CV2,
     as_variances,
     empty_prediction,
@@ -79,13 +80,14 @@ def turn_moments(
 
 
 class ConstantVelocityTurn(Predictor):
-    """`cv-turn`. Args: decay d in [0, 1], eps rad, sigma_cv2 per-step variance."""
+    """`cv-turn`. Args: decay d in [0, 1], eps rad, sigma_cv2 per-step variance (default: the
+    `cv` model's fitted `CV_MODEL_SIGMA_CV2`, so that without a turn it is `cv`)."""
 
     def __init__(
         self,
         decay: float = DEFAULT_DECAY,
         eps: float = DEFAULT_YAW_EPS,
-        sigma_cv2: float | np.ndarray = DEFAULT_SIGMA_CV2,
+        sigma_cv2: float | np.ndarray = CV_MODEL_SIGMA_CV2,
     ) -> None:
         self.decay = check_number("decay", decay, 0.0, 1.0, closed_lo=True)
         self.eps = check_number("eps", eps, 0.0, closed_lo=True)

@@ -21,6 +21,7 @@ from glk_env.predictors.base import Prediction, Predictor, register, time_grid
 from glk_env.scene import Scene
 
 __all__ = [
+    "CV_MODEL_SIGMA_CV2",
     "DEFAULT_SIGMA_CV2",
     "ConstantVelocity",
     "as_variances",
@@ -32,6 +33,10 @@ __all__ = [
 ]
 
 DEFAULT_SIGMA_CV2 = 0.2  # per step, m^2 and (m/s)^2; at dt = 0.1 s: ~12 m std after 6 s
+# The `cv` model's own default: the maximum-likelihood fit (glk-fit, scalar) on the shipped
+# synthetic recording, 0.107, rounded; it lowers the held-out NLL on the AV2 scenario too
+# (docs/models.md, experiments/results/calibration_cross.md). The blends keep DEFAULT_SIGMA_CV2.
+CV_MODEL_SIGMA_CV2 = 0.11
 
 
 def cv_transition(dt: float) -> np.ndarray:
@@ -127,10 +132,11 @@ class ConstantVelocity(Predictor):
     """`cv`: constant velocity with Gaussian noise; M = 1, lane = -1 for every agent.
 
     Args:
-        sigma_cv2: per-step variance, scalar or `[4]` (px, py, vx, vy), m^2 / (m/s)^2.
+        sigma_cv2: per-step variance, scalar or `[4]` (px, py, vx, vy), m^2 / (m/s)^2
+            (default `CV_MODEL_SIGMA_CV2`, fitted on the synthetic recording).
     """
 
-    def __init__(self, sigma_cv2: float | np.ndarray = DEFAULT_SIGMA_CV2) -> None:
+    def __init__(self, sigma_cv2: float | np.ndarray = CV_MODEL_SIGMA_CV2) -> None:
         self.sigma_cv2 = as_variances(sigma_cv2, 1, "sigma_cv2")[0].copy()
 
     def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
