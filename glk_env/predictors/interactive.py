@@ -64,7 +64,11 @@ from glk_env.predictors.cv import cv_transition, scene_state
 from glk_env.predictors.glk import LaneFollowingPredictor, mark_lane_rows
 from glk_env.predictors.idm import MAX_DECEL, MIN_GAP, IDMParams, idm_acceleration
 from glk_env.predictors.lane_plan import LanePlan, scene_association
-from glk_env.predictors.lane_snap import DEFAULT_SIGMA_LS2_SNAP
+from glk_env.predictors.lane_snap import (
+    DEFAULT_SIGMA_LS2_SNAP,
+    LS_CV_SIGMA_CV2,
+    LS_CV_SIGMA_LS2,
+)
 from glk_env.predictors.leaders import (
     DEFAULT_HEADING_TOL,
     DEFAULT_LATERAL_TOL,
@@ -391,7 +395,12 @@ def _factory(blend: str, multimodal: bool, name: str) -> Callable[..., Predictor
             fixed = "blend" if multimodal else "blend and max_modes"
             raise TypeError(f"{name} fixes {fixed}")
         if blend == "ls":
-            params.setdefault("sigma_ls2", DEFAULT_SIGMA_LS2_SNAP)
+            # ls-idm is ls-cv with IDM speeds: the same (fitted) variances; ls-idm-mm those
+            # of ls-cv-mm
+            params.setdefault("sigma_ls2", DEFAULT_SIGMA_LS2_SNAP if multimodal
+                              else LS_CV_SIGMA_LS2)
+            if not multimodal:
+                params.setdefault("sigma_cv2", LS_CV_SIGMA_CV2)
         if multimodal:
             params.setdefault("max_modes", DEFAULT_MAX_MODES)
         else:

@@ -9,9 +9,10 @@ fall back to CV (lane = -1).
 Defaults of `ls-cv` (per step): sigma_ls2 = 11, and sigma_cv2 = 0.027 for its CV fallback: the
 maximum-likelihood fit (glk-fit, scalar) on the shipped synthetic recording (11.4 and 0.0265),
 rounded. They leave the mean (and ADE/FDE) unchanged and lower the NLL on the held-out AV2
-scenario from 23.4 to 4.8 nats (docs/models.md). `ls-cv-mm` and `ls-idm` keep
-`DEFAULT_SIGMA_LS2_SNAP` = 0.2: with the fitted value the NLL of `ls-cv-mm` got worse on both
-recordings (its modes already carry the route uncertainty).
+scenario from 23.4 to 4.8 nats (docs/models.md). `ls-idm` (LS-CV with IDM speeds) takes the
+same values. `ls-cv-mm` and `ls-idm-mm` keep `DEFAULT_SIGMA_LS2_SNAP` = 0.2: with the fitted
+value the NLL of `ls-cv-mm` got worse on both recordings (its modes already carry the route
+uncertainty).
 """
 
 from __future__ import annotations
