@@ -182,3 +182,9 @@ def test_glk_bench_refuses_a_bad_params_file(tmp_path, capsys):
     with pytest.raises(SystemExit):
         bench_cli.main(["--params", str(bad), "--out", str(tmp_path / "o")])
     assert "models.glk-cv.sigma_ls2" in capsys.readouterr().err
+
+
+def test_only_the_glk_blends_report_a_gain(stacked):
+    assert fit_model("ls-cv", stacked, SHORT, max_evals=2).gain is None  # K = I
+    assert fit_model("cv", stacked, SHORT, max_evals=2).gain is None
+    assert fit_model("glk-cv-mm", stacked, SHORT, max_evals=2).gain is not None

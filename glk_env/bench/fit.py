@@ -101,8 +101,8 @@ class ModelFit:
         evaluations: objective evaluations used.
         converged: the optimiser's own convergence flag (False when it ran out of
             evaluations; the result is still the best point seen).
-        gain: `[4]` per-step GLK gain K (Theorem 1) per component, when both variances are
-            fitted; None otherwise.
+        gain: `[4]` per-step GLK gain K (Theorem 1) per component, for the GLK blends (None
+            for the others: lane snapping has K = I whatever its variances).
         noise: `[4]` per-step GLK noise Sigma per component, likewise.
     """
 
@@ -330,7 +330,7 @@ def fit_model(
     best = min(seen, key=seen.__getitem__)  # the best point seen (ties: the first)
     params = params_of(np.asarray(best))
     gain = noise = None
-    if set(names) == set(FIT_PARAMS):
+    if set(names) == set(FIT_PARAMS) and getattr(make(model), "blend", None) == "glk":
         k, q = glk_gain_noise(np.broadcast_to(params["sigma_cv2"], (4,)),
                               np.broadcast_to(params["sigma_ls2"], (4,)))
         gain, noise = k.tolist(), q.tolist()
