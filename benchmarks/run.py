@@ -1,6 +1,6 @@
 """Speed and memory figures of glk-env, measured side by side in one run.
 
-    python benchmarks/run.py --json OUT.json [--quick] [--only predictors,idm,wrapper,replay]
+    python benchmarks/run.py --json OUT.json [--quick] [--only predictors,idm,...,learned]
 
 Each section lives in `benchmarks/bench_<name>.py` and exposes `run(quick: bool) -> dict`;
 the dicts are merged into one JSON document. Every figure is a ratio against something measured
@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-SECTIONS = ("predictors", "idm", "wrapper", "replay")
+SECTIONS = ("predictors", "idm", "wrapper", "replay", "learned")
 
 
 def _merge(into: dict[str, Any], new: dict[str, Any]) -> None:

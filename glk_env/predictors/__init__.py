@@ -5,7 +5,7 @@ Importing the model modules below fills the registry.
 """
 
 import glk_env.predictors.interactive  # noqa: F401  (registers ls-idm, glk-idm and their -mm)
-from glk_env.predictors import curvature, cv, glk, lane_snap, multimodal  # noqa: F401
+from glk_env.predictors import curvature, cv, glk, lane_snap, learned, multimodal  # noqa: F401
 from glk_env.predictors.base import Prediction, Predictor, available, make, register, time_grid
 from glk_env.predictors.blend import glk_jacobian, glk_rollout, glk_step, lane_snap_step
 
