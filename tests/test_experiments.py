@@ -80,3 +80,22 @@ def test_scripts_refuse_bad_arguments_by_name(script, argv, message, tmp_path, c
         module.main([*argv, "--out", str(tmp_path / "out")])
     assert exc.value.code == 2 and message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_learned_ood_smoke(tmp_path: Path):
+    """One control epoch, 3 s scored, CV beside: both tables and the control model written."""
+    pytest.importorskip("torch")
+    script = _script("learned_ood")
+    out = tmp_path / "ood"
+    assert script.main(["--epochs", "1", "--duration", "3", "--baselines", "cv",
+                        "--out", str(out)]) == 0
+    doc = json.loads((out / "learned_ood.json").read_text())
+    assert set(doc["av2"]["models"]) == {"learned-synth", "cv"}
+    assert set(doc["control"]["models"]) == {"learned-timesplit", "learned-synth", "cv"}
+    assert doc["control"]["protocol"]["start_s"] == pytest.approx(doc["info"]["t_split"])
+    for part in ("av2", "control"):
+        assert doc[part]["protocol"]["history_s"] == 3.5
+        assert all(m["n_predictions"] > 0 for m in doc[part]["models"].values())
+        assert (out / part / "results.md").is_file()
+    assert (out / "control" / "timesplit.pt").is_file()
+    assert "| learned-synth |" in (out / "learned_ood.md").read_text()
