@@ -38,6 +38,7 @@ from glk_env.data.recording import Recording
 from glk_env.data.synthetic import default_recording_paths
 from glk_env.predictors import make
 from glk_env.predictors.learned import DEFAULT_CHECKPOINT, LearnedConfig, LearnedPredictor
+from glk_env.predictors.learned.train import TrainSettings
 
 REPO = Path(__file__).resolve().parents[1]
 BASELINES = ("cv", "glk-cv", "glk-idm")
@@ -50,7 +51,7 @@ def train_time_split(recording: Recording, t_split: float, cfg: LearnedConfig, e
     """Train on the rows with time <= t_split (validation: its own last 20 %); save to `out`."""
     from glk_env.predictors.learned.checkpoint import save_checkpoint
     from glk_env.predictors.learned.dataset import samples_from_recording, split_by_time
-    from glk_env.predictors.learned.train import TrainSettings, fit
+    from glk_env.predictors.learned.train import fit
     from glk_env.versions import installed_versions
 
     start = recording.start_time
@@ -106,7 +107,8 @@ def main(argv: list[str] | None = None) -> int:
                    "the first in data/av2/)")
     p.add_argument("--train-fraction", type=float, default=0.7,
                    help="control: fraction of the recording trained on (default %(default)s)")
-    p.add_argument("--epochs", type=int, default=30, help="control model epochs")
+    p.add_argument("--epochs", type=int, default=TrainSettings().epochs,
+                   help="control model epochs (default %(default)s, as the shipped model)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--baselines", default=",".join(BASELINES),
                    help="comma list of physics models scored beside (default %(default)s)")
