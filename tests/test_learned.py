@@ -294,10 +294,14 @@ def test_checkpoint_round_trip(tmp_path, toy_split, toy):
     model = TrackEncoderModel(TINY)
     model.load_state_dict(state)
     with torch.no_grad():
-        _, mu, _ = model(torch.from_numpy(history_features(scene, TINY)))
+        _, mu, sigma = model(torch.from_numpy(history_features(scene, TINY)))
     origin, rot = agent_frames(scene)
     want = to_world_frame(mu.double().numpy() * POS_SCALE, origin, rot)
     np.testing.assert_allclose(a.xy, want, atol=1e-9)
+    # the closed-form rotation of the covariance against the matrix product R^T diag(s2) R
+    s2 = (sigma.double().numpy() * POS_SCALE) ** 2
+    want_cov = np.einsum("nia,nkti,nib->nktab", rot, s2, rot)
+    np.testing.assert_allclose(a.position_cov, want_cov, rtol=1e-12, atol=1e-12)
 
 
 def test_bad_checkpoints_name_the_file(tmp_path, toy_split):
@@ -346,8 +350,9 @@ def test_glk_train_cli_is_repeatable(tmp_path, toy, capsys):
     assert record["command"].startswith("glk-train --recording")
     assert len(record["epochs"]) == 2 and record["data"]["n_val"] > 0
     assert any((tmp_path / "tb").iterdir())
-    assert main(args) == 0
-    assert (tmp_path / "m.pt").read_bytes() == first  # same command, same bytes
+    again = [a for a in args if a not in ("--quiet", "--tensorboard", str(tmp_path / "tb"))]
+    assert main([*again, "--no-tensorboard"]) == 0
+    assert (tmp_path / "m.pt").read_bytes() == first  # same data and settings, same bytes
 
 
 def test_glk_train_cli_bad_input(tmp_path, capsys):

@@ -107,7 +107,8 @@ def train_on_recordings(
     """Train on `spec` and write `out` (.pt) plus `out` with .json; returns the JSON record.
 
     The record holds the data (paths, sha256, split), the horizon and history, the config,
-    the settings, the per-epoch losses, the best epoch, the installed versions and `command`.
+    the settings, the per-epoch losses, the best epoch and the installed versions; the JSON
+    file adds `command` and the wall time.
     """
     from glk_env.versions import installed_versions
 
@@ -119,12 +120,14 @@ def train_on_recordings(
     state, logs, best = fit(train, val, cfg, settings, progress=progress,
                             tensorboard_dir=tensorboard_dir)
     record: dict[str, Any] = {
-        "format": FORMAT, "version": VERSION, "protocol": protocol, "command": command,
+        "format": FORMAT, "version": VERSION, "protocol": protocol,
         "horizon_s": cfg.horizon_s, "history_s": cfg.history_s,
         "config": cfg.to_dict(), "settings": settings.to_dict(), "data": split,
         "epochs": [{k: (None if v != v else v) for k, v in vars(e).items()} for e in logs],
         "best_epoch": best, "versions": installed_versions(),
     }
-    save_checkpoint(out, cfg, state, record,
-                    json_extra={"wall_s": round(time.perf_counter() - tic, 1)})
-    return record
+    # the command and the wall time go to the JSON only: the checkpoint's bytes then depend
+    # on the data, the config, the settings and the output file name, not on --quiet etc.
+    extra = {"command": command, "wall_s": round(time.perf_counter() - tic, 1)}
+    save_checkpoint(out, cfg, state, record, json_extra=extra)
+    return {**record, **extra}

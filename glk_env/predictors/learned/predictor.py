@@ -118,18 +118,26 @@ class LearnedPredictor(Predictor):
         var_m = (sigma.cpu().double().numpy() * POS_SCALE) ** 2
         pos, pos_var, vel, vel_var = interpolate_knots(mu_m, var_m, cfg.pred_dt, times)
         origin, rot = agent_frames(scene)
+        c = rot[:, 0, 0][:, None, None]  # cos psi, [N, 1, 1]
+        sn = rot[:, 0, 1][:, None, None]  # sin psi
         mean = np.empty((n, k, t, 4))
-        # p = p0 + R^T l, v = R^T u; Sigma = R^T diag(s2) R
-        mean[..., :2] = origin[:, None, None] + np.einsum("nji,nktj->nkti", rot, pos)
-        mean[..., 2:] = np.einsum("nji,nktj->nkti", rot, vel)
+        # p = p0 + R^T l, v = R^T u:  x = c l_x - s l_y,  y = s l_x + c l_y
+        mean[..., 0] = origin[:, 0, None, None] + c * pos[..., 0] - sn * pos[..., 1]
+        mean[..., 1] = origin[:, 1, None, None] + sn * pos[..., 0] + c * pos[..., 1]
+        mean[..., 2] = c * vel[..., 0] - sn * vel[..., 1]
+        mean[..., 3] = sn * vel[..., 0] + c * vel[..., 1]
         cov = np.zeros((n, k, t, 4, 4))
-        cov[..., :2, :2] = np.einsum("nia,nkti,nib->nktab", rot, pos_var, rot)
-        cov[..., 2:, 2:] = np.einsum("nia,nkti,nib->nktab", rot, vel_var, rot)
+        for i, var in ((0, pos_var), (2, vel_var)):
+            # R^T diag(a, b) R = [[a c^2 + b s^2, (a - b) c s], [(a - b) c s, a s^2 + b c^2]]
+            a, b, j = var[..., 0], var[..., 1], i + 1
+            cov[..., i, i] = a * c * c + b * sn * sn
+            cov[..., j, j] = a * sn * sn + b * c * c
+            cov[..., i, j] = cov[..., j, i] = (a - b) * c * sn
         valid = np.repeat(scene.valid[:, None], k, axis=1)
+        gone = ~scene.valid
+        mean[gone], cov[gone] = 0.0, 0.0
         return Prediction(
-            ids=scene.ids.copy(), times=times,
-            mean=np.where(valid[:, :, None, None], mean, 0.0),
-            cov=np.where(valid[:, :, None, None, None], cov, 0.0),
+            ids=scene.ids.copy(), times=times, mean=mean, cov=cov,
             prob=np.where(valid, prob, 0.0), valid=valid,
             lane=np.full((n, k), -1, dtype=np.int64), model=self.name or "learned",
         )
