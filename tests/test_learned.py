@@ -224,6 +224,12 @@ def test_horizon_beyond_the_model_is_refused():
         p.predict(Scene.create(np.zeros((1, 2)), np.ones((1, 2))), 8.0, 0.1)
 
 
+def test_without_torch_the_error_says_what_to_install(monkeypatch):
+    monkeypatch.setitem(sys.modules, "torch", None)  # makes `import torch` raise ImportError
+    with pytest.raises(ImportError, match=r"glk-env\[agents\]"):
+        make("learned")
+
+
 def test_device_must_exist():
     with pytest.raises(ValueError, match="device"):
         make("learned", device="tpu")

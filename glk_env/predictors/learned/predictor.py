@@ -80,7 +80,11 @@ class LearnedPredictor(Predictor):
     """
 
     def __init__(self, checkpoint: str | Path | None = None, device: str = "cpu") -> None:
-        import torch
+        try:
+            import torch
+        except ImportError as exc:
+            raise ImportError("the 'learned' predictor needs torch: pip install "
+                              "'glk-env[agents]'") from exc
 
         from glk_env.predictors.learned.model import TrackEncoderModel
 
