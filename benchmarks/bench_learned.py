@@ -4,8 +4,8 @@
 
 Set-up: the scene of `bench_predictors.curved_scene` (N agents on 20 concentric circular
 lanes), given 3.5 s of constant-velocity history at 0.1 s so the network reads a full
-track; horizon 6 s at dt = 0.1 s (60 steps), the shipped checkpoint on the CPU with torch's
-thread count as the process has it (recorded). Figures per N:
+track; horizon 6 s at dt = 0.1 s (60 steps), the shipped checkpoint on the CPU with the
+predictor's default of one torch thread (recorded). Figures per N:
 
 - `seconds`: best wall time of `predict` (features, network, interpolation, covariances).
 - `agent_steps_per_s`: N x 60 / seconds.
@@ -56,7 +56,7 @@ def run(quick: bool = False) -> dict[str, Any]:
     learned, glk_cv = make("learned"), make("glk-cv")
     out: dict[str, Any] = {"config": {"horizon_s": HORIZON_S, "dt": DT, "steps": STEPS,
                                       "sizes": sizes, "repeats": repeats, "device": "cpu",
-                                      "torch_threads": torch.get_num_threads(),
+                                      "torch_threads": learned.threads or torch.get_num_threads(),
                                       "checkpoint": str(learned.checkpoint_path.name)},
                            "glk_cv": {}, "learned": {}}
     for n in sizes:

@@ -230,6 +230,19 @@ def test_without_torch_the_error_says_what_to_install(monkeypatch):
         make("learned")
 
 
+def test_predict_runs_on_its_own_thread_count_and_restores_torchs():
+    scene = Scene.create(np.zeros((2, 2)), np.ones((2, 2)))
+    torch.set_num_threads(2)
+    try:
+        for threads in (1, None):
+            make("learned", threads=threads).predict(scene, 6.0, 0.5).validate()
+            assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(1)
+    with pytest.raises(ValueError, match="threads"):
+        make("learned", threads=0)
+
+
 def test_device_must_exist():
     with pytest.raises(ValueError, match="device"):
         make("learned", device="tpu")

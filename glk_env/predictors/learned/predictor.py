@@ -77,9 +77,14 @@ class LearnedPredictor(Predictor):
     Args:
         checkpoint: a file written by `glk-train` (default: the shipped `default.pt`).
         device: "cpu" (default), "cuda" or "auto".
+        threads: torch CPU threads during `predict` (1; torch's own setting is restored after
+            each call), None to leave torch's setting. On a shared or busy machine torch's
+            default of one thread per core made a call on 8 agents 20x slower (0.3 s
+            against 15 ms), the batches here being small.
     """
 
-    def __init__(self, checkpoint: str | Path | None = None, device: str = "cpu") -> None:
+    def __init__(self, checkpoint: str | Path | None = None, device: str = "cpu",
+                 threads: int | None = 1) -> None:
         try:
             import torch
         except ImportError as exc:
@@ -88,6 +93,10 @@ class LearnedPredictor(Predictor):
 
         from glk_env.predictors.learned.model import TrackEncoderModel
 
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int)
+                                    or threads < 1):
+            raise ValueError(f"threads must be None or an integer >= 1, got {threads!r}")
+        self.threads = threads
         ckpt = load_checkpoint(DEFAULT_CHECKPOINT if checkpoint is None else checkpoint)
         self.device = resolve_device(device)
         self.config: LearnedConfig = ckpt.config
@@ -115,8 +124,14 @@ class LearnedPredictor(Predictor):
                               np.zeros((0, k), bool), np.full((0, k), -1), self.name)
         torch = self._torch
         feats = torch.from_numpy(history_features(scene, cfg)).to(self.device)
-        with torch.no_grad():
-            logits, mu, sigma = self._model(feats)
+        old_threads = torch.get_num_threads()
+        if self.threads is not None:
+            torch.set_num_threads(self.threads)
+        try:
+            with torch.no_grad():
+                logits, mu, sigma = self._model(feats)
+        finally:
+            torch.set_num_threads(old_threads)
         prob = torch.softmax(logits.double(), dim=1).cpu().numpy()
         mu_m = mu.cpu().double().numpy() * POS_SCALE
         var_m = (sigma.cpu().double().numpy() * POS_SCALE) ** 2
@@ -148,5 +163,6 @@ class LearnedPredictor(Predictor):
 
 
 @register("learned")
-def _make_learned(checkpoint: str | Path | None = None, device: str = "cpu") -> Predictor:
-    return LearnedPredictor(checkpoint=checkpoint, device=device)
+def _make_learned(checkpoint: str | Path | None = None, device: str = "cpu",
+                  threads: int | None = 1) -> Predictor:
+    return LearnedPredictor(checkpoint=checkpoint, device=device, threads=threads)
