@@ -56,6 +56,7 @@ MODEL_STYLES: Mapping[str, tuple[str, str]] = MappingProxyType({
     "ls-idm-mm": ("#e377c2", "-."),  # pink
     "glk-idm-mm": ("#7f7f7f", "-."),  # grey
     "oracle": ("#000000", "-."),  # black: the true future (agents.controls registers it)
+    "learned": ("#e6ab02", "-"),  # gold: the trained network (glk_env.predictors.learned)
 })
 # colours for names outside MODEL_STYLES (picked by a hash of the name, so stable everywhere)
 _SPARE = ("#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173", "#3182bd", "#e6550d",
