@@ -321,3 +321,52 @@ def test_random_scenes_stay_finite(x: list[float], data: st.DataObject) -> None:
         # with the prior-mean v0 = 15 m/s the IDM never drives a car past max(start speed, v0)
         assert np.all(speed[pred.valid] <= max(*v, 15.0) + 1e-9)
         np.testing.assert_allclose(pred.prob.sum(axis=1), 1.0)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    offset=st.sampled_from([0.0, 1e6]),
+    n=st.integers(0, 40),
+    lookahead=st.floats(5.0, 90.0),
+    lateral_tol=st.floats(0.3, 20.0),
+    heading_tol=st.floats(0.05, 3.2),
+)
+def test_compiled_leaders_equal_the_reference(
+    seed: int, offset: float, n: int, lookahead: float, lateral_tol: float, heading_tol: float
+) -> None:
+    """`find_leaders` (numba) == `find_leaders_reference` (numpy): a curve of short segments
+    into a straight (a joint), a fork, a closed loop, route ends (extrapolation), cars on and
+    off the lanes, invalid cars, far coordinates."""
+    rng = np.random.default_rng(seed)
+    phi = np.linspace(-np.pi / 2, 0.0, int(rng.integers(2, 30)))
+    arc = np.stack([80 * np.cos(phi), 80 + 80 * np.sin(phi)], 1)
+    loop = np.stack([40 * np.cos(phi * 4), 40 * np.sin(phi * 4)], 1)[::-1] + [200.0, 0.0]
+    lm = LaneMap.from_polylines(
+        [arc + [offset, 0.0], [[80.0 + offset, 80.0], [80.0 + offset, 200.0]],
+         [[80.0 + offset, 80.0], [160.0 + offset, 120.0]], loop + [offset, 0.0]],
+        successors={"0": ["1", "2"], "3": ["3"]},
+    )
+    pos = np.c_[rng.uniform(-20, 250, n) + offset, rng.uniform(-50, 200, n)]
+    heading = rng.uniform(-np.pi, np.pi, n)
+    length = rng.uniform(3.0, 6.0, n)
+    valid = rng.random(n) < 0.9
+    routes, rq, _ = build_routes(lm, rng.integers(0, 4, n), np.full(n, 300.0), 2)
+    row_s = project_on_routes(routes, pos[rq]).s
+    kw = {"lookahead": lookahead, "lateral_tol": lateral_tol, "heading_tol": heading_tol}
+    fast = find_leaders(routes, rq, row_s, pos, heading, length, valid, **kw)
+    ref = find_leaders(routes, rq, row_s, pos, heading, length, valid, backend="numpy", **kw)
+    np.testing.assert_array_equal(fast.leader, ref.leader)
+    np.testing.assert_allclose(fast.gap, ref.gap, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fast.ds, ref.ds, rtol=0, atol=1e-9)
+
+
+def test_compiled_leaders_find_a_queue() -> None:
+    """A queue on one lane: each car's leader is the next one (the kernel is not vacuous)."""
+    lm = two_lanes_with_successor()
+    pos = np.c_[np.arange(5) * 12.0 + 3.0, np.zeros(5)]
+    found = leaders_of(lm, pos, np.zeros(5, np.int64))
+    np.testing.assert_array_equal(found.leader, [1, 2, 3, 4, -1])
+    np.testing.assert_allclose(found.gap[:4], 12.0 - SIZE[0])
+    with pytest.raises(ValueError, match="backend"):
+        leaders_of(lm, pos, np.zeros(5, np.int64), backend="cuda")

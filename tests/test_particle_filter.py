@@ -234,3 +234,79 @@ def test_row_order_of_the_observations_does_not_matter() -> None:
     tb, wb = b.particles(ids)
     np.testing.assert_array_equal(ta, tb)
     np.testing.assert_array_equal(wa, wb)
+
+
+# ------------------------------------------------------------- compiled == reference
+
+
+def _filter_state(pf: IDMParticleFilter) -> tuple[np.ndarray, ...]:
+    n = pf.num_vehicles
+    return (pf._theta[:, :n], pf._k[:, :n], pf._w[:n], pf._best[:n], pf._count[:n],
+            pf._ids[:n])
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    particles=st.sampled_from([1, 7, 64, 129, 300]),
+    followers=st.integers(1, 6),
+    free=st.integers(0, 12),
+    jitter=st.sampled_from([0.0, 0.02]),
+    interval=st.sampled_from([0.0, 0.1, 0.25]),
+)
+def test_numba_update_equals_the_numpy_reference(
+    seed: int, particles: int, followers: int, free: int, jitter: float, interval: float
+) -> None:
+    """The compiled update gives the reference's particles, weights, estimates and random
+    stream bit for bit: block and gathered paths (free cars make informative rows a minority
+    or not), resampling with and without jitter, odd particle counts (numpy's pairwise sum),
+    vehicles appearing and leaving, noisy speeds."""
+    rng = np.random.default_rng(seed)
+    params = IDMParams(v0=rng.uniform(10, 25), s0=rng.uniform(1, 3), s1=rng.uniform(0, 2),
+                       T=rng.uniform(0.6, 1.8), a_max=rng.uniform(0.8, 2.5), b=rng.uniform(1, 3))
+    x, v = platoon(params, followers=followers, duration=4.0)
+    n = x.shape[1] + free
+    ids = np.r_[np.arange(x.shape[1]) + 50, rng.permutation(free)]
+    has = np.r_[np.arange(x.shape[1]) > 0, np.zeros(free, bool)]
+    kw = {"seed": seed % 1000, "jitter": jitter, "update_interval_s": interval}
+    fast = IDMParticleFilter(particles, backend="numba", **kw)
+    ref = IDMParticleFilter(particles, backend="numpy", **kw)
+    for k in range(x.shape[0]):
+        gap = np.r_[np.inf, x[k, :-1] - x[k, 1:] - LENGTH, np.full(free, np.inf)]
+        lead_v = np.r_[np.nan, v[k, :-1], np.full(free, np.nan)]
+        speed = np.r_[v[k] + rng.normal(0, 0.1, v.shape[1]), rng.uniform(0, 15, free)]
+        keep = rng.random(n) < (0.97 if k < 30 else 0.6)  # cars leave and come back
+        for pf in (fast, ref):
+            pf.update(ids[keep], k * 0.1, speed[keep], gap[keep], lead_v[keep], has[keep])
+    for got, want in zip(_filter_state(fast), _filter_state(ref), strict=True):
+        np.testing.assert_array_equal(got, want)
+    assert fast._rng.random() == ref._rng.random()  # the same draws were taken
+    assert np.max(ref._count[: ref.num_vehicles]) > 0  # the stream did update the weights
+
+
+def test_numba_update_resamples_like_the_reference() -> None:
+    """A sharp likelihood (tiny speed noise) resamples almost every update: still identical."""
+    x, v = platoon(followers=4, duration=5.0)
+    kw = {"speed_sigma": 0.01, "accel_sigma": 0.0, "jitter": 0.0}
+    fast = IDMParticleFilter(100, backend="numba", **kw)
+    ref = IDMParticleFilter(100, backend="numpy", **kw)
+    feed(fast, x, v)
+    feed(ref, x, v)
+    for got, want in zip(_filter_state(fast), _filter_state(ref), strict=True):
+        np.testing.assert_array_equal(got, want)
+    # without jitter, resampled rows hold copies: fewer distinct particles than P
+    assert len(np.unique(ref._theta[0, 1])) < 100
+
+
+def test_backend_is_checked() -> None:
+    with pytest.raises(ValueError, match="backend"):
+        IDMParticleFilter(10, backend="cuda")
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 5000), st.integers(0, 2**32 - 1))
+def test_pairwise_sum_is_numpys(n: int, seed: int) -> None:
+    from glk_env.predictors.pf_kernels import _pairwise_sum
+
+    a = (np.random.default_rng(seed).random(n + 3).astype(np.float32) ** 3)
+    assert _pairwise_sum(a, 3, n) == a[3:].sum()  # bit for bit, any length and offset

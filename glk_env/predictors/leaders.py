@@ -33,6 +33,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 from glk_env.geometry.routes import RouteBatch, locate_on_routes
@@ -44,6 +45,7 @@ __all__ = [
     "DEFAULT_VEHICLE_LENGTH",
     "Leaders",
     "find_leaders",
+    "find_leaders_reference",
     "nearest_ahead",
     "vehicle_lengths",
 ]
@@ -215,7 +217,7 @@ def _window_boxes(
     return lo, hi
 
 
-def find_leaders(
+def find_leaders_reference(
     routes: RouteBatch,
     row_agent: np.ndarray,
     row_s: np.ndarray,
@@ -244,6 +246,9 @@ def find_leaders(
 
     Returns:
         `Leaders` of the R rows (agent indices into the N agents; never the row's own agent).
+
+    The readable numpy reference of `find_leaders` (KD-tree pairs, box prefilter, chunked
+    window projection); the compiled kernel must equal it.
     """
     lookahead = _check("lookahead", lookahead)
     lateral_tol = _check("lateral_tol", lateral_tol)
@@ -308,3 +313,200 @@ def find_leaders(
         r, prow, cand, s_c - row_s[prow], d_c, heading[cand] - th_c, half,
         lookahead=lookahead, lateral_tol=lateral_tol, heading_tol=heading_tol,
     )
+
+
+# ---------------------------------------------------------------------- compiled kernel
+#
+# The same selection as `find_leaders_reference`, one row at a time: the candidates within the
+# reach (the KD-tree pairs) come from agents sorted by x (a strip |x_j - x_i| <= reach), then
+# the box prefilter, the window projection of `_pair_frenet` and the admissibility test of
+# `nearest_ahead`, keeping the nearest (ties: lowest index). Same window (the batch-wide
+# width) and the same arithmetic, so the result equals the reference.
+
+
+@njit(cache=True)
+def _locate_count(s_row: np.ndarray, last: int, value: float) -> int:
+    """Segment holding arc length `value`: interior starts `s[1..last]` at or below it."""
+    k = 0
+    for j in range(1, last + 1):
+        if s_row[j] <= value:
+            k += 1
+    return min(k, last)
+
+
+@njit(cache=True)
+def _row_box(
+    vertices: np.ndarray, seg_dir: np.ndarray, r: int, lo: int, width: int, nseg: int,
+    reach: float,
+) -> tuple[float, float, float, float]:
+    """`_window_boxes` of one row: `(x_min, y_min, x_max, y_max)` m."""
+    last_v = max(nseg, 0)  # num_vertices - 1
+    x0 = y0 = np.inf
+    x1 = y1 = -np.inf
+    for k in range(width + 1):
+        v = min(lo + k, last_v)
+        x, y = vertices[r, v, 0], vertices[r, v, 1]
+        x0, y0, x1, y1 = min(x0, x), min(y0, y), max(x1, x), max(y1, y)
+    if lo == 0:  # the first segment extrapolates backwards
+        x = vertices[r, 0, 0] - reach * seg_dir[r, 0, 0]
+        y = vertices[r, 0, 1] - reach * seg_dir[r, 0, 1]
+        x0, y0, x1, y1 = min(x0, x), min(y0, y), max(x1, x), max(y1, y)
+    if lo + width - 1 >= nseg - 1:  # the last segment extrapolates forwards
+        e = max(nseg - 1, 0)
+        x = vertices[r, last_v, 0] + reach * seg_dir[r, e, 0]
+        y = vertices[r, last_v, 1] + reach * seg_dir[r, e, 1]
+        x0, y0, x1, y1 = min(x0, x), min(y0, y), max(x1, x), max(y1, y)
+    return x0, y0, x1, y1
+
+
+@njit(cache=True)
+def _window_frenet(
+    vertices: np.ndarray, s_tab: np.ndarray, seg_dir: np.ndarray, seg_heading: np.ndarray,
+    seg_length: np.ndarray, r: int, lo: int, width: int, nseg: int, px: float, py: float,
+) -> tuple[float, float, float]:
+    """`_pair_frenet` of one point: `(s, d, theta)` on route r over segments lo..lo+width-1."""
+    best, pick = np.inf, -1
+    for k in range(width):
+        c = lo + k
+        if c >= nseg:
+            continue
+        ux, uy, ln = seg_dir[r, c, 0], seg_dir[r, c, 1], seg_length[r, c]
+        rx, ry = px - vertices[r, c, 0], py - vertices[r, c, 1]
+        tc = min(max(rx * ux + ry * uy, 0.0), ln)
+        d2 = (rx - tc * ux) ** 2 + (ry - tc * uy) ** 2
+        if d2 < best:
+            best, pick = d2, c
+    if pick < 0:  # no segment in the window: the reference's argmin over inf takes the first
+        pick = min(lo, max(nseg - 1, 0))
+    ux, uy = seg_dir[r, pick, 0], seg_dir[r, pick, 1]
+    rx, ry = px - vertices[r, pick, 0], py - vertices[r, pick, 1]
+    t = rx * ux + ry * uy
+    if pick != 0:
+        t = max(t, 0.0)
+    if pick < nseg - 1:
+        t = min(t, seg_length[r, pick])
+    fx, fy = rx - t * ux, ry - t * uy
+    sign = 1.0 if ux * ry - uy * rx >= 0 else -1.0  # left of the route is positive
+    return s_tab[r, pick] + t, sign * np.hypot(fx, fy), seg_heading[r, pick]
+
+
+@njit(cache=True)
+def _leaders_kernel(
+    vertices: np.ndarray, s_tab: np.ndarray, num_vertices: np.ndarray, seg_dir: np.ndarray,
+    seg_heading: np.ndarray, seg_length: np.ndarray, row_agent: np.ndarray, row_s: np.ndarray,
+    seg_lo: np.ndarray, width: int, position: np.ndarray, heading: np.ndarray,
+    length: np.ndarray, valid: np.ndarray, lookahead: float, lateral_tol: float,
+    heading_tol: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`(leader [R], gap [R], ds [R])`, see `find_leaders` (rows with agents `row_agent`)."""
+    r_count = row_agent.shape[0]
+    leader = np.full(r_count, -1, np.int64)
+    gap = np.full(r_count, np.inf)
+    best_ds = np.full(r_count, np.inf)
+    reach = lookahead + lateral_tol
+    idx = np.flatnonzero(valid)
+    if idx.size < 2:
+        return leader, gap, best_ds
+    by_x = idx[np.argsort(position[idx, 0], kind="mergesort")]
+    xs = position[by_x, 0]
+    two_pi = 2.0 * np.pi
+    for r in range(r_count):
+        i = row_agent[r]
+        if not valid[i]:
+            continue
+        nseg = max(num_vertices[r] - 1, 0)
+        lo = seg_lo[r]
+        bx0, by0, bx1, by1 = _row_box(vertices, seg_dir, r, lo, width, nseg, reach)
+        xi, yi = position[i, 0], position[i, 1]
+        a = np.searchsorted(xs, xi - reach, side="left")
+        b = np.searchsorted(xs, xi + reach, side="right")
+        for q in range(a, b):
+            j = by_x[q]
+            px, py = position[j, 0], position[j, 1]
+            if j == i or (px - xi) ** 2 + (py - yi) ** 2 > reach * reach:
+                continue
+            if (px < bx0 - lateral_tol or px > bx1 + lateral_tol
+                    or py < by0 - lateral_tol or py > by1 + lateral_tol):
+                continue
+            s_j, d_j, th = _window_frenet(
+                vertices, s_tab, seg_dir, seg_heading, seg_length, r, lo, width, nseg, px, py
+            )
+            ds = s_j - row_s[r]
+            dh = (heading[j] - th + np.pi) % two_pi - np.pi
+            if not (ds > 0 and ds <= lookahead and abs(d_j) <= lateral_tol
+                    and abs(dh) <= heading_tol and np.isfinite(ds)):
+                continue
+            if ds < best_ds[r] or (ds == best_ds[r] and j < leader[r]):
+                best_ds[r] = ds
+                leader[r] = j
+                # gap = (s_j - s_i) - (length_i + length_j) / 2
+                gap[r] = ds - 0.5 * (length[i] + length[j])
+    return leader, gap, best_ds
+
+
+def find_leaders(
+    routes: RouteBatch,
+    row_agent: np.ndarray,
+    row_s: np.ndarray,
+    position: np.ndarray,
+    heading: np.ndarray,
+    length: np.ndarray,
+    valid: np.ndarray | None = None,
+    *,
+    seg_hint: np.ndarray | None = None,
+    lookahead: float = DEFAULT_LOOKAHEAD,
+    lateral_tol: float = DEFAULT_LATERAL_TOL,
+    heading_tol: float = DEFAULT_HEADING_TOL,
+    backend: str = "numba",
+) -> Leaders:
+    """Leaders of R follower rows among N agents (arguments as `find_leaders_reference`).
+
+    `backend="numba"` runs the compiled kernel (one pass over rows, no pair arrays);
+    `backend="numpy"` the reference. Both give the same leaders and gaps. `seg_hint` only
+    speeds up the reference (the kernel locates the window by a direct count).
+    """
+    if backend not in ("numba", "numpy"):
+        raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
+    kw = {"lookahead": lookahead, "lateral_tol": lateral_tol, "heading_tol": heading_tol}
+    if backend == "numpy":
+        return find_leaders_reference(
+            routes, row_agent, row_s, position, heading, length, valid, seg_hint=seg_hint, **kw
+        )
+    lookahead = _check("lookahead", lookahead)
+    lateral_tol = _check("lateral_tol", lateral_tol)
+    heading_tol = _check("heading_tol", heading_tol)
+    p = np.ascontiguousarray(position, dtype=np.float64).reshape(-1, 2)
+    n = p.shape[0]
+    r = routes.num_routes
+    row_agent = np.asarray(row_agent, dtype=np.int64).reshape(r)
+    row_s = np.asarray(row_s, dtype=np.float64).reshape(r)
+    heading = np.asarray(heading, dtype=np.float64).reshape(n)
+    length = np.asarray(length, dtype=np.float64).reshape(n)
+    valid = np.ones(n, dtype=bool) if valid is None else np.asarray(valid, dtype=bool).reshape(n)
+    if r == 0 or routes.seg_length.shape[1] == 0:
+        return Leaders(np.full(r, -1, np.int64), np.full(r, np.inf), np.full(r, np.inf))
+    seg_lo, width = _windows(routes.s, routes.num_vertices, row_s, lookahead + lateral_tol)
+    leader, gap, ds = _leaders_kernel(
+        routes.vertices, routes.s, routes.num_vertices, routes.seg_dir, routes.seg_heading,
+        routes.seg_length, row_agent, row_s, seg_lo, width, p, heading, length, valid,
+        lookahead, lateral_tol, heading_tol,
+    )
+    return Leaders(leader=leader, gap=gap, ds=ds)
+
+
+@njit(cache=True)
+def _windows(
+    s_tab: np.ndarray, num_vertices: np.ndarray, row_s: np.ndarray, reach: float
+) -> tuple[np.ndarray, int]:
+    """`(seg_lo [R], width)`: each row's window covers `[s - 1 m, s + reach]`; `width` is the
+    batch-wide maximum (as in the reference, whose window is one array width)."""
+    r_count = row_s.shape[0]
+    seg_lo = np.empty(r_count, np.int64)
+    width = 1
+    for r in range(r_count):
+        last = max(num_vertices[r] - 2, 0)
+        lo = _locate_count(s_tab[r], last, row_s[r] - 1.0)
+        hi = _locate_count(s_tab[r], last, row_s[r] + reach)
+        seg_lo[r] = lo
+        width = max(width, hi - lo + 1)
+    return seg_lo, width

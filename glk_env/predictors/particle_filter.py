@@ -41,6 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from glk_env.predictors import pf_kernels
 from glk_env.predictors.idm import MAX_DECEL, MIN_GAP, PARAM_NAMES, V0_FLOOR
 from glk_env.predictors.params import check_integer
 
@@ -170,6 +171,8 @@ class IDMParticleFilter:
         forget_after_s: ids unseen this long are dropped; longer gaps only re-anchor, s (> 0).
         seed: seed of the numpy Generator.
         min_gap, max_decel: passed to `idm_acceleration`.
+        backend: "numba" (the compiled update of `pf_kernels`) or "numpy" (the readable
+            reference `_weigh_numpy`); both give the same numbers and random stream.
     """
 
     def __init__(
@@ -186,8 +189,13 @@ class IDMParticleFilter:
         seed: int | None = 0,
         min_gap: float = MIN_GAP,
         max_decel: float = MAX_DECEL,
+        backend: str = "numba",
     ) -> None:
         num_particles = check_integer("num_particles", num_particles, 1)
+        if backend not in ("numba", "numpy"):
+            raise ValueError(f"IDMParticleFilter: backend must be 'numba' or 'numpy', "
+                             f"got {backend!r}")
+        self.backend = backend
         values = {
             "speed_sigma": speed_sigma, "accel_sigma": accel_sigma,
             "outlier_floor": outlier_floor, "jitter": jitter,
@@ -391,7 +399,62 @@ class IDMParticleFilter:
         self._reindex()
 
     def _weigh(self, rows: np.ndarray, dt: np.ndarray, v_obs: np.ndarray) -> None:
-        """Bayes update of the given rows from their anchors to the observed speeds.
+        """Bayes update of the given rows from their anchors to the observed speeds."""
+        if self.backend == "numba":
+            self._weigh_numba(rows, dt, v_obs)
+        else:
+            self._weigh_numpy(rows, dt, v_obs)
+
+    def _weigh_numba(self, rows: np.ndarray, dt: np.ndarray, v_obs: np.ndarray) -> None:
+        """`_weigh_numpy` with its arithmetic in `pf_kernels` (same block/gather choice)."""
+        total = self._n
+        block = 2 * rows.size >= total
+        p = self.num_particles
+        if block:
+            # every row is renormalised, the rows given are multiplied by their likelihood
+            state_rows = np.arange(total)
+            upd = np.zeros(total, dtype=bool)
+            upd[rows] = True
+            dt_all = np.zeros(total)
+            dt_all[rows] = dt
+            vobs_all = np.zeros(total)
+            vobs_all[rows] = v_obs
+            dt, v_obs = dt_all, vobs_all
+        else:
+            state_rows = rows
+            upd = np.ones(rows.size, dtype=bool)
+        m = state_rows.size
+        if self._buf.shape[1] < m:
+            self._buf = np.empty((2, max(m, 2 * self._buf.shape[1]), p), _HOT)
+        lik = self._buf[0, :m]
+        pf_kernels.likelihood_exponent(
+            self._k, state_rows, upd, self._a_v, self._a_gap, self._a_vlead, dt, v_obs,
+            self.min_gap, self.max_decel, self.speed_sigma, self.accel_sigma, lik,
+        )
+        np.exp(lik, out=lik)  # numpy's exp, as the reference (see pf_kernels)
+        pf_kernels.posterior(
+            lik, self._w, state_rows, upd, block, self.outlier_floor, self._theta,
+            self._best, self._count,
+        )
+        w = self._w[:m] if block else lik
+        # ESS = 1 / sum w^2; resample when ESS < P / 2
+        ess = 1.0 / np.einsum("ij,ij->i", w, w)
+        sub = np.flatnonzero((ess < 0.5 * p) & upd)
+        if sub.size:
+            u = self._rng.random((sub.size, 1))[:, 0]
+            jitter = self.jitter > 0
+            normal = (self._rng.standard_normal((6, sub.size, p)) if jitter
+                      else np.zeros((6, 0, p)))
+            pf_kernels.resample_rows(
+                w, sub, state_rows[sub], u, normal, jitter, self._low[:, 0, 0],
+                self._high[:, 0, 0], self.jitter * (self._high - self._low)[:, 0, 0],
+                V0_FLOOR, self._theta, self._k,
+            )
+        if not block:
+            self._w[rows] = w
+
+    def _weigh_numpy(self, rows: np.ndarray, dt: np.ndarray, v_obs: np.ndarray) -> None:
+        """Bayes update of the given rows (the readable reference of `_weigh_numba`).
 
         When at least half of the tracked rows are updated, the arithmetic runs over the whole
         contiguous block (rows left out get likelihood 1), which is cheaper than gathering.
