@@ -2,10 +2,14 @@
 
 `run(quick)` returns
 
-    {"particle_filter": {"update_ms", "update_ms_median", "resample_fraction",
+    {"particle_filter": {"update_ms", "update_ms_median", "update_ms_numpy",
+                         "vs_numpy_reference", "resample_fraction",
                          "vehicles": 100, "particles": 500},
-     "predictors": {"glk-idm": {"100": {"agent_steps_per_s", "predict_ms", "observe_ms",
-                                        "vs_cv_counterpart"}, "1000": {...}},
+     "predictors": {"glk-idm": {"50": {"agent_steps_per_s", "predict_ms", "observe_ms",
+                                       "observe_leaders_ms", "observe_filter_ms",
+                                       "leaders_ms", "leaders_ms_numpy",
+                                       "predict_plus_observe_ms", "vs_cv_counterpart"},
+                                "100": {...}, "1000": {...}},
                     "ls-idm": {...}}}
 
 Traffic: platoons of 10 vehicles on parallel straight lanes 4 m apart, simulated with our own
@@ -13,8 +17,15 @@ IDM (a leader with oscillating speed, followers with per-vehicle parameters), ob
 10 Hz; so every follower has a leader and, after 2.5 s of `observe`, a converged filter (IDM
 active in the prediction). `update_ms` is the mean process CPU time of one filter update of 100
 vehicles x 500 particles over a stream (resampling included whenever the effective sample size
-drops below P/2); `agent_steps_per_s` = agents x 60 steps / CPU time of one `predict(scene,
+drops below P/2), `update_ms_numpy` the same stream through the numpy reference
+(`backend="numpy"`) in the same process, `vs_numpy_reference` their ratio;
+`agent_steps_per_s` = agents x 60 steps / CPU time of one `predict(scene,
 6.0, 0.1)`; `vs_cv_counterpart` = that time / the time of ls-cv or glk-cv on the same scene.
+`observe_ms` is the median `observe` (a scene every 0.1 s); of it, `observe_leaders_ms` is the
+leader search of observe (`_agent_leaders`: association, routes, `find_leaders`) and
+`observe_filter_ms` the rest (the filter update). `leaders_ms` / `leaders_ms_numpy` time
+`find_leaders` alone on the same rows, compiled and numpy reference.
+`predict_plus_observe_ms` = predict_ms + observe_ms (issue 13's target at N = 50: <= 1.5 ms).
 Times are `time.process_time` (other engineers' jobs share the cores). Target: update < 1 ms.
 
 Run: `.venv/bin/python benchmarks/bench_idm.py [--quick]`.
@@ -30,9 +41,13 @@ from typing import Any
 import numpy as np
 
 from glk_env.geometry import LaneMap
+from glk_env.geometry.routes import build_routes, project_on_routes
 from glk_env.predictors import interactive as _interactive  # noqa: F401  (registers models)
 from glk_env.predictors import make
+from glk_env.predictors.cv import scene_state
 from glk_env.predictors.idm import IDMParams, idm_acceleration
+from glk_env.predictors.interactive import InteractivePredictor
+from glk_env.predictors.leaders import find_leaders, vehicle_lengths
 from glk_env.predictors.particle_filter import IDMParticleFilter
 from glk_env.scene import Scene
 
@@ -89,39 +104,81 @@ class _Traffic:
         )
 
 
-def _filter_figures(quick: bool) -> dict[str, Any]:
-    vehicles, particles = 100, 500
+def _filter_stream(quick: bool) -> tuple[list[tuple[Any, ...]], int, int]:
+    """The observations the filter benchmark feeds (warm-up first)."""
+    vehicles = 100
     traffic = _Traffic(vehicles)
     rng = np.random.default_rng(1)
-    pf = IDMParticleFilter(particles, seed=0)
     warm, timed = (10, 30) if quick else (20, 150)
-    times = []
-    resampled = 0
-    for k in range(warm + timed):
+    stream = []
+    for _ in range(warm + timed):
         has, gap, v_lead = traffic.leader_gap()
         speed = traffic.v + rng.normal(0.0, 0.05, vehicles)  # a little measurement noise
+        stream.append((np.arange(vehicles), traffic.time, speed, gap, v_lead, has))
+        traffic.step()
+    return stream, warm, timed
+
+
+def _feed(pf: IDMParticleFilter, stream: list[tuple[Any, ...]], warm: int) -> tuple[list, int]:
+    times, resampled = [], 0
+    p = pf.num_particles
+    for k, obs in enumerate(stream):
         w_before = pf._w[: pf.num_vehicles].copy() if k >= warm else None
         t0 = _clock()
-        pf.update(np.arange(vehicles), traffic.time, speed, gap, v_lead, has)
+        pf.update(*obs)
         spent = _clock() - t0
         if w_before is not None:
             times.append(spent)
             # rows whose weights were reset to uniform this update were resampled
             w_after = pf._w[: pf.num_vehicles]
-            uniform = np.all(w_after == 1.0 / particles, axis=1)
+            uniform = np.all(w_after == np.float32(1.0 / p), axis=1)
             changed = np.any(w_after != w_before, axis=1)
             resampled += int(np.sum(uniform & changed))
-        traffic.step()
+    return times, resampled
+
+
+def _filter_figures(quick: bool) -> dict[str, Any]:
+    vehicles, particles = 100, 500
+    stream, warm, timed = _filter_stream(quick)
+    _feed(IDMParticleFilter(particles, seed=0), stream[:3], 3)  # compile / load the kernels
+    times, resampled = _feed(IDMParticleFilter(particles, seed=0), stream, warm)
+    ref_times, _ = _feed(IDMParticleFilter(particles, seed=0, backend="numpy"), stream, warm)
     ms = 1e3 * np.asarray(times)
+    ms_ref = 1e3 * np.asarray(ref_times)
     followers = vehicles - vehicles // PLATOON
     return {
         "update_ms": round(float(ms.mean()), 3),
         "update_ms_median": round(float(np.median(ms)), 3),
+        "update_ms_numpy": round(float(ms_ref.mean()), 3),
+        "vs_numpy_reference": round(float(ms.mean() / max(ms_ref.mean(), 1e-9)), 3),
         "resample_fraction": round(resampled / (timed * followers), 3),
         "vehicles": vehicles,
         "particles": particles,
         "target_update_ms": 1.0,
     }
+
+
+def _leader_figures(
+    model: InteractivePredictor, scene: Scene, lane: np.ndarray, repeats: int
+) -> dict[str, Any]:
+    """Time the observe leader search and `find_leaders` alone (compiled and numpy)."""
+    state = scene_state(scene)
+    t0 = _clock()
+    for _ in range(repeats):
+        model._agent_leaders(scene, state)
+    observe_leaders = (_clock() - t0) / repeats
+    assert scene.lanes is not None
+    routes, rq, _ = build_routes(scene.lanes, lane, np.full(scene.num_agents, 80.0), 1)
+    row_s = project_on_routes(routes, state[rq, 0:2]).s
+    args = (routes, rq, row_s, state[:, 0:2], scene.heading, vehicle_lengths(scene.size))
+    out = {"observe_leaders_ms": round(1e3 * observe_leaders, 3)}
+    for key, backend in (("leaders_ms", "numba"), ("leaders_ms_numpy", "numpy")):
+        find_leaders(*args, backend=backend)
+        t0 = _clock()
+        for _ in range(repeats):
+            find_leaders(*args, backend=backend)
+        out[key] = round(1e3 * (_clock() - t0) / repeats, 3)
+    return out
 
 
 def _predictor_figures(name: str, n: int, quick: bool) -> dict[str, Any]:
@@ -147,17 +204,24 @@ def _predictor_figures(name: str, n: int, quick: bool) -> dict[str, Any]:
         reference.predict(scene, 6.0, DT)
     ref = (_clock() - t0) / repeats
     steps = 60
-    return {
+    observe = float(np.median(observe_cpu[1:]))
+    out = {
         "agent_steps_per_s": round(n * steps / max(spent, 1e-9)),
-        "predict_ms": round(1e3 * spent, 2),
-        "observe_ms": round(1e3 * float(np.median(observe_cpu[1:])), 2),
+        "predict_ms": round(1e3 * spent, 3),
+        "observe_ms": round(1e3 * observe, 3),
+        "predict_plus_observe_ms": round(1e3 * (spent + observe), 3),
         "vs_cv_counterpart": round(spent / max(ref, 1e-9), 2),
     }
+    if n <= 100:
+        assert isinstance(model, InteractivePredictor)
+        out.update(_leader_figures(model, scene, traffic.lane, 20 if not quick else 5))
+        out["observe_filter_ms"] = round(out["observe_ms"] - out["observe_leaders_ms"], 3)
+    return out
 
 
 def run(quick: bool = False) -> dict[str, Any]:
     """The figures described in the module docstring."""
-    sizes = (100, 1000)
+    sizes = (50, 100, 1000)
     out: dict[str, Any] = {"particle_filter": _filter_figures(quick), "predictors": {}}
     for name in ("glk-idm", "ls-idm"):
         out["predictors"][name] = {str(n): _predictor_figures(name, n, quick) for n in sizes}
