@@ -28,6 +28,25 @@ def test_desired_gap_by_hand() -> None:
     assert idm_acceleration(10.0, 30.0, 8.0, P) == pytest.approx(a, abs=1e-12)
 
 
+def test_desired_gap_as_printed_or_clipped_behind_a_faster_leader() -> None:
+    # leader 20 m/s ahead of a 10 m/s follower:
+    # s* = 2 + sqrt(0.5) + 15 + 10 (10 - 20) / (2 sqrt(4)) = 17 + sqrt(0.5) - 25 < 0
+    printed = 17.0 + np.sqrt(0.5) - 25.0
+    assert desired_gap(10.0, 20.0, P) == pytest.approx(printed, abs=1e-12)
+    assert desired_gap(10.0, 20.0, P, clip=True) == 0.0
+    gap = 30.0
+    # the paper's form squares the negative s*: it brakes more than the free road does
+    a_printed = 1.0 * (1.0 - 0.5**4 - (printed / gap) ** 2)
+    assert idm_acceleration(10.0, gap, 20.0, P) == pytest.approx(a_printed, abs=1e-12)
+    # max(0, s*): the interaction term vanishes, the free-road acceleration remains
+    clipped = idm_acceleration(10.0, gap, 20.0, P, clip_desired_gap=True)
+    assert clipped == pytest.approx(1.0 - 0.5**4, abs=1e-12)
+    # where s* >= 0 the option changes nothing
+    assert idm_acceleration(10.0, gap, 8.0, P, clip_desired_gap=True) == idm_acceleration(
+        10.0, gap, 8.0, P
+    )
+
+
 @pytest.mark.parametrize("v", [0.0, 5.0, 10.0, 19.0, 25.0])
 def test_free_road_limit(v: float) -> None:
     # huge gap: a -> a_max [1 - (v/v0)^4]

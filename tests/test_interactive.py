@@ -127,6 +127,20 @@ def test_queue_brakes_together(name: str) -> None:
         np.testing.assert_allclose(pred.mean[:, 0, :, 1], 0.0, atol=1e-12)  # on the lane
 
 
+@pytest.mark.parametrize("name", ["ls-idm", "glk-idm"])
+def test_desired_gap_option_behind_a_leader_pulling_away(name: str) -> None:
+    """A 10 m/s follower 20.5 m behind a 25 m/s leader: as printed, s* < 0 and its square
+    brakes the follower; with max(0, s*) it accelerates towards its desired speed."""
+    lm = LaneMap.from_polylines([[[0.0, 0.0], [400.0, 0.0]]])
+    scene = Scene.create([[100.0, 0.0], [75.5, 0.0]], [[25.0, 0.0], [10.0, 0.0]],
+                         heading=np.zeros(2), size=np.tile(SIZE, (2, 1)), lanes=lm)
+    speed = {}
+    for clip in (False, True):
+        pred = make(name, min_observations=0, clip_desired_gap=clip).predict(scene, 1.0, 0.1)
+        speed[clip] = np.hypot(pred.mean[1, 0, :, 2], pred.mean[1, 0, :, 3])
+    assert speed[False][0] < 10.0 < speed[True][0]
+
+
 @pytest.mark.parametrize(
     ("interactive", "reference"),
     [("ls-idm", "ls-cv"), ("glk-idm", "glk-cv"), ("ls-idm-mm", "ls-cv-mm"),
@@ -252,6 +266,8 @@ def test_factories_refuse_fixed_options() -> None:
         make("glk-idm", estimate="median")
     with pytest.raises(ValueError, match="lookahead"):
         make("glk-idm", lookahead=0.0)
+    with pytest.raises(ValueError, match="clip_desired_gap"):
+        make("glk-idm", clip_desired_gap="yes")
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -341,10 +357,11 @@ def test_compiled_leaders_equal_the_reference(
     rng = np.random.default_rng(seed)
     phi = np.linspace(-np.pi / 2, 0.0, int(rng.integers(2, 30)))
     arc = np.stack([80 * np.cos(phi), 80 + 80 * np.sin(phi)], 1)
-    loop = np.stack([40 * np.cos(phi * 4), 40 * np.sin(phi * 4)], 1)[::-1] + [200.0, 0.0]
+    loop = np.stack([40 * np.cos(phi * 4), 40 * np.sin(phi * 4)], 1)[::-1]
+    shift = np.array([offset, 0.0])
     lm = LaneMap.from_polylines(
-        [arc + [offset, 0.0], [[80.0 + offset, 80.0], [80.0 + offset, 200.0]],
-         [[80.0 + offset, 80.0], [160.0 + offset, 120.0]], loop + [offset, 0.0]],
+        [arc + shift, [[80.0 + offset, 80.0], [80.0 + offset, 200.0]],
+         [[80.0 + offset, 80.0], [160.0 + offset, 120.0]], loop + shift + np.array([200.0, 0])],
         successors={"0": ["1", "2"], "3": ["3"]},
     )
     pos = np.c_[rng.uniform(-20, 250, n) + offset, rng.uniform(-50, 200, n)]

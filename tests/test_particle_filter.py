@@ -75,6 +75,20 @@ def test_systematic_resample_counts(raw: list[float], seed: int) -> None:
     np.testing.assert_array_equal(idx[1], np.arange(p))  # uniform weights: each kept once
 
 
+def test_kernel_clips_the_desired_gap_like_idm_acceleration() -> None:
+    rng = np.random.default_rng(2)
+    prior = IDMPrior()
+    theta = rng.uniform(prior.low, prior.high, (50, 6)).T[:, :, None]  # [6, 50, 1]
+    v = rng.uniform(5, 15, (50, 1))
+    vl = v + rng.uniform(5, 15, (50, 1))  # faster leaders: s* often < 0 as printed
+    gap = rng.uniform(5, 40, (50, 1))
+    fast = _idm_kernel(_derived(theta), v, gap, vl, 9.0, clip_desired_gap=True)
+    ref = idm_acceleration(v, gap, vl, IDMParams(*theta), clip_desired_gap=True)
+    np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-12)
+    printed = _idm_kernel(_derived(theta), v, gap, vl, 9.0)
+    assert np.any(printed < fast - 1e-3)  # the option does bite on this input
+
+
 def test_kernel_equals_idm_acceleration() -> None:
     rng = np.random.default_rng(1)
     prior = IDMPrior()
@@ -253,9 +267,11 @@ def _filter_state(pf: IDMParticleFilter) -> tuple[np.ndarray, ...]:
     free=st.integers(0, 12),
     jitter=st.sampled_from([0.0, 0.02]),
     interval=st.sampled_from([0.0, 0.1, 0.25]),
+    clip=st.booleans(),
 )
 def test_numba_update_equals_the_numpy_reference(
-    seed: int, particles: int, followers: int, free: int, jitter: float, interval: float
+    seed: int, particles: int, followers: int, free: int, jitter: float, interval: float,
+    clip: bool,
 ) -> None:
     """The compiled update gives the reference's particles, weights, estimates and random
     stream bit for bit: block and gathered paths (free cars make informative rows a minority
@@ -268,7 +284,8 @@ def test_numba_update_equals_the_numpy_reference(
     n = x.shape[1] + free
     ids = np.r_[np.arange(x.shape[1]) + 50, rng.permutation(free)]
     has = np.r_[np.arange(x.shape[1]) > 0, np.zeros(free, bool)]
-    kw = {"seed": seed % 1000, "jitter": jitter, "update_interval_s": interval}
+    kw = {"seed": seed % 1000, "jitter": jitter, "update_interval_s": interval,
+          "clip_desired_gap": clip}
     fast = IDMParticleFilter(particles, backend="numba", **kw)
     ref = IDMParticleFilter(particles, backend="numpy", **kw)
     for k in range(x.shape[0]):

@@ -15,6 +15,11 @@ Degenerate legal input stays finite, by these documented conventions:
   can do), because `(s*/s)^2` is unbounded as the gap closes;
 - `v0` is floored at `V0_FLOOR` (0.1 m/s) and `a_max b` at `1e-6`, so divisions never blow up.
 
+Desired gap: the paper prints `s*` without a floor, and that is the default. Behind a leader
+pulling away fast, `v (v - v_lead) / (2 sqrt(a_max b))` makes `s*` negative and its square
+then brakes the follower as if the leader were close. `clip_desired_gap=True` uses
+`max(0, s*)` instead (Treiber's later IDM form); `docs/models.md` measures both.
+
 Free road: the paper keeps the speed constant when nobody is ahead (a stopped car with no
 leader usually stays stopped), so `idm_acceleration(..., has_leader=mask)` returns 0 where
 `mask` is False instead of the free-road term `a_max [1 - (v/v0)^4]`.
@@ -96,17 +101,23 @@ def desired_gap(
     v: np.ndarray | float,
     v_lead: np.ndarray | float,
     params: IDMParams,
+    *,
+    clip: bool = False,
 ) -> np.ndarray:
-    """`s*` (m), the desired gap of eq. IDM_s, broadcast over `v`, `v_lead` and `params`."""
+    """`s*` (m), the desired gap of eq. IDM_s, broadcast over `v`, `v_lead` and `params`.
+
+    `clip=True` returns `max(0, s*)` (see the module docstring); the default is the paper's.
+    """
     v = np.maximum(np.asarray(v, dtype=np.float64), 0.0)
     v_lead = np.maximum(np.asarray(v_lead, dtype=np.float64), 0.0)
     v0 = np.maximum(params.v0, V0_FLOOR)
     # s* = s0 + s1 sqrt(v/v0) + v T + v (v - v_lead) / (2 sqrt(a_max b))
-    return (
+    s_star = (
         params.s0
         + params.s1 * np.sqrt(v / v0)
         + v * (params.T + (v - v_lead) / (2.0 * np.sqrt(np.maximum(params.a_max * params.b, 1e-6))))
     )
+    return np.maximum(s_star, 0.0) if clip else s_star
 
 
 def idm_acceleration(
@@ -118,6 +129,7 @@ def idm_acceleration(
     *,
     min_gap: float = MIN_GAP,
     max_decel: float = MAX_DECEL,
+    clip_desired_gap: bool = False,
 ) -> np.ndarray:
     """IDM acceleration (m/s^2), eq. IDM_a, broadcast over all arguments.
 
@@ -130,6 +142,7 @@ def idm_acceleration(
             free road). None means every vehicle has a leader.
         min_gap: gap floor, m (> 0).
         max_decel: the acceleration is floored at `-max_decel`, m/s^2 (> 0).
+        clip_desired_gap: use `max(0, s*)` (default False: `s*` as the paper prints it).
 
     Returns:
         The broadcast shape of the inputs, finite everywhere.
@@ -141,7 +154,7 @@ def idm_acceleration(
     v = np.maximum(np.asarray(v, dtype=np.float64), 0.0)
     s = np.maximum(np.asarray(gap, dtype=np.float64), min_gap)
     v0 = np.maximum(params.v0, V0_FLOOR)
-    s_star = desired_gap(v, v_lead, params)
+    s_star = desired_gap(v, v_lead, params, clip=clip_desired_gap)
     ratio = v / v0
     ratio2 = ratio * ratio
     # a = a_max [1 - (v/v0)^4 - (s*/s)^2]

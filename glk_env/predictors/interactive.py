@@ -74,7 +74,7 @@ from glk_env.predictors.leaders import (
     vehicle_lengths,
 )
 from glk_env.predictors.multimodal import DEFAULT_MAX_MODES
-from glk_env.predictors.params import check_integer, check_number
+from glk_env.predictors.params import check_flag, check_integer, check_number
 from glk_env.predictors.particle_filter import IDMParticleFilter, IDMPrior
 from glk_env.scene import Scene
 
@@ -134,6 +134,7 @@ def idm_rollout(
     *,
     min_gap: float = MIN_GAP,
     max_decel: float = MAX_DECEL,
+    clip_desired_gap: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Joint rollout of R rows with IDM speeds (see the module docstring, step 2).
 
@@ -148,6 +149,7 @@ def idm_rollout(
             leader without a row (it keeps `lead_speed`) or no leader.
         lead_speed: `[R]` m/s the constant speed of a row-less leader.
         seg_hint: `[R]` route segment near mu0.
+        min_gap, max_decel, clip_desired_gap: as in `idm_acceleration`.
 
     Returns:
         mean `[R, T, 4]`, cov `[R, T, 4, 4]` (Sigma_0 = 0).
@@ -198,7 +200,8 @@ def idm_rollout(
             v_lead = np.where(has_row, v[lr], lead_speed)
             gap = gap0 + lead_progress - progress
             a = idm_acceleration(
-                v, gap, v_lead, params, has_leader=use_idm, min_gap=min_gap, max_decel=max_decel
+                v, gap, v_lead, params, has_leader=use_idm, min_gap=min_gap,
+                max_decel=max_decel, clip_desired_gap=clip_desired_gap,
             )
             v_next = np.maximum(v + a * dt, 0.0)  # v_{t+1} = v_t + a dt, no reversing
             moving = v > _STOPPED
@@ -235,6 +238,8 @@ class InteractivePredictor(LaneFollowingPredictor):
         estimate: "best" (highest-weight particle, the paper) or "mean".
         lookahead, lateral_tol, heading_tol: leader search (m, m, rad), see `leaders`.
         default_length: m, vehicle length where the scene's size is NaN.
+        clip_desired_gap: `max(0, s*)` in the IDM of the filter and of the rollout (default
+            False: `s*` as the paper prints it; see `glk_env.predictors.idm`).
         prior, speed_sigma, accel_sigma, jitter, update_interval_s, forget_after_s, seed:
             passed to `IDMParticleFilter`.
     """
@@ -249,6 +254,7 @@ class InteractivePredictor(LaneFollowingPredictor):
         lateral_tol: float = DEFAULT_LATERAL_TOL,
         heading_tol: float = DEFAULT_HEADING_TOL,
         default_length: float = DEFAULT_VEHICLE_LENGTH,
+        clip_desired_gap: bool = False,
         prior: IDMPrior | None = None,
         speed_sigma: float = 0.15,
         accel_sigma: float = 0.5,
@@ -270,10 +276,11 @@ class InteractivePredictor(LaneFollowingPredictor):
         self.lateral_tol = float(lateral_tol)
         self.heading_tol = float(heading_tol)
         self.default_length = float(default_length)
+        self.clip_desired_gap = check_flag("clip_desired_gap", clip_desired_gap)
         self.filter = IDMParticleFilter(
             num_particles, prior=prior, speed_sigma=speed_sigma, accel_sigma=accel_sigma,
             jitter=jitter, update_interval_s=update_interval_s, forget_after_s=forget_after_s,
-            seed=seed,
+            seed=seed, clip_desired_gap=self.clip_desired_gap,
         )
         self._last_time: float | None = None
 
@@ -378,6 +385,7 @@ class InteractivePredictor(LaneFollowingPredictor):
         mean_r, cov_r = idm_rollout(
             mu0, routes, dt, steps, gain, noise, IDMParams.from_array(theta[agent]), use,
             found.gap, lead_row, speed[lead], hint, self.window,
+            clip_desired_gap=self.clip_desired_gap,
         )
         pred.mean[agent, mode] = mean_r
         pred.cov[agent, mode] = cov_r

@@ -129,6 +129,7 @@ def _idm_kernel(
     max_decel: float,
     out: np.ndarray | None = None,
     tmp: np.ndarray | None = None,
+    clip_desired_gap: bool = False,
 ) -> np.ndarray:
     """`idm_acceleration` rearranged for the filter's hot loop, `[n, P]` m/s^2.
 
@@ -137,6 +138,7 @@ def _idm_kernel(
     s* = s0 + (s1 / sqrt(v0)) sqrt(v) + v T + v (v - v_lead) / (2 sqrt(a_max b)),
     a = a_max [1 - v^4 v0^-4 - (s* / s)^2]; equal to `idm_acceleration` up to round-off.
     `out`, `tmp`: optional `[n, P]` buffers (in-place arithmetic avoids fresh pages).
+    `clip_desired_gap`: `max(0, s*)` (see `glk_env.predictors.idm`).
     """
     shape = k.shape[1:]
     out = np.empty(shape) if out is None else out
@@ -147,6 +149,8 @@ def _idm_kernel(
     out += tmp  # + v T
     np.multiply(k[4], v * (v - v_lead), out=tmp)
     out += tmp  # + v (v - v_lead) / (2 sqrt(a_max b))
+    if clip_desired_gap:
+        np.maximum(out, 0.0, out=out)  # s* = max(0, s*)
     out *= 1.0 / gap
     out *= out  # (s* / s)^2
     np.multiply(k[0], (v * v) ** 2, out=tmp)
@@ -170,7 +174,8 @@ class IDMParticleFilter:
         update_interval_s: minimum time between the two observations of an update, s (>= 0).
         forget_after_s: ids unseen this long are dropped; longer gaps only re-anchor, s (> 0).
         seed: seed of the numpy Generator.
-        min_gap, max_decel: passed to `idm_acceleration`.
+        min_gap, max_decel, clip_desired_gap: as in `idm_acceleration` (the IDM each
+            particle predicts with).
         backend: "numba" (the compiled update of `pf_kernels`) or "numpy" (the readable
             reference `_weigh_numpy`); both give the same numbers and random stream.
     """
@@ -189,6 +194,7 @@ class IDMParticleFilter:
         seed: int | None = 0,
         min_gap: float = MIN_GAP,
         max_decel: float = MAX_DECEL,
+        clip_desired_gap: bool = False,
         backend: str = "numba",
     ) -> None:
         num_particles = check_integer("num_particles", num_particles, 1)
@@ -196,6 +202,7 @@ class IDMParticleFilter:
             raise ValueError(f"IDMParticleFilter: backend must be 'numba' or 'numpy', "
                              f"got {backend!r}")
         self.backend = backend
+        self.clip_desired_gap = bool(clip_desired_gap)
         values = {
             "speed_sigma": speed_sigma, "accel_sigma": accel_sigma,
             "outlier_floor": outlier_floor, "jitter": jitter,
@@ -429,7 +436,8 @@ class IDMParticleFilter:
         lik = self._buf[0, :m]
         pf_kernels.likelihood_exponent(
             self._k, state_rows, upd, self._a_v, self._a_gap, self._a_vlead, dt, v_obs,
-            self.min_gap, self.max_decel, self.speed_sigma, self.accel_sigma, lik,
+            self.min_gap, self.max_decel, self.speed_sigma, self.accel_sigma,
+            self.clip_desired_gap, lik,
         )
         np.exp(lik, out=lik)  # numpy's exp, as the reference (see pf_kernels)
         pf_kernels.posterior(
@@ -485,7 +493,7 @@ class IDMParticleFilter:
             self._k[:, pick], v_prev,
             np.maximum(self._a_gap[pick], self.min_gap).astype(_HOT)[:, None],
             np.maximum(self._a_vlead[pick], 0.0).astype(_HOT)[:, None], self.max_decel,
-            out=a, tmp=tmp,
+            out=a, tmp=tmp, clip_desired_gap=self.clip_desired_gap,
         )
         dtc = dt.astype(_HOT)[:, None]
         # v_hat_t = max(v_{t-dt} + a dt, 0); then the error v_t - v_hat_t

@@ -30,7 +30,7 @@ _BLOCK = 128  # numpy's PW_BLOCKSIZE
 def likelihood_exponent(
     k: np.ndarray, rows: np.ndarray, upd: np.ndarray, a_v: np.ndarray, a_gap: np.ndarray,
     a_vlead: np.ndarray, dt: np.ndarray, v_obs: np.ndarray, min_gap: float, max_decel: float,
-    speed_sigma: float, accel_sigma: float, out: np.ndarray,
+    speed_sigma: float, accel_sigma: float, clip_desired_gap: bool, out: np.ndarray,
 ) -> None:
     """`out[i, p] = -(v_t - v_hat)^2 / (2 sigma^2)` for the rows `rows [m]` where `upd [m]`.
 
@@ -40,6 +40,7 @@ def likelihood_exponent(
         s* = s0 + (s1 / sqrt(v0)) sqrt(v) + v T + v (v - v_lead) / (2 sqrt(a_max b))
         a  = max(a_max [1 - v^4 v0^-4 - (s* / s)^2], -max_decel)
         v_hat = max(v + a dt, 0),  sigma^2 = speed_sigma^2 + (accel_sigma dt)^2
+    with `max(0, s*)` where `clip_desired_gap`.
     """
     f32 = np.float32
     one, zero = f32(1.0), f32(0.0)
@@ -67,6 +68,8 @@ def likelihood_exponent(
             s_star += k[2, r, p]
             s_star += k[3, r, p] * v
             s_star += k[4, r, p] * closing
+            if clip_desired_gap:
+                s_star = max(s_star, zero)
             q = s_star * inv_s
             q = q * q
             q += k[0, r, p] * v4
