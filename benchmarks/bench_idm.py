@@ -186,7 +186,7 @@ def _predictor_figures(name: str, n: int, quick: bool) -> dict[str, Any]:
     model = make(name, num_particles=500, seed=0)
     reference = make("ls-cv" if name.startswith("ls") else "glk-cv")
     observe_cpu = []
-    for _ in range(26):  # 2.5 s at 10 Hz: 25 informative updates >= min_observations (20)
+    for _ in range(26):  # 2.5 s at 10 Hz: 25 informative updates, a converged filter
         scene = traffic.scene()
         t0 = _clock()
         model.observe(scene)

@@ -146,7 +146,7 @@ def test_desired_gap_option_behind_a_leader_pulling_away(name: str) -> None:
     [("ls-idm", "ls-cv"), ("glk-idm", "glk-cv"), ("ls-idm-mm", "ls-cv-mm"),
      ("glk-idm-mm", "glk-cv-mm")],
 )
-def test_unconverged_filter_is_the_cv_counterpart(interactive: str, reference: str) -> None:
+def test_gated_unconverged_filter_is_the_cv_counterpart(interactive: str, reference: str) -> None:
     lm = LaneMap.from_polylines(
         [[[0, 0], [100, 0], [150, 20]], [[0, 4], [100, 4]], [[150, 20], [210, 10]]],
         successors={"0": ["2"]},
@@ -157,13 +157,29 @@ def test_unconverged_filter_is_the_cv_counterpart(interactive: str, reference: s
         lanes=lm,
         size=np.tile(SIZE, (5, 1)),
     )
-    a = make(interactive).predict(scene, 6.0, 0.1)  # nothing observed: no converged filter
+    # nothing observed: the gate (an option, not the default) keeps the CV counterpart
+    a = make(interactive, min_observations=20).predict(scene, 6.0, 0.1)
     b = make(reference).predict(scene, 6.0, 0.1)
     np.testing.assert_allclose(a.mean, b.mean, atol=1e-9)
     np.testing.assert_allclose(a.cov, b.cov, atol=1e-9)
     np.testing.assert_array_equal(a.lane, b.lane)
     np.testing.assert_allclose(a.prob, b.prob)
     assert a.model == interactive
+
+
+@pytest.mark.parametrize(("interactive", "reference"), [("ls-idm", "ls-cv"), ("glk-idm", "glk-cv")])
+def test_idm_from_the_first_prediction_by_default(interactive: str, reference: str) -> None:
+    """The paper's protocol: with nothing observed yet, a follower closing in on a slower car
+    already brakes (IDM with the prior mean), while cars without a leader are the CV model."""
+    scene = queue_scene()
+    model = make(interactive)
+    assert model.min_observations == 0
+    a = model.predict(scene, 6.0, 0.1)
+    b = make(reference).predict(scene, 6.0, 0.1)
+    speed = np.hypot(a.mean[:, 0, :, 2], a.mean[:, 0, :, 3])
+    assert speed[1, -1] < 5.0  # behind the stopped car: the IDM brakes it
+    np.testing.assert_allclose(a.mean[0], b.mean[0], atol=1e-9)  # no leader: CV counterpart
+    assert not np.allclose(a.mean[1], b.mean[1])
 
 
 def platoon_scenes(lm: LaneMap, seconds: float, dt: float = 0.1) -> list[Scene]:

@@ -24,9 +24,14 @@ stepped jointly, one Python loop over time steps only):
    stopped) before the LS step (`lane_snap_step`, K = I) or the GLK step (Theorem 1,
    `glk_step`'s blend) moves it. So a queue brakes together: every leader's speed and position
    used at step t are its own predicted ones.
-3. Rows without a leader, or whose agent's filter has seen fewer than `min_observations`
-   informative updates (2 s at the default 0.1 s update interval: the paper's convergence
-   period), are not rescaled: they are exactly the CV counterpart (LS-CV / GLK-CV).
+3. Rows without a leader are not rescaled: they are exactly the CV counterpart (LS-CV /
+   GLK-CV). As in the paper, the IDM is used from the first prediction, with whatever the
+   filter holds by then (the prior mean for a vehicle never observed); the paper blames the
+   early errors on the unconverged filter and its Table 2 drops each vehicle's first 2 s
+   (`glk-bench --ignore-first 2`). The option `min_observations` (default 0) gates the IDM
+   instead: rows whose agent's filter has seen fewer informative updates are the CV
+   counterpart (20 = 2 s at the 0.1 s update interval was the old default; its effect is
+   measured in `docs/models.md`).
 
 The IDM parameters `theta = (v0, s0, s1, T, a_max, b)` of every agent come from the online
 particle filter (`glk_env.predictors.particle_filter.IDMParticleFilter`) that `observe(scene)`
@@ -85,7 +90,8 @@ __all__ = [
     "idm_rollout",
 ]
 
-DEFAULT_MIN_OBSERVATIONS = 20  # informative filter updates (2 s at 0.1 s) before IDM is used
+# informative filter updates before the IDM is used; 0 = the paper (IDM from the first prediction)
+DEFAULT_MIN_OBSERVATIONS = 0
 _STOPPED = 1e-6  # m/s, below it the velocity direction is taken from the route
 
 
@@ -234,7 +240,8 @@ class InteractivePredictor(LaneFollowingPredictor):
 
     Args (besides `LaneFollowingPredictor`'s):
         num_particles: particles per vehicle of the IDM filter.
-        min_observations: informative filter updates an agent needs before its IDM is used.
+        min_observations: informative filter updates an agent needs before its IDM is used
+            (default 0: the paper's IDM from the first prediction; see the module docstring).
         estimate: "best" (highest-weight particle, the paper) or "mean".
         lookahead, lateral_tol, heading_tol: leader search (m, m, rad), see `leaders`.
         default_length: m, vehicle length where the scene's size is NaN.
