@@ -403,3 +403,26 @@ def test_compiled_leaders_find_a_queue() -> None:
     np.testing.assert_allclose(found.gap[:4], 12.0 - SIZE[0])
     with pytest.raises(ValueError, match="backend"):
         leaders_of(lm, pos, np.zeros(5, np.int64), backend="cuda")
+
+
+@pytest.mark.parametrize("name", ["ls-idm", "glk-idm-mm"])
+@pytest.mark.parametrize("clip", [False, True])
+def test_compiled_idm_model_equals_the_numpy_backend(name: str, clip: bool) -> None:
+    """observe + predict with backend="numba" (filter, leader search, rollout) equals the numpy
+    references end to end, with the desired gap as printed and clipped."""
+    lm = LaneMap.from_polylines([[[0.0, 0.0], [1000.0, 0.0]]])
+    scenes = platoon_scenes(lm, 3.0)
+    fast = make(name, num_particles=64, seed=1, clip_desired_gap=clip)
+    ref = make(name, num_particles=64, seed=1, clip_desired_gap=clip, backend="numpy")
+    for scene in scenes:
+        fast.observe(scene)
+        ref.observe(scene)
+    for got, want in zip(fast.filter.particles(scenes[-1].ids),
+                         ref.filter.particles(scenes[-1].ids), strict=True):
+        np.testing.assert_array_equal(got, want)
+    a = fast.predict(scenes[-1], 4.0, 0.1)
+    b = ref.predict(scenes[-1], 4.0, 0.1)
+    np.testing.assert_allclose(a.mean, b.mean, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.cov, b.cov, rtol=0, atol=1e-9)
+    cv = make("ls-cv" if name.startswith("ls") else "glk-cv-mm").predict(scenes[-1], 4.0, 0.1)
+    assert not np.allclose(a.mean[1:], cv.mean[1:])  # the followers' IDM did act

@@ -36,6 +36,7 @@ import numpy as np
 from numba import njit
 from scipy.spatial import cKDTree
 
+from glk_env.geometry.kernels import LOWER_INDEX_TIES, locate, project_point
 from glk_env.geometry.routes import RouteBatch, locate_on_routes
 
 __all__ = [
@@ -325,16 +326,6 @@ def find_leaders_reference(
 
 
 @njit(cache=True)
-def _locate_count(s_row: np.ndarray, last: int, value: float) -> int:
-    """Segment holding arc length `value`: interior starts `s[1..last]` at or below it."""
-    k = 0
-    for j in range(1, last + 1):
-        if s_row[j] <= value:
-            k += 1
-    return min(k, last)
-
-
-@njit(cache=True)
 def _row_box(
     vertices: np.ndarray, seg_dir: np.ndarray, r: int, lo: int, width: int, nseg: int,
     reach: float,
@@ -361,42 +352,31 @@ def _row_box(
 
 @njit(cache=True)
 def _window_frenet(
-    vertices: np.ndarray, s_tab: np.ndarray, seg_dir: np.ndarray, seg_heading: np.ndarray,
-    seg_length: np.ndarray, r: int, lo: int, width: int, nseg: int, px: float, py: float,
+    geo: tuple, lo: int, hi: int, first: int, width: int,  # type: ignore[type-arg]
+    px: float, py: float,
 ) -> tuple[float, float, float]:
-    """`_pair_frenet` of one point: `(s, d, theta)` on route r over segments lo..lo+width-1."""
-    best, pick = np.inf, -1
-    for k in range(width):
-        c = lo + k
-        if c >= nseg:
-            continue
-        ux, uy, ln = seg_dir[r, c, 0], seg_dir[r, c, 1], seg_length[r, c]
-        rx, ry = px - vertices[r, c, 0], py - vertices[r, c, 1]
-        tc = min(max(rx * ux + ry * uy, 0.0), ln)
-        d2 = (rx - tc * ux) ** 2 + (ry - tc * uy) ** 2
-        if d2 < best:
-            best, pick = d2, c
-    if pick < 0:  # no segment in the window: the reference's argmin over inf takes the first
-        pick = min(lo, max(nseg - 1, 0))
-    ux, uy = seg_dir[r, pick, 0], seg_dir[r, pick, 1]
-    rx, ry = px - vertices[r, pick, 0], py - vertices[r, pick, 1]
-    t = rx * ux + ry * uy
-    if pick != 0:
-        t = max(t, 0.0)
-    if pick < nseg - 1:
-        t = min(t, seg_length[r, pick])
-    fx, fy = rx - t * ux, ry - t * uy
-    sign = 1.0 if ux * ry - uy * rx >= 0 else -1.0  # left of the route is positive
-    return s_tab[r, pick] + t, sign * np.hypot(fx, fy), seg_heading[r, pick]
+    """`_pair_frenet` of one point: `(s, d, flat segment)` on the route owning flat segments
+    `lo .. hi`, over the window `first .. first + width - 1` (clamped to `hi`).
+
+    `kernels.project_point` with the first-minimum rule picks the segment and the foot (the
+    route's ends extrapolate); `d` is then, as in the reference, the signed distance to that
+    foot (left positive), not the distance to the segment's line.
+    """
+    ax, ay, ux, uy, ln, s0 = geo
+    s, cross, f, _ = project_point(px, py, ax, ay, ux, uy, ln, s0, lo, hi, first + 1,
+                                   width - 1, LOWER_INDEX_TIES)
+    t = s - s0[f]
+    sign = 1.0 if cross >= 0 else -1.0
+    return s, sign * np.hypot(px - ax[f] - t * ux[f], py - ay[f] - t * uy[f]), f
 
 
 @njit(cache=True)
 def _leaders_kernel(
-    vertices: np.ndarray, s_tab: np.ndarray, num_vertices: np.ndarray, seg_dir: np.ndarray,
-    seg_heading: np.ndarray, seg_length: np.ndarray, row_agent: np.ndarray, row_s: np.ndarray,
-    seg_lo: np.ndarray, width: int, position: np.ndarray, heading: np.ndarray,
-    length: np.ndarray, valid: np.ndarray, lookahead: float, lateral_tol: float,
-    heading_tol: float,
+    vertices: np.ndarray, num_vertices: np.ndarray, seg_dir: np.ndarray,
+    geo: tuple, seg_heading: np.ndarray, lo: np.ndarray, hi: np.ndarray,  # type: ignore[type-arg]
+    row_agent: np.ndarray, row_s: np.ndarray, seg_lo: np.ndarray, width: int,
+    position: np.ndarray, heading: np.ndarray, length: np.ndarray, valid: np.ndarray,
+    lookahead: float, lateral_tol: float, heading_tol: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`(leader [R], gap [R], ds [R])`, see `find_leaders` (rows with agents `row_agent`)."""
     r_count = row_agent.shape[0]
@@ -415,8 +395,7 @@ def _leaders_kernel(
         if not valid[i]:
             continue
         nseg = max(num_vertices[r] - 1, 0)
-        lo = seg_lo[r]
-        bx0, by0, bx1, by1 = _row_box(vertices, seg_dir, r, lo, width, nseg, reach)
+        bx0, by0, bx1, by1 = _row_box(vertices, seg_dir, r, seg_lo[r], width, nseg, reach)
         xi, yi = position[i, 0], position[i, 1]
         a = np.searchsorted(xs, xi - reach, side="left")
         b = np.searchsorted(xs, xi + reach, side="right")
@@ -428,11 +407,9 @@ def _leaders_kernel(
             if (px < bx0 - lateral_tol or px > bx1 + lateral_tol
                     or py < by0 - lateral_tol or py > by1 + lateral_tol):
                 continue
-            s_j, d_j, th = _window_frenet(
-                vertices, s_tab, seg_dir, seg_heading, seg_length, r, lo, width, nseg, px, py
-            )
+            s_j, d_j, f = _window_frenet(geo, lo[r], hi[r], lo[r] + seg_lo[r], width, px, py)
             ds = s_j - row_s[r]
-            dh = (heading[j] - th + np.pi) % two_pi - np.pi
+            dh = (heading[j] - seg_heading[f] + np.pi) % two_pi - np.pi
             if not (ds > 0 and ds <= lookahead and abs(d_j) <= lateral_tol
                     and abs(dh) <= heading_tol and np.isfinite(ds)):
                 continue
@@ -485,28 +462,31 @@ def find_leaders(
     valid = np.ones(n, dtype=bool) if valid is None else np.asarray(valid, dtype=bool).reshape(n)
     if r == 0 or routes.seg_length.shape[1] == 0:
         return Leaders(np.full(r, -1, np.int64), np.full(r, np.inf), np.full(r, np.inf))
-    seg_lo, width = _windows(routes.s, routes.num_vertices, row_s, lookahead + lateral_tol)
+    pk = routes.packed
+    geo = (pk.ax, pk.ay, pk.ux, pk.uy, pk.ln, pk.s0)
+    seg_lo, width = _windows(pk.s0, pk.ln, pk.lo, pk.hi, row_s, lookahead + lateral_tol)
     leader, gap, ds = _leaders_kernel(
-        routes.vertices, routes.s, routes.num_vertices, routes.seg_dir, routes.seg_heading,
-        routes.seg_length, row_agent, row_s, seg_lo, width, p, heading, length, valid,
-        lookahead, lateral_tol, heading_tol,
+        routes.vertices, routes.num_vertices, routes.seg_dir, geo, pk.heading, pk.lo, pk.hi,
+        row_agent, row_s, seg_lo, width, p, heading, length, valid, lookahead, lateral_tol,
+        heading_tol,
     )
     return Leaders(leader=leader, gap=gap, ds=ds)
 
 
 @njit(cache=True)
 def _windows(
-    s_tab: np.ndarray, num_vertices: np.ndarray, row_s: np.ndarray, reach: float
+    s0: np.ndarray, ln: np.ndarray, lo: np.ndarray, hi: np.ndarray, row_s: np.ndarray,
+    reach: float,
 ) -> tuple[np.ndarray, int]:
-    """`(seg_lo [R], width)`: each row's window covers `[s - 1 m, s + reach]`; `width` is the
-    batch-wide maximum (as in the reference, whose window is one array width)."""
+    """`(seg_lo [R], width)`: each row's window covers `[s - 1 m, s + reach]` (`seg_lo` counted
+    from the row's first segment); `width` is the batch-wide maximum (as in the reference,
+    whose window is one array width)."""
     r_count = row_s.shape[0]
     seg_lo = np.empty(r_count, np.int64)
     width = 1
     for r in range(r_count):
-        last = max(num_vertices[r] - 2, 0)
-        lo = _locate_count(s_tab[r], last, row_s[r] - 1.0)
-        hi = _locate_count(s_tab[r], last, row_s[r] + reach)
-        seg_lo[r] = lo
-        width = max(width, hi - lo + 1)
+        first = locate(row_s[r] - 1.0, s0, ln, lo[r], hi[r], lo[r], 1)
+        last = locate(row_s[r] + reach, s0, ln, lo[r], hi[r], first, 1)
+        seg_lo[r] = first - lo[r]
+        width = max(width, last - first + 1)
     return seg_lo, width
