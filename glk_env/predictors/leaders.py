@@ -354,7 +354,7 @@ def _row_box(
 def _window_frenet(
     geo: tuple, lo: int, hi: int, first: int, width: int,  # type: ignore[type-arg]
     px: float, py: float,
-) -> tuple[float, float, float]:
+) -> tuple[float, float, int]:
     """`_pair_frenet` of one point: `(s, d, flat segment)` on the route owning flat segments
     `lo .. hi`, over the window `first .. first + width - 1` (clamped to `hi`).
 
