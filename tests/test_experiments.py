@@ -72,6 +72,8 @@ def test_online_scoring_smoke(online_scoring: ModuleType, tmp_path: Path):
         ("glk_sensitivity", ["--duration", "0"], "--duration must be > 0 s, got 0.0"),
         ("online_scoring", ["--env", "foo-v0"], "--env: unknown env id(s) ['foo-v0']"),
         ("online_scoring", ["--models", "foo"], "--models: unknown ['foo']"),
+        ("idm_options", ["--models", "glk-cv"], "--models must name IDM models"),
+        ("idm_options", ["--duration", "0"], "--duration must be > 0 s, got 0.0"),
     ],
 )
 def test_scripts_refuse_bad_arguments_by_name(script, argv, message, tmp_path, capsys):
@@ -80,3 +82,18 @@ def test_scripts_refuse_bad_arguments_by_name(script, argv, message, tmp_path, c
         module.main([*argv, "--out", str(tmp_path / "out")])
     assert exc.value.code == 2 and message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_idm_options_builds_every_option_set() -> None:
+    """Each IDM model runs once per option set, with the options set explicitly (so a change of
+    defaults cannot silently turn two rows into one), next to the CV references."""
+    module = _script("idm_options")
+    instances, label = module._instances(["glk-idm"])
+    by_name = {p.name or type(p).__name__: p for p in instances}
+    assert len(by_name) == len(instances) == len(module.REFERENCES) + len(module.OPTION_SETS)
+    for opt, params in module.OPTION_SETS.items():
+        p = by_name[f"glk-idm | {opt}"]
+        assert label[p.name] == ("glk-idm", opt)
+        assert p.min_observations == params["min_observations"]
+        assert p.clip_desired_gap == params["clip_desired_gap"]
+        assert p.filter.clip_desired_gap == params["clip_desired_gap"]
