@@ -24,8 +24,12 @@ the follower's route over the route segments that cover `[s_i - 1 m, s_i + looka
 window per row, so O(pairs x window), not O(N^2 K)).
 Pairs are processed in chunks of at most `_CHUNK` (pair x segment) entries.
 
-`nearest_ahead` is the pure selection on given Frenet coordinates (any source); `find_leaders`
-does the geometry on a `RouteBatch`.
+`nearest_ahead` is the pure selection on given Frenet coordinates (any source);
+`find_leaders_reference` does the geometry on a `RouteBatch` in numpy, as described above (the
+readable spec). `find_leaders` runs the same selection as one numba kernel (default,
+`backend="numba"`): per row, the candidates within reach come from the agents sorted by x,
+then the same box prefilter, the window projection through `glk_env.geometry.kernels` and the
+same admissibility test, so the leaders and gaps are the reference's.
 """
 
 from __future__ import annotations
@@ -218,6 +222,34 @@ def _window_boxes(
     return lo, hi
 
 
+def _candidate_pairs(
+    p: np.ndarray, idx: np.ndarray, row_agent: np.ndarray, reach: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """`(row [Q], candidate [Q])`: every row paired with every valid agent within `reach` m of
+    its follower (KD-tree pairs of the valid agents `idx`, both orders); None when none."""
+    tree = cKDTree(p[idx])
+    pairs = tree.query_pairs(reach, output_type="ndarray")
+    if pairs.shape[0] == 0:
+        return None
+    a_f = np.concatenate([idx[pairs[:, 0]], idx[pairs[:, 1]]])
+    a_c = np.concatenate([idx[pairs[:, 1]], idx[pairs[:, 0]]])
+    order = np.argsort(row_agent, kind="stable")
+    rows_sorted = order
+    agent_sorted = row_agent[order]
+    start = np.searchsorted(agent_sorted, a_f, side="left")
+    stop = np.searchsorted(agent_sorted, a_f, side="right")
+    count = stop - start
+    keep = count > 0
+    a_f, a_c, start, count = a_f[keep], a_c[keep], start[keep], count[keep]
+    if a_f.size == 0:
+        return None
+    rep = np.repeat(np.arange(a_f.size), count)
+    offs = np.arange(rep.size) - np.repeat(np.cumsum(count) - count, count)
+    prow = rows_sorted[start[rep] + offs]
+    cand = a_c[rep]
+    return prow, cand
+
+
 def find_leaders_reference(
     routes: RouteBatch,
     row_agent: np.ndarray,
@@ -267,27 +299,10 @@ def find_leaders_reference(
     idx = np.flatnonzero(valid)
     if r == 0 or idx.size < 2 or routes.seg_length.shape[1] == 0:
         return empty
-    # Agent pairs within reach (both orders), then every row of the follower agent.
-    tree = cKDTree(p[idx])
-    pairs = tree.query_pairs(lookahead + lateral_tol, output_type="ndarray")
-    if pairs.shape[0] == 0:
+    pairs = _candidate_pairs(p, idx, row_agent, lookahead + lateral_tol)
+    if pairs is None:
         return empty
-    a_f = np.concatenate([idx[pairs[:, 0]], idx[pairs[:, 1]]])
-    a_c = np.concatenate([idx[pairs[:, 1]], idx[pairs[:, 0]]])
-    order = np.argsort(row_agent, kind="stable")
-    rows_sorted = order
-    agent_sorted = row_agent[order]
-    start = np.searchsorted(agent_sorted, a_f, side="left")
-    stop = np.searchsorted(agent_sorted, a_f, side="right")
-    count = stop - start
-    keep = count > 0
-    a_f, a_c, start, count = a_f[keep], a_c[keep], start[keep], count[keep]
-    if a_f.size == 0:
-        return empty
-    rep = np.repeat(np.arange(a_f.size), count)
-    offs = np.arange(rep.size) - np.repeat(np.cumsum(count) - count, count)
-    prow = rows_sorted[start[rep] + offs]
-    cand = a_c[rep]
+    prow, cand = pairs
     # The segment window of each row covering [s - 1 m, s + lookahead + lateral_tol].
     seg_lo = locate_on_routes(routes, row_s - 1.0, seg_hint)
     seg_hi = locate_on_routes(routes, row_s + lookahead + lateral_tol, seg_lo)
