@@ -39,6 +39,15 @@ The observation space and the settings read from the env (Kinematics options, `d
 (`configure()`, `reset(options={"config": ...})`) so that they change raises a ValueError:
 wrap the reconfigured env anew. Put the wrapper outermost (outside `TimeLimit` and the like)
 so that it sees the end of the episode and reports its summary.
+
+Info (when `score` is not empty):
+- `info["prediction"]`, every step: scored model name -> `OnlineScorer.running()`, the running
+  online numbers of the episode so far (`ade`, `fde`, `horizon_errors`, `complete`,
+  `incomplete`, `pending`). `ade` and `fde` are None until a first prediction is complete,
+  i.e. until `score_horizon_s` (3 s by default) has passed after the reset.
+- `info["prediction_episode"]` (`EPISODE_INFO_KEY`), at the last step only (terminated or
+  truncated): scored model name -> `OnlineScorer.summary()` (adds `miss_rate`, `nll`).
+  Its own key, so `info["prediction"]` holds model names only.
 """
 
 from __future__ import annotations
@@ -58,7 +67,10 @@ from glk_env.predictors import Prediction, Predictor, available, make
 from glk_env.scene import Scene
 from glk_env.wrappers.scoring import OnlineScorer, interpolate_track
 
-__all__ = ["PredictionWrapper"]
+__all__ = ["EPISODE_INFO_KEY", "INFO_KEY", "PredictionWrapper"]
+
+INFO_KEY = "prediction"  # info key of the running online scores, every step
+EPISODE_INFO_KEY = "prediction_episode"  # info key of the episode summary, last step only
 
 _STRAIGHT_SPACING_M = 1.0e6  # m, one segment per straight highway-env lane
 _DEFAULT_PERCEPTION_M = 200.0  # highway-env's PERCEPTION_DISTANCE = 5 * MAX_SPEED
@@ -168,7 +180,8 @@ class _ListingObserve:
 
 class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Adds predicted positions of the observed vehicles to the observation, and scores
-    predictors online in `info["prediction"]`.
+    predictors online in `info["prediction"]` (the episode summary at the last step in
+    `info["prediction_episode"]`; see the module docstring).
 
     Args:
         env: a highway-env env, or any env whose `unwrapped` has `glk_scene()` and
@@ -414,6 +427,7 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._prediction: Prediction | None = None
         self._slots: _Slots | None = None
         self._features = np.zeros(pred_shape, dtype=np.float32)
+        self._overlay: Any = None  # a glk_env.render.overlay.PredictionOverlay, at first render
 
     # ------------------------------------------------------------------ scene source
     def _scene_now(self) -> Scene:
@@ -704,17 +718,16 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._read_ranges()
         report = self._update(obs, first=True)
         info = dict(info)
-        info["prediction"] = report
+        info[INFO_KEY] = report
         return self._observation(obs), info
 
     def step(self, action: Any):
         obs, reward, terminated, truncated, info = self.env.step(action)
         report = self._update(obs, first=False)
-        if self._scorer is not None and (terminated or truncated):
-            report = dict(report)
-            report["episode"] = self._scorer.summary()
         info = dict(info)
-        info["prediction"] = report
+        info[INFO_KEY] = report
+        if self._scorer is not None and (terminated or truncated):
+            info[EPISODE_INFO_KEY] = self._scorer.summary()
         return self._observation(obs), reward, terminated, truncated, info
 
     # ------------------------------------------------------------------ render
@@ -734,11 +747,17 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return self._scorer
 
     def render(self) -> Any:
-        """The wrapped env's frame with the feature model's predicted paths (every agent of the
-        scene) and 1-sigma position ellipses drawn on top (`rgb_array`); other render modes
-        are delegated unchanged. World -> pixel: the env's `world_to_pixel(xy)` when it has
-        one (replay env), else highway-env's viewer (`sim_surface.origin`, `.scaling`, the
-        same map as `pos2pix`) as left by this render."""
+        """The wrapped env's frame with the feature model's predicted paths and 1-sigma position
+        ellipses drawn on top, and a legend (model, horizon, ellipse spacing) in the top-left
+        corner (`rgb_array`); other render modes are delegated unchanged. Crashed vehicles and
+        vehicles no longer on the road get no prediction drawn (`_hidden_ids`).
+
+        World -> pixel: the env's `world_to_pixel(xy)` when it has one (replay env), else
+        highway-env's viewer (`sim_surface.origin`, `.scaling`, the same map as `pos2pix`) as
+        left by this render. Larger frames come from the env's own config: highway-env's
+        `screen_width`, `screen_height` (px) and `scaling` (px/m), e.g.
+        `gym.make("highway-fast-v0", render_mode="rgb_array", config={"screen_width": 1200,
+        "screen_height": 300, "scaling": 8.0})`; the replay env takes the same three keys."""
         frame = self.env.render()
         if frame is None or self._prediction is None or self._scene is None:
             return frame
@@ -756,8 +775,34 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             def to_pixel(xy: np.ndarray) -> np.ndarray:
                 return world_to_pixel(xy, origin, scaling)
 
-        from glk_env.render.draw import draw_prediction
+        from glk_env.render.overlay import PredictionOverlay
 
+        if self._overlay is None:
+            self._overlay = PredictionOverlay(self.predictor_name)
+        overlay = self._overlay
         frame = np.array(frame, dtype=np.uint8, copy=True)
-        draw_prediction(frame, self._prediction, to_pixel, start=self._scene.position)
-        return frame
+        return overlay.draw(frame, self._prediction, to_pixel, start=self._scene.position,
+                            hidden=self._hidden_ids())
+
+    def _hidden_ids(self) -> np.ndarray:
+        """Ids of the last scene's vehicles drawn without prediction: the env's
+        `glk_crashed_ids()` when it has one (replay env); else (highway-env) the vehicles that
+        have crashed or are no longer on the road."""
+        base = self.env.unwrapped
+        crashed = getattr(base, "glk_crashed_ids", None)
+        if callable(crashed):
+            return np.asarray(crashed(), dtype=np.int64).reshape(-1)
+        vehicle_of = getattr(self._adapter, "vehicle_of", None)
+        if self._scene is None or not callable(vehicle_of):
+            return np.zeros(0, dtype=np.int64)
+        on_road = {id(v) for v in getattr(getattr(base, "road", None), "vehicles", ())}
+        hidden = []
+        for agent in self._scene.ids.tolist():
+            try:
+                vehicle = vehicle_of(agent)
+            except KeyError:
+                hidden.append(agent)
+                continue
+            if bool(getattr(vehicle, "crashed", False)) or id(vehicle) not in on_road:
+                hidden.append(agent)
+        return np.asarray(hidden, dtype=np.int64)
