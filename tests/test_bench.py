@@ -121,12 +121,16 @@ def straight() -> Recording:
 
 @pytest.mark.parametrize(
     ("ignore_first", "expected"),
-    # issue instants 0, 0.5, ..., 14 (t0 + 6 <= 20); agent 1 from 5 s; agent 2 never
-    [(0.0, 29 + 19), (2.0, 25 + 15), (5.0, 19 + 9)],
-    ids=["table1", "ignore-2s", "ignore-5s"],
+    # issue instants 0, 0.5, ..., 14 (t0 + 6 <= 20); agent 1 from 5 s; agent 2 never; the
+    # default 0.5 s of history drops t0 = 0 (agent 0) and t0 = 5 (agent 1)
+    [(0.0, 29 + 19), (None, 28 + 18), (2.0, 25 + 15), (5.0, 19 + 9)],
+    ids=["no-history", "table1", "ignore-2s", "ignore-5s"],
 )
 def test_exact_cv_scores_zero_and_counts_match_hand_count(straight, ignore_first, expected):
-    res = evaluate_recording(straight, [ExactCV()], Protocol(ignore_first_s=ignore_first))
+    protocol = Protocol() if ignore_first is None else Protocol(ignore_first_s=ignore_first,
+                                                                 min_history_s=0.0)
+    ignore_first = protocol.ignore_first_s
+    res = evaluate_recording(straight, [ExactCV()], protocol)
     m = res.record["models"]["test-cv"]
     assert m["n_predictions"] == expected == res.agent.size
     assert m["ade"] == pytest.approx(0.0, abs=1e-9)
@@ -144,10 +148,12 @@ def test_exact_cv_scores_zero_and_counts_match_hand_count(straight, ignore_first
     spans=st.lists(st.tuples(st.integers(0, 150), st.integers(0, 150)), min_size=1, max_size=4),
     ignore_tenths=st.integers(0, 30),
     duration=st.sampled_from([3.0, 7.5, 100.0]),
+    history=st.sampled_from([0.0, 0.5, 1.2]),
 )
-def test_prediction_count_matches_the_closed_form(spans, ignore_tenths, duration):
+def test_prediction_count_matches_the_closed_form(spans, ignore_tenths, duration, history):
     # agent i lives on [a, b] (tenths of a second); it is scored at t0 = 0.5 k when
-    # t0 >= a + ignore, t0 + 6 <= b, t0 < start + duration; start = first frame of all.
+    # t0 >= a + ignore, t0 >= a + min history, t0 + 6 <= b, t0 < start + duration;
+    # start = first frame of all.
     tracks = [_track(i, min(a, b) / 10, max(a, b) / 10, "straight")
               for i, (a, b) in enumerate(spans)]
     rec = _recording(*tracks)
@@ -158,22 +164,23 @@ def test_prediction_count_matches_the_closed_form(spans, ignore_tenths, duration
         lo, hi = min(a, b) / 10, max(a, b) / 10
         for k in range(400):
             t0 = start + 0.5 * k
-            if t0 >= lo - 1e-9 and t0 >= lo + ignore - 1e-9 and t0 + 6 <= hi + 1e-9 \
-                    and t0 < start + duration - 1e-9:
+            if t0 >= lo - 1e-9 and t0 >= lo + max(ignore, history) - 1e-9 \
+                    and t0 + 6 <= hi + 1e-9 and t0 < start + duration - 1e-9:
                 expected += 1
-    res = evaluate_recording(rec, [ExactCV()],
-                             Protocol(ignore_first_s=ignore, duration_s=duration))
+    res = evaluate_recording(rec, [ExactCV()], Protocol(
+        ignore_first_s=ignore, duration_s=duration, min_history_s=history))
     assert res.record["models"]["test-cv"]["n_predictions"] == expected
     assert np.nanmax(np.abs(res.models["test-cv"].errors), initial=0.0) < 1e-9
 
 
 def test_duration_and_interval_limit_issue_instants(straight):
     # window [0, 3) with interval 1 s: t0 = 0, 1, 2 for agent 0 only
-    res = evaluate_recording(straight, [ExactCV()], Protocol(duration_s=3.0, interval_s=1.0))
+    res = evaluate_recording(straight, [ExactCV()], Protocol(duration_s=3.0, interval_s=1.0,
+                                                             min_history_s=0.0))
     assert sorted(res.t0.tolist()) == [0.0, 1.0, 2.0] and set(res.agent.tolist()) == {0}
     # agent 0 on a frame grid: errors at 0.5 s steps with predict_dt 0.25 still exact
     res = evaluate_recording(straight, [ExactCV()], Protocol(duration_s=3.0, predict_dt=0.25))
-    assert res.models["test-cv"].errors.shape == (6, 12)
+    assert res.models["test-cv"].errors.shape == (5, 12)  # t0 = 0.5 .. 2.5 (0.5 s history)
 
 
 def test_agent_types_filter(straight):
@@ -380,7 +387,8 @@ def test_cli_on_a_small_csv(tmp_path, capsys):
                  "--models", "cv,glk-cv", "--out", str(out), "--npz"]) == 0
     doc = json.loads((out / "results.json").read_text())
     _check_doc(doc, {"cv", "glk-cv"})
-    assert doc["models"]["cv"]["n_predictions"] == 3 * 20  # t0 = 0 .. 9.5 s, 3 cars
+    # t0 = 0.5 .. 9.5 s (t0 = 0 lacks the default 0.5 s of history), 3 cars
+    assert doc["models"]["cv"]["n_predictions"] == 3 * 19
     assert doc["models"]["cv"]["fde"] > doc["models"]["cv"]["ade"] > 0  # the circle car
     md = (out / "results.md").read_text()
     assert "| cv |" in md and "hand ADE" in md
@@ -447,7 +455,8 @@ def test_cli_reports_broken_gzip_and_bool_cells(tmp_path, capsys):
     [
         (["--models", "cv,cv"], "--models names ['cv'] more than once"),
         (["--models", ", ,"], "--models ', ,' names no model"),
-        (["--lanes", "a.json", "b.json"], "one --lanes for the default recording, got 2"),
+        (["--lanes", "a.json", "b.json"],
+         "one --lanes for all recordings or one per recording (1), got 2"),
         (["--lanes", "nope.json"], "nope.json: lanes file not found"),
     ],
 )
@@ -548,7 +557,7 @@ def test_evaluate_path_is_a_self_contained_task(tmp_path):
                         tmp_path / "lanes.json")
     res = evaluate_path(csv, ["cv"], Protocol(duration_s=2.0), lanes=lanes)
     assert res.record["path"] == str(csv)
-    assert res.record["models"]["cv"]["n_predictions"] == 3 * 4
+    assert res.record["models"]["cv"]["n_predictions"] == 3 * 3  # t0 = 0.5, 1, 1.5
 
 
 def test_paper_tables_script_smoke(tmp_path):
@@ -568,3 +577,104 @@ def test_paper_tables_script_smoke(tmp_path):
     for a, b in zip(t1["recordings"], t2["recordings"], strict=True):
         assert b["models"]["cv"]["n_predictions"] <= a["models"]["cv"]["n_predictions"]
         assert b["protocol"]["ignore_first_s"] == 2.0
+
+
+# ------------------------------------------------ frame rate, lanes and state (18.1, 18.2, 15.1)
+def _subsampled(src: Path, dst: Path, every: int) -> Path:
+    """`src` (30 fps) at 30 / every fps: every `every`-th frame, renumbered."""
+    import pandas as pd
+
+    df = pd.read_csv(src)
+    df = df[df.frameNum % every == 0].copy()
+    df["frameNum"] //= every
+    df.to_csv(dst, index=False)
+    return dst
+
+
+def test_cli_fps_per_recording_is_used_and_reported(tmp_path, capsys):
+    from glk_env.cli.bench import main
+    from glk_env.data.synthetic import default_recording_paths
+
+    csv, lanes = default_recording_paths()
+    ten = _subsampled(csv, tmp_path / "ten.csv", 3)
+    out = tmp_path / "fps"
+    assert main(["--recording", str(ten), str(csv), "--lanes", str(lanes), "--fps", "10", "30",
+                 "--duration", "10", "--models", "cv", "--out", str(out), "--no-plots"]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert [r["fps"] for r in doc["recordings"]] == [10.0, 30.0]
+    assert [r["provenance"]["fps_source"] for r in doc["recordings"]] == ["given", "given"]
+    text = capsys.readouterr().out
+    assert "frame rate 10 fps (given; the file's speed column says 10)" in text
+    assert "frame rate 30 fps (given; the file's speed column says 30)" in text
+    assert "frame rate 10 fps (given" in (out / "results.md").read_text()
+    # without --fps the 10 fps file is read at 10 fps (its speed column says so), and the
+    # 1 s of predictions per 0.5 s interval come out as at 30 fps (same traffic)
+    out2 = tmp_path / "inferred"
+    assert main(["--recording", str(ten), "--lanes", str(lanes), "--duration", "10",
+                 "--models", "cv", "--out", str(out2), "--quiet", "--no-plots"]) == 0
+    inferred = json.loads((out2 / "results.json").read_text())
+    assert inferred["fps"] == 10.0
+    assert inferred["provenance"]["fps_source"] == "speed column"
+    assert inferred["n_predictions"] == doc["recordings"][0]["n_predictions"]
+
+
+def test_cli_refuses_a_wrong_number_of_fps(tmp_path, capsys):
+    from glk_env.cli.bench import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--recording", str(AV2_SCENARIO), str(AV2_SCENARIO), "--fps", "10", "10", "10",
+              "--out", str(tmp_path), "--quiet"])
+    assert exc.value.code == 2
+    assert "give one --fps for all recordings or one per recording (2), got 3" in \
+        capsys.readouterr().err
+
+
+def test_cli_says_where_the_lanes_came_from(tmp_path, capsys):
+    from glk_env.cli.bench import main
+    from glk_env.data.synthetic import default_recording_paths
+
+    csv, _ = default_recording_paths()
+    out = tmp_path / "scored"
+    with pytest.warns(UserWarning, match="lanes derived from the very tracks being scored"):
+        assert main(["--lanes", "from_tracks", "--duration", "10", "--models", "cv",
+                     "--out", str(out), "--no-plots"]) == 0
+    assert "WARNING: lanes derived from the scored tracks" in capsys.readouterr().out
+    assert "WARNING: lanes derived from the scored tracks" in (out / "results.md").read_text()
+    # lanes of another recording: no warning, the source named
+    other = _subsampled(csv, tmp_path / "other.csv", 1)
+    out = tmp_path / "other"
+    assert main(["--lanes-from", str(other), "--duration", "10", "--models", "cv",
+                 "--out", str(out), "--no-plots", "--quiet"]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["provenance"]["lanes_source"] == f"derived from the tracks of {other.name}"
+    assert "WARNING" not in (out / "results.md").read_text()
+
+
+def test_cli_time_split_scores_only_after_the_split(tmp_path):
+    from glk_env.cli.bench import main
+
+    out = tmp_path / "split"
+    assert main(["--lanes-split", "0.5", "--models", "cv", "--out", str(out), "--no-plots",
+                 "--quiet"]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    split = doc["provenance"]["lanes_split_s"]
+    assert doc["protocol"]["start_s"] == split > 0
+    assert doc["n_predictions"] > 0
+    assert "time split 0.5" in doc["provenance"]["lanes_source"]
+    assert "scored from" in (out / "results.md").read_text()
+    with pytest.raises(SystemExit):
+        main(["--lanes-split", "0.5", "--lanes", "from_tracks", "--out", str(out), "--quiet"])
+
+
+def test_results_record_the_estimator_and_min_history(tmp_path):
+    from glk_env.cli.bench import main
+
+    out = tmp_path / "est"
+    assert main(["--estimator", "centred", "--min-history", "1.5", "--duration", "10",
+                 "--models", "cv", "--out", str(out), "--no-plots", "--quiet"]) == 0
+    proto = json.loads((out / "results.json").read_text())["protocol"]
+    assert proto["state_estimator"] == "centred" and proto["min_history_s"] == 1.5
+    assert main(["--duration", "10", "--models", "cv", "--out", str(out), "--no-plots",
+                 "--quiet"]) == 0
+    proto = json.loads((out / "results.json").read_text())["protocol"]
+    assert proto["state_estimator"] == "causal" and proto["min_history_s"] == 0.5
