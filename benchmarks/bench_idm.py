@@ -41,7 +41,8 @@ from typing import Any
 import numpy as np
 
 from glk_env.geometry import LaneMap
-from glk_env.geometry.routes import build_routes, project_on_routes
+from glk_env.geometry.route_store import build_routes
+from glk_env.geometry.routes import project_on_routes
 from glk_env.predictors import interactive as _interactive  # noqa: F401  (registers models)
 from glk_env.predictors import make
 from glk_env.predictors.cv import scene_state
