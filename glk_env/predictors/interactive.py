@@ -24,9 +24,14 @@ stepped jointly, one Python loop over time steps only):
    stopped) before the LS step (`lane_snap_step`, K = I) or the GLK step (Theorem 1,
    `glk_step`'s blend) moves it. So a queue brakes together: every leader's speed and position
    used at step t are its own predicted ones.
-3. Rows without a leader, or whose agent's filter has seen fewer than `min_observations`
-   informative updates (2 s at the default 0.1 s update interval: the paper's convergence
-   period), are not rescaled: they are exactly the CV counterpart (LS-CV / GLK-CV).
+3. Rows without a leader are not rescaled: they are exactly the CV counterpart (LS-CV /
+   GLK-CV). As in the paper, the IDM is used from the first prediction, with whatever the
+   filter holds by then (the prior mean for a vehicle never observed); the paper blames the
+   early errors on the unconverged filter and its Table 2 drops each vehicle's first 2 s
+   (`glk-bench --ignore-first 2`). The option `min_observations` (default 0) gates the IDM
+   instead: rows whose agent's filter has seen fewer informative updates are the CV
+   counterpart (20 = 2 s at the 0.1 s update interval was the old default; its effect is
+   measured in `docs/models.md`).
 
 The IDM parameters `theta = (v0, s0, s1, T, a_max, b)` of every agent come from the online
 particle filter (`glk_env.predictors.particle_filter.IDMParticleFilter`) that `observe(scene)`
@@ -76,7 +81,7 @@ from glk_env.predictors.leaders import (
     vehicle_lengths,
 )
 from glk_env.predictors.multimodal import DEFAULT_MAX_MODES
-from glk_env.predictors.params import check_integer, check_number
+from glk_env.predictors.params import check_flag, check_integer, check_number
 from glk_env.predictors.particle_filter import IDMParticleFilter, IDMPrior
 from glk_env.predictors.rollout_kernels import STANDSTILL_SPEED, idm_rows
 from glk_env.scene import Scene
@@ -89,14 +94,15 @@ __all__ = [
     "idm_rollout_reference",
 ]
 
-DEFAULT_MIN_OBSERVATIONS = 20  # informative filter updates (2 s at 0.1 s) before IDM is used
+# informative filter updates before the IDM is used; 0 = the paper (IDM from the first prediction)
+DEFAULT_MIN_OBSERVATIONS = 0
 _STOPPED = STANDSTILL_SPEED  # m/s, below it the velocity direction is taken from the route
 
 
 def _idm_speeds(
     mu: np.ndarray, use_idm: np.ndarray, progress: np.ndarray, direction: np.ndarray,
     gap0: np.ndarray, lead_row: np.ndarray, lead_speed: np.ndarray, params: IDMParams,
-    t: int, dt: float, min_gap: float, max_decel: float,
+    t: int, dt: float, min_gap: float, max_decel: float, clip_desired_gap: bool = False,
 ) -> np.ndarray:
     """`mu [R, 4]` with the IDM rows' velocity rescaled to v_{t+1} (module docstring, step 2)."""
     has_row = lead_row >= 0
@@ -107,7 +113,7 @@ def _idm_speeds(
     v_lead = np.where(has_row, v[lr], lead_speed)
     gap = gap0 + lead_progress - progress
     a = idm_acceleration(v, gap, v_lead, params, has_leader=use_idm, min_gap=min_gap,
-                         max_decel=max_decel)
+                         max_decel=max_decel, clip_desired_gap=clip_desired_gap)
     v_next = np.maximum(v + a * dt, 0.0)  # v_{t+1} = v_t + a dt, no reversing
     moving = v > _STOPPED
     scale = np.where(moving, v_next / np.where(moving, v, 1.0), 0.0)
@@ -123,6 +129,7 @@ def idm_rollout_reference(
     noise: np.ndarray, params: IDMParams, use_idm: np.ndarray, gap0: np.ndarray,
     lead_row: np.ndarray, lead_speed: np.ndarray, seg_hint: np.ndarray | None = None,
     window: int = DEFAULT_WINDOW, *, min_gap: float = MIN_GAP, max_decel: float = MAX_DECEL,
+    clip_desired_gap: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """`idm_rollout` in numpy, step by step (the spec of `rollout_kernels.idm_rows`)."""
     mu = np.asarray(mu0, dtype=np.float64)
@@ -141,7 +148,7 @@ def idm_rollout_reference(
             progress = now.s - start.s  # p_r(t) = s_r(t) - s_r(0)
             direction = np.stack([np.cos(now.heading), np.sin(now.heading)], axis=1)
         mu = _idm_speeds(mu, use_idm, progress, direction, gap0, lead_row, lead_speed, params,
-                         t, dt, min_gap, max_decel)
+                         t, dt, min_gap, max_decel, clip_desired_gap)
         mu, sigma, seg = blend_step(mu, sigma, routes, dt, gain, noise, seg, window)
         mean[:, t], cov[:, t] = mu, sigma
     return mean, cov
@@ -164,6 +171,7 @@ def idm_rollout(
     *,
     min_gap: float = MIN_GAP,
     max_decel: float = MAX_DECEL,
+    clip_desired_gap: bool = False,
     out_mean: np.ndarray | None = None,
     out_cov: np.ndarray | None = None,
     out_rows: np.ndarray | None = None,
@@ -182,6 +190,7 @@ def idm_rollout(
             leader without a row (it keeps `lead_speed`) or no leader.
         lead_speed: `[R]` m/s the constant speed of a row-less leader.
         seg_hint: `[R]` route segment near mu0.
+        min_gap, max_decel, clip_desired_gap: as in `idm_acceleration`.
         out_mean, out_cov, out_rows: as `blend_rollout` (`[Q, T, ...]` outputs, row i to
             `out_rows[i]`).
         backend: "numba" (`rollout_kernels.idm_rows`) or "numpy" (`idm_rollout_reference`).
@@ -202,7 +211,7 @@ def idm_rollout(
     if backend == "numpy":
         m, c = idm_rollout_reference(mu, routes, dt, steps, gain, noise, params, use_idm, gap0,
                                      lead_row, lead_speed, seg_hint, window, min_gap=min_gap,
-                                     max_decel=max_decel)
+                                     max_decel=max_decel, clip_desired_gap=clip_desired_gap)
         mean[rows_out], cov[rows_out] = m, c
         return mean, cov
     theta = kernel_array(params.as_array(), (r, 6))
@@ -210,7 +219,7 @@ def idm_rollout(
     km, kc, copied = kernel_outputs(mean, cov)
     idm_rows(mu, geo, lo, hi, hint, -1 if seg_hint is None else int(window), int(window),
              float(dt), int(steps), gain, noise, theta, use_idm, gap0, lead_row, lead_speed,
-             float(min_gap), float(max_decel), km, kc, rows_out)
+             float(min_gap), float(max_decel), bool(clip_desired_gap), km, kc, rows_out)
     if copied:
         mean[rows_out], cov[rows_out] = km[rows_out], kc[rows_out]
     return mean, cov
@@ -230,10 +239,13 @@ class InteractivePredictor(LaneFollowingPredictor):
 
     Args (besides `LaneFollowingPredictor`'s):
         num_particles: particles per vehicle of the IDM filter.
-        min_observations: informative filter updates an agent needs before its IDM is used.
+        min_observations: informative filter updates an agent needs before its IDM is used
+            (default 0: the paper's IDM from the first prediction; see the module docstring).
         estimate: "best" (highest-weight particle, the paper) or "mean".
         lookahead, lateral_tol, heading_tol: leader search (m, m, rad), see `leaders`.
         default_length: m, vehicle length where the scene's size is NaN.
+        clip_desired_gap: `max(0, s*)` in the IDM of the filter and of the rollout (default
+            False: `s*` as the paper prints it; see `glk_env.predictors.idm`).
         prior, speed_sigma, accel_sigma, jitter, update_interval_s, forget_after_s, seed:
             passed to `IDMParticleFilter`.
     """
@@ -248,6 +260,7 @@ class InteractivePredictor(LaneFollowingPredictor):
         lateral_tol: float = DEFAULT_LATERAL_TOL,
         heading_tol: float = DEFAULT_HEADING_TOL,
         default_length: float = DEFAULT_VEHICLE_LENGTH,
+        clip_desired_gap: bool = False,
         prior: IDMPrior | None = None,
         speed_sigma: float = 0.15,
         accel_sigma: float = 0.5,
@@ -269,10 +282,11 @@ class InteractivePredictor(LaneFollowingPredictor):
         self.lateral_tol = float(lateral_tol)
         self.heading_tol = float(heading_tol)
         self.default_length = float(default_length)
+        self.clip_desired_gap = check_flag("clip_desired_gap", clip_desired_gap)
         self.filter = IDMParticleFilter(
             num_particles, prior=prior, speed_sigma=speed_sigma, accel_sigma=accel_sigma,
             jitter=jitter, update_interval_s=update_interval_s, forget_after_s=forget_after_s,
-            seed=seed,
+            seed=seed, clip_desired_gap=self.clip_desired_gap, backend=self.backend,
         )
         self._last_time: float | None = None
 
@@ -311,7 +325,7 @@ class InteractivePredictor(LaneFollowingPredictor):
             routes, agent[rq], s[rq], state[:, 0:2], scene.heading,
             vehicle_lengths(scene.size, self.default_length), scene.valid,
             seg_hint=hint[rq], lookahead=self.lookahead, lateral_tol=self.lateral_tol,
-            heading_tol=self.heading_tol,
+            heading_tol=self.heading_tol, backend=self.backend,
         )
         leader[agent[rq]] = found.leader
         gap[agent[rq]] = found.gap
@@ -367,7 +381,7 @@ class InteractivePredictor(LaneFollowingPredictor):
             routes, agent, s0, state[:, 0:2], scene.heading,
             vehicle_lengths(scene.size, self.default_length), scene.valid,
             seg_hint=hint, lookahead=self.lookahead, lateral_tol=self.lateral_tol,
-            heading_tol=self.heading_tol,
+            heading_tol=self.heading_tol, backend=self.backend,
         )
         theta, count = self.filter.estimate(scene.ids, self.estimate)
         use = found.has_leader & (count[agent] >= self.min_observations)
@@ -382,6 +396,7 @@ class InteractivePredictor(LaneFollowingPredictor):
             out_mean=pred.mean.reshape(n * m, steps, 4),
             out_cov=pred.cov.reshape(n * m, steps, 4, 4),
             out_rows=agent * m + mode, backend=self.backend,
+            clip_desired_gap=self.clip_desired_gap,
         )
         mark_lane_rows(pred, plan)
         return pred

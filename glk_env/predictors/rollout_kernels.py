@@ -246,10 +246,11 @@ def turn_rows(
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _idm_acceleration(
-    v: float, gap: float, v_lead: float, th: np.ndarray, min_gap: float, max_decel: float
+    v: float, gap: float, v_lead: float, th: np.ndarray, min_gap: float, max_decel: float,
+    clip_desired_gap: bool,
 ) -> float:
     """eq. IDM_a / IDM_s with the floors of `glk_env.predictors.idm.idm_acceleration`;
-    `th` = (v0, s0, s1, T, a_max, b)."""
+    `th` = (v0, s0, s1, T, a_max, b); `max(0, s*)` where `clip_desired_gap`."""
     v = max(v, 0.0)
     v_lead = max(v_lead, 0.0)
     s = max(gap, min_gap)
@@ -258,6 +259,8 @@ def _idm_acceleration(
     s_star = th[1] + th[2] * np.sqrt(v / v0) + v * (
         th[3] + (v - v_lead) / (2.0 * np.sqrt(max(th[4] * th[5], _AB_FLOOR)))
     )
+    if clip_desired_gap:
+        s_star = max(s_star, 0.0)
     ratio = v / v0
     ratio2 = ratio * ratio
     a = th[4] * (1.0 - ratio2 * ratio2 - (s_star / s) ** 2)  # a_max [1 - (v/v0)^4 - (s*/s)^2]
@@ -268,7 +271,8 @@ def _idm_acceleration(
 def _idm_rescale(
     mu: np.ndarray, use: np.ndarray, progress: np.ndarray, direction: np.ndarray,
     gap0: np.ndarray, lead_row: np.ndarray, lead_speed: np.ndarray, theta: np.ndarray,
-    t: int, dt: float, min_gap: float, max_decel: float, v: np.ndarray,
+    t: int, dt: float, min_gap: float, max_decel: float, clip_desired_gap: bool,
+    v: np.ndarray,
 ) -> None:
     """Rescale the velocity of the IDM rows of `mu [R, 4]` to v_{t+1} = max(v + a dt, 0)."""
     for i in range(mu.shape[0]):
@@ -281,7 +285,8 @@ def _idm_rescale(
         lead_progress = progress[j] if j >= 0 else lead_speed[i] * (t * dt)
         v_lead = v[j] if j >= 0 else lead_speed[i]
         gap = gap0[i] + lead_progress - progress[i]
-        a = _idm_acceleration(v[i], gap, v_lead, theta[i], min_gap, max_decel)
+        a = _idm_acceleration(v[i], gap, v_lead, theta[i], min_gap, max_decel,
+                              clip_desired_gap)
         v_next = max(v[i] + a * dt, 0.0)  # v_{t+1} = v_t + a dt, no reversing
         if v[i] > STANDSTILL_SPEED:
             scale = v_next / v[i]
@@ -298,7 +303,7 @@ def idm_rows(
     hint: np.ndarray, first_window: int, window: int, dt: float, steps: int,
     gain: np.ndarray, noise: np.ndarray, theta: np.ndarray, use: np.ndarray,
     gap0: np.ndarray, lead_row: np.ndarray, lead_speed: np.ndarray,
-    min_gap: float, max_decel: float,
+    min_gap: float, max_decel: float, clip_desired_gap: bool,
     out_mean: np.ndarray, out_cov: np.ndarray, out_row: np.ndarray,
 ) -> None:
     """The IDM rollout (`idm_rollout_reference`), time-outer: at each step every row is
@@ -327,7 +332,7 @@ def idm_rows(
                 direction[i, 0], direction[i, 1] = ux[fp[i]], uy[fp[i]]
         if any_idm:
             _idm_rescale(mu, use, progress, direction, gap0, lead_row, lead_speed, theta,
-                         t, dt, min_gap, max_decel, v)
+                         t, dt, min_gap, max_decel, clip_desired_gap, v)
         for i in range(r):
             sg = (sig[i, 0], sig[i, 1], sig[i, 2], sig[i, 3], sig[i, 4], sig[i, 5], sig[i, 6],
                   sig[i, 7], sig[i, 8], sig[i, 9])
