@@ -128,12 +128,26 @@ def test_queue_brakes_together(name: str) -> None:
         np.testing.assert_allclose(pred.mean[:, 0, :, 1], 0.0, atol=1e-12)  # on the lane
 
 
+@pytest.mark.parametrize("name", ["ls-idm", "glk-idm"])
+def test_desired_gap_option_behind_a_leader_pulling_away(name: str) -> None:
+    """A 10 m/s follower 20.5 m behind a 25 m/s leader: as printed, s* < 0 and its square
+    brakes the follower; with max(0, s*) it accelerates towards its desired speed."""
+    lm = LaneMap.from_polylines([[[0.0, 0.0], [400.0, 0.0]]])
+    scene = Scene.create([[100.0, 0.0], [75.5, 0.0]], [[25.0, 0.0], [10.0, 0.0]],
+                         heading=np.zeros(2), size=np.tile(SIZE, (2, 1)), lanes=lm)
+    speed = {}
+    for clip in (False, True):
+        pred = make(name, min_observations=0, clip_desired_gap=clip).predict(scene, 1.0, 0.1)
+        speed[clip] = np.hypot(pred.mean[1, 0, :, 2], pred.mean[1, 0, :, 3])
+    assert speed[False][0] < 10.0 < speed[True][0]
+
+
 @pytest.mark.parametrize(
     ("interactive", "reference"),
     [("ls-idm", "ls-cv"), ("glk-idm", "glk-cv"), ("ls-idm-mm", "ls-cv-mm"),
      ("glk-idm-mm", "glk-cv-mm")],
 )
-def test_unconverged_filter_is_the_cv_counterpart(interactive: str, reference: str) -> None:
+def test_gated_unconverged_filter_is_the_cv_counterpart(interactive: str, reference: str) -> None:
     lm = LaneMap.from_polylines(
         [[[0, 0], [100, 0], [150, 20]], [[0, 4], [100, 4]], [[150, 20], [210, 10]]],
         successors={"0": ["2"]},
@@ -144,13 +158,29 @@ def test_unconverged_filter_is_the_cv_counterpart(interactive: str, reference: s
         lanes=lm,
         size=np.tile(SIZE, (5, 1)),
     )
-    a = make(interactive).predict(scene, 6.0, 0.1)  # nothing observed: no converged filter
+    # nothing observed: the gate (an option, not the default) keeps the CV counterpart
+    a = make(interactive, min_observations=20).predict(scene, 6.0, 0.1)
     b = make(reference).predict(scene, 6.0, 0.1)
     np.testing.assert_allclose(a.mean, b.mean, atol=1e-9)
     np.testing.assert_allclose(a.cov, b.cov, atol=1e-9)
     np.testing.assert_array_equal(a.lane, b.lane)
     np.testing.assert_allclose(a.prob, b.prob)
     assert a.model == interactive
+
+
+@pytest.mark.parametrize(("interactive", "reference"), [("ls-idm", "ls-cv"), ("glk-idm", "glk-cv")])
+def test_idm_from_the_first_prediction_by_default(interactive: str, reference: str) -> None:
+    """The paper's protocol: with nothing observed yet, a follower closing in on a slower car
+    already brakes (IDM with the prior mean), while cars without a leader are the CV model."""
+    scene = queue_scene()
+    model = make(interactive)
+    assert model.min_observations == 0
+    a = model.predict(scene, 6.0, 0.1)
+    b = make(reference).predict(scene, 6.0, 0.1)
+    speed = np.hypot(a.mean[:, 0, :, 2], a.mean[:, 0, :, 3])
+    assert speed[1, -1] < 5.0  # behind the stopped car: the IDM brakes it
+    np.testing.assert_allclose(a.mean[0], b.mean[0], atol=1e-9)  # no leader: CV counterpart
+    assert not np.allclose(a.mean[1], b.mean[1])
 
 
 def platoon_scenes(lm: LaneMap, seconds: float, dt: float = 0.1) -> list[Scene]:
@@ -253,6 +283,8 @@ def test_factories_refuse_fixed_options() -> None:
         make("glk-idm", estimate="median")
     with pytest.raises(ValueError, match="lookahead"):
         make("glk-idm", lookahead=0.0)
+    with pytest.raises(ValueError, match="clip_desired_gap"):
+        make("glk-idm", clip_desired_gap="yes")
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -322,3 +354,76 @@ def test_random_scenes_stay_finite(x: list[float], data: st.DataObject) -> None:
         # with the prior-mean v0 = 15 m/s the IDM never drives a car past max(start speed, v0)
         assert np.all(speed[pred.valid] <= max(*v, 15.0) + 1e-9)
         np.testing.assert_allclose(pred.prob.sum(axis=1), 1.0)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    offset=st.sampled_from([0.0, 1e6]),
+    n=st.integers(0, 40),
+    lookahead=st.floats(5.0, 90.0),
+    lateral_tol=st.floats(0.3, 20.0),
+    heading_tol=st.floats(0.05, 3.2),
+)
+def test_compiled_leaders_equal_the_reference(
+    seed: int, offset: float, n: int, lookahead: float, lateral_tol: float, heading_tol: float
+) -> None:
+    """`find_leaders` (numba) == `find_leaders_reference` (numpy): a curve of short segments
+    into a straight (a joint), a fork, a closed loop, route ends (extrapolation), cars on and
+    off the lanes, invalid cars, far coordinates."""
+    rng = np.random.default_rng(seed)
+    phi = np.linspace(-np.pi / 2, 0.0, int(rng.integers(2, 30)))
+    arc = np.stack([80 * np.cos(phi), 80 + 80 * np.sin(phi)], 1)
+    loop = np.stack([40 * np.cos(phi * 4), 40 * np.sin(phi * 4)], 1)[::-1]
+    shift = np.array([offset, 0.0])
+    lm = LaneMap.from_polylines(
+        [arc + shift, [[80.0 + offset, 80.0], [80.0 + offset, 200.0]],
+         [[80.0 + offset, 80.0], [160.0 + offset, 120.0]], loop + shift + np.array([200.0, 0])],
+        successors={"0": ["1", "2"], "3": ["3"]},
+    )
+    pos = np.c_[rng.uniform(-20, 250, n) + offset, rng.uniform(-50, 200, n)]
+    heading = rng.uniform(-np.pi, np.pi, n)
+    length = rng.uniform(3.0, 6.0, n)
+    valid = rng.random(n) < 0.9
+    routes, rq, _ = build_routes(lm, rng.integers(0, 4, n), np.full(n, 300.0), 2)
+    row_s = project_on_routes(routes, pos[rq]).s
+    kw = {"lookahead": lookahead, "lateral_tol": lateral_tol, "heading_tol": heading_tol}
+    fast = find_leaders(routes, rq, row_s, pos, heading, length, valid, **kw)
+    ref = find_leaders(routes, rq, row_s, pos, heading, length, valid, backend="numpy", **kw)
+    np.testing.assert_array_equal(fast.leader, ref.leader)
+    np.testing.assert_allclose(fast.gap, ref.gap, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fast.ds, ref.ds, rtol=0, atol=1e-9)
+
+
+def test_compiled_leaders_find_a_queue() -> None:
+    """A queue on one lane: each car's leader is the next one (the kernel is not vacuous)."""
+    lm = two_lanes_with_successor()
+    pos = np.c_[np.arange(5) * 12.0 + 3.0, np.zeros(5)]
+    found = leaders_of(lm, pos, np.zeros(5, np.int64))
+    np.testing.assert_array_equal(found.leader, [1, 2, 3, 4, -1])
+    np.testing.assert_allclose(found.gap[:4], 12.0 - SIZE[0])
+    with pytest.raises(ValueError, match="backend"):
+        leaders_of(lm, pos, np.zeros(5, np.int64), backend="cuda")
+
+
+@pytest.mark.parametrize("name", ["ls-idm", "glk-idm-mm"])
+@pytest.mark.parametrize("clip", [False, True])
+def test_compiled_idm_model_equals_the_numpy_backend(name: str, clip: bool) -> None:
+    """observe + predict with backend="numba" (filter, leader search, rollout) equals the numpy
+    references end to end, with the desired gap as printed and clipped."""
+    lm = LaneMap.from_polylines([[[0.0, 0.0], [1000.0, 0.0]]])
+    scenes = platoon_scenes(lm, 3.0)
+    fast = make(name, num_particles=64, seed=1, clip_desired_gap=clip)
+    ref = make(name, num_particles=64, seed=1, clip_desired_gap=clip, backend="numpy")
+    for scene in scenes:
+        fast.observe(scene)
+        ref.observe(scene)
+    for got, want in zip(fast.filter.particles(scenes[-1].ids),
+                         ref.filter.particles(scenes[-1].ids), strict=True):
+        np.testing.assert_array_equal(got, want)
+    a = fast.predict(scenes[-1], 4.0, 0.1)
+    b = ref.predict(scenes[-1], 4.0, 0.1)
+    np.testing.assert_allclose(a.mean, b.mean, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.cov, b.cov, rtol=0, atol=1e-9)
+    cv = make("ls-cv" if name.startswith("ls") else "glk-cv-mm").predict(scenes[-1], 4.0, 0.1)
+    assert not np.allclose(a.mean[1:], cv.mean[1:])  # the followers' IDM did act

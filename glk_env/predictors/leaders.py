@@ -24,8 +24,12 @@ the follower's route over the route segments that cover `[s_i - 1 m, s_i + looka
 window per row, so O(pairs x window), not O(N^2 K)).
 Pairs are processed in chunks of at most `_CHUNK` (pair x segment) entries.
 
-`nearest_ahead` is the pure selection on given Frenet coordinates (any source); `find_leaders`
-does the geometry on a `RouteBatch`.
+`nearest_ahead` is the pure selection on given Frenet coordinates (any source);
+`find_leaders_reference` does the geometry on a `RouteBatch` in numpy, as described above (the
+readable spec). `find_leaders` runs the same selection as one numba kernel (default,
+`backend="numba"`): per row, the candidates within reach come from the agents sorted by x,
+then the same box prefilter, the window projection through `glk_env.geometry.kernels` and the
+same admissibility test, so the leaders and gaps are the reference's.
 """
 
 from __future__ import annotations
@@ -33,8 +37,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
+from glk_env.geometry.kernels import LOWER_INDEX_TIES, locate, project_point
 from glk_env.geometry.routes import RouteBatch, locate_on_routes
 
 __all__ = [
@@ -44,6 +50,7 @@ __all__ = [
     "DEFAULT_VEHICLE_LENGTH",
     "Leaders",
     "find_leaders",
+    "find_leaders_reference",
     "nearest_ahead",
     "vehicle_lengths",
 ]
@@ -215,7 +222,35 @@ def _window_boxes(
     return lo, hi
 
 
-def find_leaders(
+def _candidate_pairs(
+    p: np.ndarray, idx: np.ndarray, row_agent: np.ndarray, reach: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """`(row [Q], candidate [Q])`: every row paired with every valid agent within `reach` m of
+    its follower (KD-tree pairs of the valid agents `idx`, both orders); None when none."""
+    tree = cKDTree(p[idx])
+    pairs = tree.query_pairs(reach, output_type="ndarray")
+    if pairs.shape[0] == 0:
+        return None
+    a_f = np.concatenate([idx[pairs[:, 0]], idx[pairs[:, 1]]])
+    a_c = np.concatenate([idx[pairs[:, 1]], idx[pairs[:, 0]]])
+    order = np.argsort(row_agent, kind="stable")
+    rows_sorted = order
+    agent_sorted = row_agent[order]
+    start = np.searchsorted(agent_sorted, a_f, side="left")
+    stop = np.searchsorted(agent_sorted, a_f, side="right")
+    count = stop - start
+    keep = count > 0
+    a_f, a_c, start, count = a_f[keep], a_c[keep], start[keep], count[keep]
+    if a_f.size == 0:
+        return None
+    rep = np.repeat(np.arange(a_f.size), count)
+    offs = np.arange(rep.size) - np.repeat(np.cumsum(count) - count, count)
+    prow = rows_sorted[start[rep] + offs]
+    cand = a_c[rep]
+    return prow, cand
+
+
+def find_leaders_reference(
     routes: RouteBatch,
     row_agent: np.ndarray,
     row_s: np.ndarray,
@@ -244,6 +279,9 @@ def find_leaders(
 
     Returns:
         `Leaders` of the R rows (agent indices into the N agents; never the row's own agent).
+
+    The readable numpy reference of `find_leaders` (KD-tree pairs, box prefilter, chunked
+    window projection); the compiled kernel must equal it.
     """
     lookahead = _check("lookahead", lookahead)
     lateral_tol = _check("lateral_tol", lateral_tol)
@@ -261,27 +299,10 @@ def find_leaders(
     idx = np.flatnonzero(valid)
     if r == 0 or idx.size < 2 or routes.seg_length.shape[1] == 0:
         return empty
-    # Agent pairs within reach (both orders), then every row of the follower agent.
-    tree = cKDTree(p[idx])
-    pairs = tree.query_pairs(lookahead + lateral_tol, output_type="ndarray")
-    if pairs.shape[0] == 0:
+    pairs = _candidate_pairs(p, idx, row_agent, lookahead + lateral_tol)
+    if pairs is None:
         return empty
-    a_f = np.concatenate([idx[pairs[:, 0]], idx[pairs[:, 1]]])
-    a_c = np.concatenate([idx[pairs[:, 1]], idx[pairs[:, 0]]])
-    order = np.argsort(row_agent, kind="stable")
-    rows_sorted = order
-    agent_sorted = row_agent[order]
-    start = np.searchsorted(agent_sorted, a_f, side="left")
-    stop = np.searchsorted(agent_sorted, a_f, side="right")
-    count = stop - start
-    keep = count > 0
-    a_f, a_c, start, count = a_f[keep], a_c[keep], start[keep], count[keep]
-    if a_f.size == 0:
-        return empty
-    rep = np.repeat(np.arange(a_f.size), count)
-    offs = np.arange(rep.size) - np.repeat(np.cumsum(count) - count, count)
-    prow = rows_sorted[start[rep] + offs]
-    cand = a_c[rep]
+    prow, cand = pairs
     # The segment window of each row covering [s - 1 m, s + lookahead + lateral_tol].
     seg_lo = locate_on_routes(routes, row_s - 1.0, seg_hint)
     seg_hi = locate_on_routes(routes, row_s + lookahead + lateral_tol, seg_lo)
@@ -308,3 +329,179 @@ def find_leaders(
         r, prow, cand, s_c - row_s[prow], d_c, heading[cand] - th_c, half,
         lookahead=lookahead, lateral_tol=lateral_tol, heading_tol=heading_tol,
     )
+
+
+# ---------------------------------------------------------------------- compiled kernel
+#
+# The same selection as `find_leaders_reference`, one row at a time: the candidates within the
+# reach (the KD-tree pairs) come from agents sorted by x (a strip |x_j - x_i| <= reach), then
+# the box prefilter, the window projection of `_pair_frenet` and the admissibility test of
+# `nearest_ahead`, keeping the nearest (ties: lowest index). Same window (the batch-wide
+# width) and the same arithmetic, so the result equals the reference.
+
+
+@njit(cache=True)
+def _row_box(
+    vertices: np.ndarray, seg_dir: np.ndarray, r: int, lo: int, width: int, nseg: int,
+    reach: float,
+) -> tuple[float, float, float, float]:
+    """`_window_boxes` of one row: `(x_min, y_min, x_max, y_max)` m."""
+    last_v = max(nseg, 0)  # num_vertices - 1
+    x0 = y0 = np.inf
+    x1 = y1 = -np.inf
+    for k in range(width + 1):
+        v = min(lo + k, last_v)
+        x, y = vertices[r, v, 0], vertices[r, v, 1]
+        x0, y0, x1, y1 = min(x0, x), min(y0, y), max(x1, x), max(y1, y)
+    if lo == 0:  # the first segment extrapolates backwards
+        x = vertices[r, 0, 0] - reach * seg_dir[r, 0, 0]
+        y = vertices[r, 0, 1] - reach * seg_dir[r, 0, 1]
+        x0, y0, x1, y1 = min(x0, x), min(y0, y), max(x1, x), max(y1, y)
+    if lo + width - 1 >= nseg - 1:  # the last segment extrapolates forwards
+        e = max(nseg - 1, 0)
+        x = vertices[r, last_v, 0] + reach * seg_dir[r, e, 0]
+        y = vertices[r, last_v, 1] + reach * seg_dir[r, e, 1]
+        x0, y0, x1, y1 = min(x0, x), min(y0, y), max(x1, x), max(y1, y)
+    return x0, y0, x1, y1
+
+
+@njit(cache=True)
+def _window_frenet(
+    geo: tuple, lo: int, hi: int, first: int, width: int,  # type: ignore[type-arg]
+    px: float, py: float,
+) -> tuple[float, float, int]:
+    """`_pair_frenet` of one point: `(s, d, flat segment)` on the route owning flat segments
+    `lo .. hi`, over the window `first .. first + width - 1` (clamped to `hi`).
+
+    `kernels.project_point` with the first-minimum rule picks the segment and the foot (the
+    route's ends extrapolate); `d` is then, as in the reference, the signed distance to that
+    foot (left positive), not the distance to the segment's line.
+    """
+    ax, ay, ux, uy, ln, s0 = geo
+    s, cross, f, _ = project_point(px, py, ax, ay, ux, uy, ln, s0, lo, hi, first + 1,
+                                   width - 1, LOWER_INDEX_TIES)
+    t = s - s0[f]
+    sign = 1.0 if cross >= 0 else -1.0
+    return s, sign * np.hypot(px - ax[f] - t * ux[f], py - ay[f] - t * uy[f]), f
+
+
+@njit(cache=True)
+def _leaders_kernel(
+    vertices: np.ndarray, num_vertices: np.ndarray, seg_dir: np.ndarray,
+    geo: tuple, seg_heading: np.ndarray, lo: np.ndarray, hi: np.ndarray,  # type: ignore[type-arg]
+    row_agent: np.ndarray, row_s: np.ndarray, seg_lo: np.ndarray, width: int,
+    position: np.ndarray, heading: np.ndarray, length: np.ndarray, valid: np.ndarray,
+    lookahead: float, lateral_tol: float, heading_tol: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`(leader [R], gap [R], ds [R])`, see `find_leaders` (rows with agents `row_agent`)."""
+    r_count = row_agent.shape[0]
+    leader = np.full(r_count, -1, np.int64)
+    gap = np.full(r_count, np.inf)
+    best_ds = np.full(r_count, np.inf)
+    reach = lookahead + lateral_tol
+    idx = np.flatnonzero(valid)
+    if idx.size < 2:
+        return leader, gap, best_ds
+    by_x = idx[np.argsort(position[idx, 0], kind="mergesort")]
+    xs = position[by_x, 0]
+    two_pi = 2.0 * np.pi
+    for r in range(r_count):
+        i = row_agent[r]
+        if not valid[i]:
+            continue
+        nseg = max(num_vertices[r] - 1, 0)
+        bx0, by0, bx1, by1 = _row_box(vertices, seg_dir, r, seg_lo[r], width, nseg, reach)
+        xi, yi = position[i, 0], position[i, 1]
+        a = np.searchsorted(xs, xi - reach, side="left")
+        b = np.searchsorted(xs, xi + reach, side="right")
+        for q in range(a, b):
+            j = by_x[q]
+            px, py = position[j, 0], position[j, 1]
+            if j == i or (px - xi) ** 2 + (py - yi) ** 2 > reach * reach:
+                continue
+            if (px < bx0 - lateral_tol or px > bx1 + lateral_tol
+                    or py < by0 - lateral_tol or py > by1 + lateral_tol):
+                continue
+            s_j, d_j, f = _window_frenet(geo, lo[r], hi[r], lo[r] + seg_lo[r], width, px, py)
+            ds = s_j - row_s[r]
+            dh = (heading[j] - seg_heading[f] + np.pi) % two_pi - np.pi
+            if not (ds > 0 and ds <= lookahead and abs(d_j) <= lateral_tol
+                    and abs(dh) <= heading_tol and np.isfinite(ds)):
+                continue
+            if ds < best_ds[r] or (ds == best_ds[r] and j < leader[r]):
+                best_ds[r] = ds
+                leader[r] = j
+                # gap = (s_j - s_i) - (length_i + length_j) / 2
+                gap[r] = ds - 0.5 * (length[i] + length[j])
+    return leader, gap, best_ds
+
+
+def find_leaders(
+    routes: RouteBatch,
+    row_agent: np.ndarray,
+    row_s: np.ndarray,
+    position: np.ndarray,
+    heading: np.ndarray,
+    length: np.ndarray,
+    valid: np.ndarray | None = None,
+    *,
+    seg_hint: np.ndarray | None = None,
+    lookahead: float = DEFAULT_LOOKAHEAD,
+    lateral_tol: float = DEFAULT_LATERAL_TOL,
+    heading_tol: float = DEFAULT_HEADING_TOL,
+    backend: str = "numba",
+) -> Leaders:
+    """Leaders of R follower rows among N agents (arguments as `find_leaders_reference`).
+
+    `backend="numba"` runs the compiled kernel (one pass over rows, no pair arrays);
+    `backend="numpy"` the reference. Both give the same leaders and gaps. `seg_hint` only
+    speeds up the reference (the kernel locates the window by a direct count).
+    """
+    if backend not in ("numba", "numpy"):
+        raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
+    kw = {"lookahead": lookahead, "lateral_tol": lateral_tol, "heading_tol": heading_tol}
+    if backend == "numpy":
+        return find_leaders_reference(
+            routes, row_agent, row_s, position, heading, length, valid, seg_hint=seg_hint, **kw
+        )
+    lookahead = _check("lookahead", lookahead)
+    lateral_tol = _check("lateral_tol", lateral_tol)
+    heading_tol = _check("heading_tol", heading_tol)
+    p = np.ascontiguousarray(position, dtype=np.float64).reshape(-1, 2)
+    n = p.shape[0]
+    r = routes.num_routes
+    row_agent = np.asarray(row_agent, dtype=np.int64).reshape(r)
+    row_s = np.asarray(row_s, dtype=np.float64).reshape(r)
+    heading = np.asarray(heading, dtype=np.float64).reshape(n)
+    length = np.asarray(length, dtype=np.float64).reshape(n)
+    valid = np.ones(n, dtype=bool) if valid is None else np.asarray(valid, dtype=bool).reshape(n)
+    if r == 0 or routes.seg_length.shape[1] == 0:
+        return Leaders(np.full(r, -1, np.int64), np.full(r, np.inf), np.full(r, np.inf))
+    pk = routes.packed
+    geo = (pk.ax, pk.ay, pk.ux, pk.uy, pk.ln, pk.s0)
+    seg_lo, width = _windows(pk.s0, pk.ln, pk.lo, pk.hi, row_s, lookahead + lateral_tol)
+    leader, gap, ds = _leaders_kernel(
+        routes.vertices, routes.num_vertices, routes.seg_dir, geo, pk.heading, pk.lo, pk.hi,
+        row_agent, row_s, seg_lo, width, p, heading, length, valid, lookahead, lateral_tol,
+        heading_tol,
+    )
+    return Leaders(leader=leader, gap=gap, ds=ds)
+
+
+@njit(cache=True)
+def _windows(
+    s0: np.ndarray, ln: np.ndarray, lo: np.ndarray, hi: np.ndarray, row_s: np.ndarray,
+    reach: float,
+) -> tuple[np.ndarray, int]:
+    """`(seg_lo [R], width)`: each row's window covers `[s - 1 m, s + reach]` (`seg_lo` counted
+    from the row's first segment); `width` is the batch-wide maximum (as in the reference,
+    whose window is one array width)."""
+    r_count = row_s.shape[0]
+    seg_lo = np.empty(r_count, np.int64)
+    width = 1
+    for r in range(r_count):
+        first = locate(row_s[r] - 1.0, s0, ln, lo[r], hi[r], lo[r], 1)
+        last = locate(row_s[r] + reach, s0, ln, lo[r], hi[r], first, 1)
+        seg_lo[r] = first - lo[r]
+        width = max(width, last - first + 1)
+    return seg_lo, width
