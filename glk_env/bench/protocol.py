@@ -315,6 +315,24 @@ def _issue_frames(recording: Recording, protocol: Protocol) -> np.ndarray:
     return np.unique(recording.frame_at(t))
 
 
+def _shard_frames(
+    recording: Recording, protocol: Protocol, issue: np.ndarray,
+    shard: tuple[float, float] | None,
+) -> np.ndarray:
+    """The issue frames whose time lies in `[a, b)` s after the window start (all when None).
+
+    Shards `[-inf, S), [S, 2 S), ..., [k S, inf)` partition the issue frames, whatever the
+    frame rounding: every issue instant falls in exactly one shard.
+    """
+    if shard is None:
+        return issue
+    a, b = float(shard[0]), float(shard[1])
+    if not a < b:
+        raise ValueError(f"shard must be (a, b) s with a < b, got {shard!r}")
+    since = issue / recording.fps - _window_start(recording, protocol)
+    return issue[(since >= a - _EPS) & (since < b - _EPS)]
+
+
 def _observe_frames(recording: Recording, protocol: Protocol, issue: np.ndarray) -> np.ndarray:
     if issue.size == 0:
         return issue
@@ -440,6 +458,7 @@ def evaluate_recording(
     protocol: Protocol | None = None,
     *,
     progress: bool = False,
+    shard: tuple[float, float] | None = None,
 ) -> BenchResult:
     """Evaluate `models` on one recording under `protocol` (see the module docstring).
 
@@ -449,6 +468,11 @@ def evaluate_recording(
             restricted to the registered ones.
         protocol: default `Protocol()` (the paper's Table 1).
         progress: show a tqdm progress bar.
+        shard: `(a, b)` s after the window start: score only the predictions issued in
+            `[a, b)` (a time shard of a long recording, see `glk_env.bench.tasks`). Stateful
+            models still observe every scene from the window start, so each prediction is the
+            one the whole run makes; concatenating the shards in time order
+            (`glk_env.bench.merge.merge_shards`) gives the whole run's arrays exactly.
 
     Returns:
         A `BenchResult` whose `record` is
@@ -465,8 +489,12 @@ def evaluate_recording(
     for _, p in resolved:
         p.reset()
     stateful = [(n, p) for n, p in resolved if is_stateful(p)]
-    issue = _issue_frames(recording, protocol)
-    frames = _observe_frames(recording, protocol, issue) if stateful else issue
+    every = _issue_frames(recording, protocol)
+    issue = _shard_frames(recording, protocol, every, shard)
+    frames = issue
+    if stateful:  # the whole run's observation schedule, up to this shard's last instant
+        frames = _observe_frames(recording, protocol, every)
+        frames = frames[frames <= issue[-1]] if issue.size else issue
     is_issue = np.isin(frames, issue)
     t_count = protocol.score_times.shape[0]
     pred_times = time_grid(protocol.horizon_s, protocol.predict_dt)
@@ -543,6 +571,7 @@ def evaluate_path(
     lanes: str | Path | None = None,
     fps: float | None = None,
     progress: bool = False,
+    shard: tuple[float, float] | None = None,
 ) -> BenchResult:
     """Load a recording file with `glk_env.data.io.load_recording` and evaluate it.
 
@@ -552,6 +581,6 @@ def evaluate_path(
     from glk_env.data.io import load_recording  # the loaders pull in pandas/pyarrow
 
     recording = load_recording(path, fps=fps, lanes=lanes)
-    result = evaluate_recording(recording, models, protocol, progress=progress)
+    result = evaluate_recording(recording, models, protocol, progress=progress, shard=shard)
     result.record["path"] = str(path)
     return result

@@ -19,6 +19,7 @@ import numpy as np
 from glk_env.bench.protocol import BenchResult
 
 __all__ = [
+    "MAX_WIDE_RECORDINGS",
     "PAIRED_REFERENCE",
     "console_summary",
     "json_ready",
@@ -30,6 +31,10 @@ __all__ = [
 
 PAIRED_REFERENCE = "ls-cv"
 """The paper sorts the paired error plots by LS-CV."""
+
+MAX_WIDE_RECORDINGS = 12
+"""Above this many recordings results.md keeps only the pooled table (per-recording numbers
+in per_recording.csv) and only the pooled plots are drawn."""
 
 
 def json_ready(value: Any) -> Any:
@@ -47,14 +52,23 @@ def json_ready(value: Any) -> Any:
     return value
 
 
-def results_json(results: Sequence[BenchResult]) -> dict[str, Any]:
-    """`{"recordings": [record, ...]}`, plus the single record's own keys when there is one."""
+def results_json(
+    results: Sequence[BenchResult], failures: Sequence[dict[str, Any]] = ()
+) -> dict[str, Any]:
+    """`{"recordings": [record, ...]}`, plus the single record's own keys when there is one,
+    "pooled" (`merge.pooled_record`) when there are several, and "failed" (the runner's
+    failures: recording, path, task, stage, error) when any failed."""
+    from glk_env.bench.merge import pooled_record
     from glk_env.versions import installed_versions, machine
 
     records = [json_ready(r.record) for r in results]
     doc: dict[str, Any] = {"recordings": records}
     if len(records) == 1:
         doc.update({k: v for k, v in records[0].items() if k != "recordings"})
+    elif len(records) > 1:
+        doc["pooled"] = json_ready(pooled_record(results))
+    if failures:
+        doc["failed"] = [dict(f) for f in failures]
     doc["machine"] = {**machine(), "versions": installed_versions()}
     return doc
 
@@ -190,17 +204,32 @@ def write_results(
     *,
     plots: bool = True,
     npz: bool = False,
+    failures: Sequence[dict[str, Any]] = (),
 ) -> dict[str, Any]:
     """Write results.json, results.md, and (optionally) PNG plots and per-recording .npz.
 
+    With several recordings results.md starts with the pooled table and per_recording.csv
+    (`glk_env.bench.pooled`) goes beside it.
+
     Returns `{"json": Path, "markdown": Path, "plots": [Path], "npz": [Path]}`.
     """
+    from glk_env.bench.pooled import per_recording_csv, pooled_markdown
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    doc = results_json(results, failures)
     json_path = out / "results.json"
-    json_path.write_text(json.dumps(results_json(results), indent=2, allow_nan=False) + "\n")
+    json_path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
     md_path = out / "results.md"
-    md_path.write_text(results_markdown(results))
+    markdown = results_markdown(results)
+    many = len(results) > MAX_WIDE_RECORDINGS
+    if "pooled" in doc:
+        head, _, rest = markdown.partition("\n\n")
+        proto, _, rest = rest.partition("\n\n")
+        parts = [head, proto, pooled_markdown(doc["pooled"])]
+        markdown = "\n\n".join([*parts, "## Per recording", "", rest] if not many else parts)
+        per_recording_csv(results, out / "per_recording.csv")
+    md_path.write_text(markdown)
     tags: list[str] = []
     for r in results:
         tag = _slug(r.name)
@@ -209,8 +238,12 @@ def write_results(
         tags.append(tag)
     plot_paths: list[Path] = []
     npz_paths: list[Path] = []
+    if plots and len(results) > 1:
+        from glk_env.bench.merge import pooled_result
+
+        plot_paths += write_plots(pooled_result(results), out, tag="pooled")
     for r, tag in zip(results, tags, strict=True):
-        if plots:
+        if plots and not many:
             plot_paths += write_plots(r, out, tag=tag)
         if npz:
             npz_paths.append(r.save_npz(out / f"errors_{tag}.npz"))

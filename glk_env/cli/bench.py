@@ -3,21 +3,26 @@
     glk-bench                                  # the embedded default recording, paper's models
     glk-bench --recording a.csv --recording b.csv --lanes lanes.json --ignore-first 2
     glk-bench --recording scenario_x.parquet --models cv,glk-cv --duration 20 --out results/av2
+    glk-bench --recording av2/val/ --workers 2 --out results/av2   # one folder per scenario
+    glk-bench --recording recordings/ --ray auto --out results/many # on a running Ray cluster
 
-Thin: options -> `Protocol`, files -> `Recording` (`glk_env.data.io.load_recording`),
-evaluation in `glk_env.bench.protocol`, output in `glk_env.bench.report`.
+Thin: options -> `Protocol` and `BenchTask`s (`glk_env.bench.tasks`), tasks run by
+`glk_env.bench.runner` (serial, process pool or Ray; cached per task in `<out>/tasks`), output
+in `glk_env.bench.report`. Exit status: 0; 1 when a model failed on a recording; 2 when a
+recording could not be read or an argument is wrong (the others are evaluated all the same).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
-from glk_env.bench.protocol import PAPER_MODELS, Protocol, evaluate_recording
-from glk_env.bench.report import console_summary, write_results
+from glk_env.bench.protocol import PAPER_MODELS, Protocol
+from glk_env.bench.report import MAX_WIDE_RECORDINGS, console_summary, write_results
 
 __all__ = ["build_parser", "main"]
 
@@ -31,8 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--recording", action="extend", nargs="+", type=Path, metavar="PATH",
                    help="CitySim CSV(.gz) or AV2 scenario parquet; several paths (a shell "
-                   "glob) or repeated (one ADE/FDE column pair each). Default: the embedded "
-                   "synthetic recording.")
+                   "glob) or repeated (one ADE/FDE column pair each); a folder stands for the "
+                   "recordings in it and in the folders directly below it (AV2: one folder "
+                   "per scenario). Default: the embedded synthetic recording.")
     p.add_argument("--lanes", action="extend", nargs="+", metavar="PATH",
                    help="glk-lanes/1 JSON, or 'from_tracks' to derive the lanes; one for all "
                    "recordings or one per recording. Default: the recording's own map, else "
@@ -57,6 +63,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--npz", action="store_true", help="also save per-prediction errors (.npz)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="local worker processes (default 1: in this process); with --ray "
+                   "and no address, the CPUs of the local Ray instance")
+    p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                   help="run the tasks on Ray: the cluster at ADDRESS ('auto', HOST:6379 or "
+                   "ray://HOST:10001), or a local instance when no address is given "
+                   "(pip install 'glk-env[ray]')")
+    p.add_argument("--shard", type=float, default=None, metavar="SECONDS",
+                   help="split each recording's window into tasks of this many seconds of "
+                   "issue instants (same numbers as unsplit; default: one task per recording)")
     return p
 
 
@@ -71,7 +87,14 @@ def _inputs(
 ) -> list[tuple[Path, str | Path | None]]:
     lanes: list[str | Path] = [_lanes_arg(v) for v in (args.lanes or [])]
     if args.recording:
-        recordings = list(args.recording)
+        from glk_env.data.io import recording_files
+
+        recordings = []
+        for given in args.recording:
+            try:
+                recordings += recording_files(given)
+            except (OSError, ValueError) as exc:
+                parser.error(str(exc))
         if len(lanes) == 1:
             lanes = lanes * len(recordings)
         elif lanes and len(lanes) != len(recordings):
@@ -104,7 +127,57 @@ def _output_dir(out: Path, parser: argparse.ArgumentParser) -> None:
         parser.error(f"--out {out}: cannot create the output directory ({exc.strerror})")
 
 
+def _models(args: argparse.Namespace, parser: argparse.ArgumentParser) -> list[str] | None:
+    if args.models is None:
+        return None
+    models = [m.strip() for m in args.models.split(",") if m.strip()]
+    from glk_env.predictors import available
+
+    if not models:
+        parser.error(f"--models {args.models!r} names no model")
+    unknown = [m for m in models if m not in available()]
+    if unknown:
+        parser.error(f"unknown model(s) {unknown}; available: {', '.join(available())}")
+    dup = sorted({m for m in models if models.count(m) > 1})
+    if dup:
+        parser.error(f"--models names {dup} more than once")
+    return models
+
+
+def _backend(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Any:
+    import importlib.util
+
+    from glk_env.bench.runner import make_backend
+
+    if args.workers < 1:
+        parser.error(f"--workers must be >= 1, got {args.workers}")
+    if args.shard is not None and not args.shard > 0:
+        parser.error(f"--shard must be > 0 s, got {args.shard}")
+    if args.ray is not None and importlib.util.find_spec("ray") is None:
+        parser.error("--ray needs Ray: pip install 'glk-env[ray]'")
+    return make_backend(args.workers, args.ray or None, ray=args.ray is not None)
+
+
+def _print_failure(failure: dict[str, Any]) -> None:
+    print(f"glk-bench: error: {failure['task']}: {failure['error']}", file=sys.stderr,
+          flush=True)
+
+
+def _failure_summary(failures: list[dict[str, Any]], n_tasks: int) -> tuple[int, str]:
+    """(exit status, text) for the failed tasks: 2 when a file could not be read, else 1."""
+    lines = [f"glk-bench: {len(failures)} of {n_tasks} tasks failed (the others are in the "
+             "results; a rerun with the same --out computes only what is missing):"]
+    lines += [f"  {f['task']} ({f['path']}): {f['error']}" for f in failures]
+    status = 2 if any(f["stage"] == "load" for f in failures) else 1
+    return status, "\n".join(lines) + "\n"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    from glk_env.bench.cache import TaskCache
+    from glk_env.bench.pooled import pooled_console
+    from glk_env.bench.runner import run_bench
+    from glk_env.bench.tasks import plan_tasks
+
     parser = build_parser()
     args = parser.parse_args(argv)
     protocol = Protocol(horizon_s=args.horizon, interval_s=args.interval, step_s=args.step,
@@ -114,41 +187,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         protocol.validate()
     except ValueError as exc:
         parser.error(str(exc))
-    models = None
-    if args.models is not None:
-        models = [m.strip() for m in args.models.split(",") if m.strip()]
-        from glk_env.predictors import available
-
-        if not models:
-            parser.error(f"--models {args.models!r} names no model")
-        unknown = [m for m in models if m not in available()]
-        if unknown:
-            parser.error(f"unknown model(s) {unknown}; available: {', '.join(available())}")
-        dup = sorted({m for m in models if models.count(m) > 1})
-        if dup:
-            parser.error(f"--models names {dup} more than once")
-
-    from glk_env.data.io import load_recording
-
+    models = _models(args, parser)
+    backend = _backend(args, parser)
     inputs = _inputs(args, parser)
     _output_dir(args.out, parser)
-    tic = time.perf_counter()
-    results = []
-    for rec_path, lanes_path in inputs:
-        try:
-            recording = load_recording(rec_path, fps=args.fps, lanes=lanes_path)
-        except (OSError, ValueError, EOFError) as exc:
-            # bad input files are the user's to fix: their message, not a traceback
-            parser.exit(2, f"{parser.prog}: error: {exc}\n")
-        result = evaluate_recording(recording, models, protocol, progress=not args.quiet)
-        result.record["path"] = str(rec_path)
-        result.record["lanes_path"] = None if lanes_path is None else str(lanes_path)
-        results.append(result)
-    written = write_results(results, args.out, plots=not args.no_plots, npz=args.npz)
+    tasks = plan_tasks(inputs, models, protocol, fps=args.fps, shard_s=args.shard)
+    run = run_bench(tasks, backend, TaskCache(args.out / "tasks"), progress=not args.quiet,
+                    on_failure=_print_failure)
+    written = write_results(run.results, args.out, plots=not args.no_plots, npz=args.npz,
+                            failures=run.failures)
+    (args.out / "run.json").write_text(json.dumps(run.to_dict(), indent=2) + "\n")
     if not args.quiet:
-        print(console_summary(results, args.out))
-        print(f"wall time {time.perf_counter() - tic:.1f} s; wrote {written['json']}, "
-              f"{written['markdown']} and {len(written['plots'])} plots")
+        if len(run.results) > MAX_WIDE_RECORDINGS:
+            from glk_env.bench.merge import pooled_record
+
+            print(pooled_console(pooled_record(run.results)))
+        else:
+            print(console_summary(run.results, args.out))
+        print(f"{run.tasks} tasks ({run.cached} from the cache) on {run.backend} x "
+              f"{run.workers}: {run.wall_s:.1f} s (+ {run.startup_s:.1f} s start-up); wrote "
+              f"{written['json']}, {written['markdown']} and {len(written['plots'])} plots")
+    if run.failures:
+        parser.exit(*_failure_summary(run.failures, run.tasks))
     return 0
 
 

@@ -26,9 +26,43 @@ from glk_env.data.lanes_json import read_lanes
 from glk_env.data.recording import Recording
 from glk_env.geometry.lane_map import LaneMap
 
-__all__ = ["FROM_TRACKS", "lanes_sidecar", "load_recording", "with_lanes"]
+__all__ = ["FROM_TRACKS", "RECORDING_SUFFIXES", "lanes_sidecar", "load_recording",
+           "recording_files", "with_lanes"]
 
 FROM_TRACKS = "from_tracks"
+RECORDING_SUFFIXES = (".csv", ".csv.gz", ".parquet")
+"""File names `load_recording` reads (case-insensitive)."""
+
+
+def _is_recording(path: Path) -> bool:
+    return path.is_file() and path.name.lower().endswith(RECORDING_SUFFIXES)
+
+
+def recording_files(path: str | Path) -> list[Path]:
+    """The recording files a `--recording` argument stands for, without reading them.
+
+    A file stands for itself. A directory stands for the recording files in it and in each
+    folder directly below it, sorted by path: Argoverse 2 kept as one folder per scenario
+    (`<dir>/<id>/scenario_<id>.parquet` beside `log_map_archive_<id>.json`), or a folder of
+    CSVs such as `glk-synth --count N` writes.
+
+    Raises:
+        FileNotFoundError: when `path` does not exist.
+        ValueError: when a directory holds no recording file (naming it).
+    """
+    path = Path(path)
+    if path.is_file():
+        return [path]
+    if not path.is_dir():
+        raise FileNotFoundError(f"{path}: recording file not found")
+    found = [p for p in path.iterdir() if _is_recording(p)]
+    for sub in path.iterdir():
+        if sub.is_dir():
+            found += [p for p in sub.iterdir() if _is_recording(p)]
+    if not found:
+        raise ValueError(f"{path}: no recording file ({', '.join(RECORDING_SUFFIXES)}) in the "
+                         "folder or the folders directly below it")
+    return sorted(found)
 
 
 def lanes_sidecar(path: str | Path) -> Path:

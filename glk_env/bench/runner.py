@@ -1,0 +1,276 @@
+"""Run bench tasks serially, on a local process pool or on Ray, and merge their results.
+
+    backend = make_backend(workers=2)                  # or make_backend(ray_address="auto")
+    run = run_bench(tasks, backend, TaskCache(out / "tasks"), progress=True)
+    run.results   # one BenchResult per recording that finished, in input order
+    run.failures  # [{"recording", "path", "task", "stage", "error"}]
+
+Every backend calls the same `glk_env.bench.tasks.run_task` on the same `BenchTask` records
+and yields `TaskOutcome`s as they finish; results are put back in task order and time shards
+merged by `merge_shards`, so the numbers do not depend on the backend or the number of
+workers. Each finished task is written to the cache as soon as it arrives: an interrupted or
+partly failed run keeps everything computed, and a rerun only computes what is missing.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from tqdm.auto import tqdm
+
+from glk_env.bench.cache import TaskCache
+from glk_env.bench.merge import merge_shards
+from glk_env.bench.protocol import BenchResult
+from glk_env.bench.tasks import BenchTask, TaskOutcome, peak_rss_bytes, run_task
+
+__all__ = [
+    "BenchRun",
+    "ProcessBackend",
+    "RayBackend",
+    "SerialBackend",
+    "make_backend",
+    "run_bench",
+]
+
+
+class SerialBackend:
+    """Tasks one after another in this process."""
+
+    name = "serial"
+
+    def __init__(self) -> None:
+        self.workers = 1
+
+    def start(self) -> None:
+        return None
+
+    def imap(self, tasks: Sequence[BenchTask]) -> Iterator[TaskOutcome]:
+        for task in tasks:
+            yield run_task(task)
+
+    def close(self) -> None:
+        return None
+
+
+def _died(task: BenchTask, exc: BaseException) -> TaskOutcome:
+    return TaskOutcome(task, None, f"the worker running it died ({type(exc).__name__}: {exc})")
+
+
+class ProcessBackend:
+    """A local pool of `workers` processes ("spawn": each loads only its own recordings)."""
+
+    name = "processes"
+
+    def __init__(self, workers: int, context: str = "spawn") -> None:
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers!r}")
+        self.workers = workers
+        self.context = context
+        self._pool: Any = None
+
+    def start(self) -> None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self._pool = ProcessPoolExecutor(
+            self.workers, mp_context=multiprocessing.get_context(self.context))
+
+    def imap(self, tasks: Sequence[BenchTask]) -> Iterator[TaskOutcome]:
+        from concurrent.futures import as_completed
+
+        futures = {self._pool.submit(run_task, t): t for t in tasks}
+        for fut in as_completed(futures):
+            try:
+                yield fut.result()
+            except Exception as exc:  # BrokenProcessPool: a worker was killed (e.g. OOM)
+                yield _died(futures[fut], exc)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+class RayBackend:
+    """Ray tasks (one CPU each): on the cluster at `address`, or a local instance.
+
+    Args:
+        address: a Ray address ("auto", "HOST:6379", "ray://HOST:10001"); None starts a
+            local instance with `num_cpus` CPUs (default: all). An instance already started
+            in this process (`ray.init`) is used as it is and left running.
+    """
+
+    name = "ray"
+
+    def __init__(self, address: str | None = None, num_cpus: int | None = None) -> None:
+        self.address = address
+        self.num_cpus = num_cpus
+        self.workers = num_cpus or 0
+        self._owned = False
+
+    def start(self) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise RuntimeError("--ray needs Ray: pip install 'glk-env[ray]'") from None
+        if not ray.is_initialized():
+            kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+            if self.address is None:
+                kwargs["num_cpus"] = self.num_cpus
+            ray.init(address=self.address, **kwargs)
+            self._owned = True
+        self.workers = int(ray.cluster_resources().get("CPU", 1))
+
+    def imap(self, tasks: Sequence[BenchTask]) -> Iterator[TaskOutcome]:
+        import ray
+
+        remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
+        refs = {remote.remote(t): t for t in tasks}
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                try:
+                    yield ray.get(ref)
+                except Exception as exc:  # the worker process died
+                    yield _died(refs[ref], exc)
+
+    def close(self) -> None:
+        if self._owned:
+            import ray
+
+            ray.shutdown()
+            self._owned = False
+
+
+Backend = SerialBackend | ProcessBackend | RayBackend
+
+
+def make_backend(workers: int = 1, ray_address: str | None = None, ray: bool = False) -> Backend:
+    """Ray when `ray` (at `ray_address`, else local with `workers` CPUs when > 1), a process
+    pool when `workers` > 1, else serial."""
+    if ray:
+        return RayBackend(ray_address, workers if workers > 1 and ray_address is None else None)
+    return ProcessBackend(workers) if workers > 1 else SerialBackend()
+
+
+@dataclass
+class BenchRun:
+    """What a run did.
+
+    Attributes:
+        results: one `BenchResult` per recording whose every task finished, input order.
+        failures: `{"recording", "path", "task", "stage", "error"}` per failed task.
+        tasks, ran, cached: numbers of tasks planned, computed now, read from the cache.
+        backend, workers: where they ran.
+        startup_s: s to start the backend (pool or Ray instance), apart from wall_s.
+        wall_s: s from the first task submitted to the last result.
+        peak_rss_bytes: process id -> its peak RSS, bytes, for every process that ran a task.
+    """
+
+    results: list[BenchResult]
+    failures: list[dict[str, Any]]
+    tasks: int
+    ran: int
+    cached: int
+    backend: str
+    workers: int
+    startup_s: float
+    wall_s: float
+    peak_rss_bytes: dict[int, int] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready, without the results."""
+        return {
+            "backend": self.backend, "workers": self.workers, "tasks": self.tasks,
+            "ran": self.ran, "cached": self.cached, "failed": self.failures,
+            "startup_s": self.startup_s, "wall_s": self.wall_s,
+            "peak_rss_mb": {str(k): v / 2**20 for k, v in sorted(self.peak_rss_bytes.items())},
+        }
+
+
+def _failure(outcome: TaskOutcome) -> dict[str, Any]:
+    t = outcome.task
+    return {"recording": os.path.basename(t.path), "path": t.path, "task": t.label,
+            "stage": outcome.stage, "error": outcome.error}
+
+
+def _merge_in_order(tasks: Sequence[BenchTask], done: dict[int, BenchResult]) -> list[BenchResult]:
+    """Per recording (input order), its shards merged in time order; incomplete ones left out."""
+    groups: dict[int, list[int]] = {}
+    for i, t in enumerate(tasks):
+        groups.setdefault(t.input_index, []).append(i)
+    out = []
+    for _, idx in sorted(groups.items()):
+        idx.sort(key=lambda i: tasks[i].shard_index)
+        if all(i in done for i in idx):
+            out.append(merge_shards([done[i] for i in idx]))
+    return out
+
+
+def run_bench(
+    tasks: Sequence[BenchTask],
+    backend: Backend,
+    cache: TaskCache | None = None,
+    *,
+    progress: bool = False,
+    on_failure: Callable[[dict[str, Any]], None] | None = None,
+) -> BenchRun:
+    """Run the tasks not in `cache` on `backend` (one progress bar over all tasks).
+
+    Args:
+        tasks: from `plan_tasks` (each task once).
+        backend: `make_backend(...)`; started and closed here.
+        cache: where finished tasks are read from and written to; None: no cache.
+        progress: draw the bar (on stderr).
+        on_failure: called with each failure as it arrives (e.g. to print it).
+    """
+    position = {t: i for i, t in enumerate(tasks)}
+    if len(position) != len(tasks):
+        raise ValueError("run_bench got the same task twice")
+    done: dict[int, BenchResult] = {}
+    for i, t in enumerate(tasks):
+        hit = cache.load(t) if cache is not None else None
+        if hit is not None:
+            done[i] = hit
+    todo = [t for i, t in enumerate(tasks) if i not in done]
+    cached = len(done)
+    failed: list[tuple[int, dict[str, Any]]] = []
+    rss: dict[int, int] = {}
+    bar = tqdm(total=len(tasks), initial=cached, desc="glk-bench", unit="task",
+               disable=not progress, file=sys.stderr)
+    tic = time.perf_counter()
+    startup = 0.0
+    try:
+        if todo:
+            backend.start()
+            startup = time.perf_counter() - tic
+        tic = time.perf_counter()
+        outcomes: Iterable[TaskOutcome] = backend.imap(todo) if todo else ()
+        for outcome in outcomes:
+            if outcome.pid:
+                rss[outcome.pid] = max(rss.get(outcome.pid, 0), outcome.peak_rss_bytes)
+            if outcome.result is not None:
+                if cache is not None:
+                    cache.save(outcome.task, outcome.result)
+                done[position[outcome.task]] = outcome.result
+            else:
+                failed.append((position[outcome.task], _failure(outcome)))
+                if on_failure is not None:
+                    on_failure(_failure(outcome))
+                bar.set_postfix(failed=len(failed))
+            bar.update(1)
+    finally:
+        backend.close()
+        bar.close()
+    wall = time.perf_counter() - tic
+    if isinstance(backend, SerialBackend) and todo:
+        rss[os.getpid()] = peak_rss_bytes()
+    failures = [f for _, f in sorted(failed, key=lambda pair: pair[0])]
+    return BenchRun(_merge_in_order(tasks, done), failures, len(tasks), len(todo), cached,
+                    backend.name, backend.workers, startup, wall, rss)

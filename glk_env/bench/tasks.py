@@ -1,0 +1,203 @@
+"""Bench tasks: plain, picklable records in and out, run the same way by every backend.
+
+A `BenchTask` names one recording file, or one time shard of it, with everything needed to
+evaluate it (models by registry name, a frozen `Protocol`, lanes, fps); `run_task(task)` loads
+the file in the process that runs it, evaluates it and returns a `TaskOutcome`, catching any
+error so that one bad recording never stops the others. A serial loop, a process pool and Ray
+call the same `run_task` (`glk_env.bench.runner`); the parent only ever holds paths and results.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import re
+import time
+import traceback
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from glk_env.bench.protocol import BenchResult, Protocol
+
+__all__ = ["BenchTask", "TaskOutcome", "plan_tasks", "run_task", "shard_windows"]
+
+
+@dataclass(frozen=True)
+class BenchTask:
+    """One unit of bench work (a picklable record).
+
+    Attributes:
+        path: the recording file (CitySim CSV(.gz) or AV2 parquet), as given.
+        lanes: a glk-lanes/1 path, "from_tracks", or None (the loader's rules).
+        models: registry names; None for the paper's five that are registered.
+        protocol: the evaluation protocol.
+        fps: frame rate override of a CSV, or None.
+        shard: `(a, b)` s after the window start (see `evaluate_recording`), or None for the
+            whole recording.
+        shard_index, shard_count: position of the shard among its recording's shards.
+        input_index: position of the recording in the input list (the merge order).
+        fingerprint: size and mtime of the input files when planned, so a cached result of
+            an edited file is not reused.
+    """
+
+    path: str
+    lanes: str | None
+    models: tuple[str, ...] | None
+    protocol: Protocol
+    fps: float | None = None
+    shard: tuple[float, float] | None = None
+    shard_index: int = 0
+    shard_count: int = 1
+    input_index: int = 0
+    fingerprint: tuple[tuple[str, int, int], ...] = ()
+
+    @property
+    def label(self) -> str:
+        """The recording's file name, with the shard when there are several."""
+        name = Path(self.path).name
+        if self.shard_count == 1:
+            return name
+        return f"{name} [shard {self.shard_index + 1}/{self.shard_count}]"
+
+    @property
+    def key(self) -> str:
+        """A file-name-safe id, unique for the task's inputs and options (the cache key)."""
+        doc = {
+            "path": str(Path(self.path).resolve()), "lanes": self.lanes, "models": self.models,
+            "protocol": self.protocol.to_dict(), "fps": self.fps, "shard": self.shard,
+            "fingerprint": self.fingerprint,
+        }
+        digest = hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+        stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", Path(self.path).name.split(".")[0])[:48]
+        return f"{stem or 'recording'}-{self.shard_index:04d}-{digest}"
+
+
+@dataclass(frozen=True)
+class TaskOutcome:
+    """What `run_task` returns (a picklable record).
+
+    Attributes:
+        task: the task.
+        result: the `BenchResult` (None when it failed); record["path"] and
+            record["lanes_path"] are set.
+        error: `"<ExceptionType>: <message>"` when it failed, else None.
+        stage: "load" (the file could not be read) or "evaluate" (a model failed).
+        seconds: wall time of the task, s.
+        pid: the process that ran it.
+        peak_rss_bytes: that process's peak resident set size so far, bytes (0 when the
+            platform does not say).
+        detail: the traceback of a failure (for a log), else "".
+    """
+
+    task: BenchTask
+    result: BenchResult | None
+    error: str | None = None
+    stage: str = "evaluate"
+    seconds: float = 0.0
+    pid: int = 0
+    peak_rss_bytes: int = 0
+    detail: str = field(default="", repr=False)
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+def peak_rss_bytes() -> int:
+    """This process's peak RSS, bytes (ru_maxrss is KiB on Linux, bytes on macOS)."""
+    try:
+        import resource
+        import sys
+    except ImportError:  # Windows
+        return 0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return int(peak if sys.platform == "darwin" else peak * 1024)
+
+
+def run_task(task: BenchTask) -> TaskOutcome:
+    """Load and evaluate one task; never raises for a bad file or a failing model."""
+    from glk_env.bench.protocol import evaluate_recording
+    from glk_env.data.io import FROM_TRACKS, load_recording
+
+    tic = time.perf_counter()
+    stage = "load"
+    try:
+        lanes: str | Path | None = task.lanes
+        if lanes is not None and lanes != FROM_TRACKS:
+            lanes = Path(lanes)
+        recording = load_recording(task.path, fps=task.fps, lanes=lanes)
+        stage = "evaluate"
+        models = None if task.models is None else list(task.models)
+        result = evaluate_recording(recording, models, task.protocol, shard=task.shard)
+        del recording  # only the result travels back
+        result.record["path"] = task.path
+        result.record["lanes_path"] = task.lanes
+    except Exception as exc:  # every failure is reported by recording, the others go on
+        return TaskOutcome(task, None, f"{type(exc).__name__}: {exc}", stage,
+                           time.perf_counter() - tic, os.getpid(), peak_rss_bytes(),
+                           traceback.format_exc())
+    return TaskOutcome(task, result, None, stage, time.perf_counter() - tic, os.getpid(),
+                       peak_rss_bytes())
+
+
+def shard_windows(duration_s: float, shard_s: float | None) -> list[tuple[float, float] | None]:
+    """`[None]` without sharding, else `[(-inf, S), (S, 2 S), ..., ((k-1) S, inf)]`.
+
+    k = ceil(duration_s / S); the open ends catch issue instants that frame rounding moves
+    just outside the window, so the shards partition them.
+    """
+    if shard_s is None:
+        return [None]
+    if not (math.isfinite(shard_s) and shard_s > 0):
+        raise ValueError(f"shard length must be a finite number of seconds > 0, got {shard_s!r}")
+    k = max(1, math.ceil(duration_s / shard_s - 1e-9))
+    if k == 1:
+        return [None]
+    edges = [-math.inf, *(i * shard_s for i in range(1, k)), math.inf]
+    return [(edges[i], edges[i + 1]) for i in range(k)]
+
+
+def _fingerprint(*paths: str | None) -> tuple[tuple[str, int, int], ...]:
+    files = list(paths)
+    for p in paths:
+        if p is not None and p.lower().endswith(".parquet"):
+            from glk_env.data.av2 import find_av2_map
+
+            try:  # the map beside an AV2 scenario is an input too
+                files.append(str(find_av2_map(p)))
+            except FileNotFoundError:
+                pass  # the task reports it
+    out = []
+    for p in files:
+        if p is not None and os.path.isfile(p):
+            st = os.stat(p)
+            out.append((os.path.basename(p), st.st_size, st.st_mtime_ns))
+    return tuple(out)
+
+
+def plan_tasks(
+    inputs: Sequence[tuple[str | Path, str | Path | None]],
+    models: Sequence[str] | None,
+    protocol: Protocol,
+    *,
+    fps: float | None = None,
+    shard_s: float | None = None,
+) -> list[BenchTask]:
+    """The tasks of `(recording, lanes)` inputs, without reading any recording.
+
+    Each recording gives `ceil(protocol.duration_s / shard_s)` shard tasks (one without
+    `shard_s`), in input order then time order: the order the results are merged in.
+    """
+    windows = shard_windows(protocol.duration_s, shard_s)
+    names = None if models is None else tuple(models)
+    tasks = []
+    for i, (rec, lanes) in enumerate(inputs):
+        lanes_s = None if lanes is None else str(lanes)
+        finger = _fingerprint(str(rec), lanes_s)
+        for j, window in enumerate(windows):
+            tasks.append(BenchTask(str(rec), lanes_s, names, protocol, fps, window, j,
+                                   len(windows), i, finger))
+    return tasks
