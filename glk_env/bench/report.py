@@ -226,8 +226,9 @@ def write_results(
     if "pooled" in doc:
         head, _, rest = markdown.partition("\n\n")
         proto, _, rest = rest.partition("\n\n")
-        parts = [head, proto, pooled_markdown(doc["pooled"])]
-        markdown = "\n\n".join([*parts, "## Per recording", "", rest] if not many else parts)
+        parts = [head, proto, pooled_markdown(doc["pooled"]).rstrip()]
+        markdown = "\n\n".join([*parts, "## Per recording", rest] if not many else parts)
+        markdown = markdown.rstrip() + "\n"
         per_recording_csv(results, out / "per_recording.csv")
     md_path.write_text(markdown)
     tags: list[str] = []

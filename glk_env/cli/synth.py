@@ -1,8 +1,9 @@
 """`glk-synth`: write a synthetic CitySim-format intersection recording and its lane map.
 
-Example::
+Examples::
 
     glk-synth --out recordings/ --seed 3 --duration 300
+    glk-synth --out many/ --count 24 --duration 60   # seeds 0..23: many/intersection_s000.csv
 """
 
 from __future__ import annotations
@@ -24,6 +25,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--out", required=True, help="output directory (created if missing)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument(
+        "--count", type=int, default=1,
+        help="recordings to write, seeds --seed .. --seed + count - 1, each named "
+        "<name>_s<seed> (default 1: one recording named <name>)",
+    )
     parser.add_argument(
         "--duration", type=float, default=120.0, help="recorded duration, s (default 120)"
     )
@@ -56,22 +62,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from glk_env.data.synthetic import generate_default
 
-    try:
-        csv_path, lanes_path = generate_default(
-            args.out,
-            seed=args.seed,
-            duration_s=args.duration,
-            fps=args.fps,
-            name=args.name,
-            position_noise_m=args.noise,
-            mean_headway_s=args.headway,
-            warmup_s=args.warmup,
-            allow_empty=False,
-        )
-    except ValueError as exc:
-        parser.error(str(exc))
-    print(f"wrote {csv_path}")
-    print(f"wrote {lanes_path}")
+    if args.count < 1:
+        parser.error(f"--count must be >= 1, got {args.count}")
+    for seed in range(args.seed, args.seed + args.count):
+        name = args.name if args.count == 1 else f"{args.name}_s{seed:03d}"
+        try:
+            csv_path, lanes_path = generate_default(
+                args.out,
+                seed=seed,
+                duration_s=args.duration,
+                fps=args.fps,
+                name=name,
+                position_noise_m=args.noise,
+                mean_headway_s=args.headway,
+                warmup_s=args.warmup,
+                allow_empty=False,
+            )
+        except ValueError as exc:
+            parser.error(f"seed {seed}: {exc}" if args.count > 1 else str(exc))
+        print(f"wrote {csv_path}")
+        print(f"wrote {lanes_path}")
     return 0
 
 
