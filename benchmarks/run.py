@@ -1,6 +1,8 @@
 """Speed and memory figures of glk-env, measured side by side in one run.
 
-    python benchmarks/run.py --json OUT.json [--quick] [--only predictors,idm,wrapper,replay]
+    python benchmarks/run.py --json OUT.json [--quick] [--only predictors,idm,wrapper,replay,scale]
+
+(`--only bench_scale` is the same as `--only scale`.)
 
 Each section lives in `benchmarks/bench_<name>.py` and exposes `run(quick: bool) -> dict`;
 the dicts are merged into one JSON document. Every figure is a ratio against something measured
@@ -19,7 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-SECTIONS = ("predictors", "idm", "wrapper", "replay")
+SECTIONS = ("predictors", "idm", "wrapper", "replay", "scale")
 
 
 def _merge(into: dict[str, Any], new: dict[str, Any]) -> None:
@@ -45,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    wanted = [s.strip() for s in args.only.split(",") if s.strip()]
+    wanted = [s.strip().removeprefix("bench_") for s in args.only.split(",") if s.strip()]
     unknown = sorted(set(wanted) - set(SECTIONS))
     if unknown:
         parser.error(f"unknown sections {unknown}; choose from {SECTIONS}")
