@@ -364,3 +364,36 @@ def test_ray_runs_the_same_task_function(ray_local, synth_dir):
     assert outcome.ok and outcome.pid != local.pid
     assert local.result.record["n_predictions"] > 0
     assert _without_timing(outcome.result.record) == _without_timing(local.result.record)
+
+
+def test_a_backend_that_cannot_start_is_an_error_unless_all_is_cached(tmp_path, synth_dir):
+    class NoCluster(SerialBackend):
+        name = "nowhere"
+
+        def start(self) -> None:
+            raise ConnectionError("no cluster at that address")
+
+    tasks = plan_tasks([(recording_files(synth_dir)[0], None)], ["cv"],
+                       Protocol(duration_s=2.0), fps=10.0)
+    cache = TaskCache(tmp_path / "tasks")
+    with pytest.raises(RuntimeError, match=r"cannot start the nowhere backend "
+                       r"\(ConnectionError: no cluster at that address\)"):
+        run_bench(tasks, NoCluster(), cache)
+    run_bench(tasks, SerialBackend(), cache)
+    again = run_bench(tasks, NoCluster(), cache)  # all cached: no backend is needed
+    assert (again.ran, again.cached, len(again.results)) == (0, 1, 1)
+
+
+def test_cli_refuses_ray_when_it_is_not_installed(tmp_path, capsys, monkeypatch):
+    import importlib.util
+
+    from glk_env.cli.bench import main
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "ray" else real(name, *a))
+    with pytest.raises(SystemExit) as exc:
+        main(["--ray", "--out", str(tmp_path / "o"), "--quiet"])
+    assert exc.value.code == 2
+    assert "--ray needs Ray: pip install 'glk-env[ray]'" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

@@ -132,8 +132,8 @@ class RayBackend:
         remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
         refs = {remote.remote(t): t for t in tasks}
         pending = list(refs)
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
+        while pending:  # in batches: one ray.wait per result is quadratic in the task count
+            done, pending = ray.wait(pending, num_returns=min(len(pending), 64), timeout=0.5)
             for ref in done:
                 try:
                     yield ray.get(ref)
@@ -229,6 +229,9 @@ def run_bench(
         cache: where finished tasks are read from and written to; None: no cache.
         progress: draw the bar (on stderr).
         on_failure: called with each failure as it arrives (e.g. to print it).
+
+    Raises:
+        RuntimeError: when the backend cannot start (e.g. no Ray cluster at the address).
     """
     position = {t: i for i, t in enumerate(tasks)}
     if len(position) != len(tasks):
@@ -248,7 +251,11 @@ def run_bench(
     startup = 0.0
     try:
         if todo:
-            backend.start()
+            try:
+                backend.start()
+            except Exception as exc:  # no pool or cluster: nothing can run
+                raise RuntimeError(f"cannot start the {backend.name} backend "
+                                   f"({type(exc).__name__}: {exc})") from exc
             startup = time.perf_counter() - tic
         tic = time.perf_counter()
         outcomes: Iterable[TaskOutcome] = backend.imap(todo) if todo else ()

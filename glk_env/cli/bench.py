@@ -192,8 +192,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     inputs = _inputs(args, parser)
     _output_dir(args.out, parser)
     tasks = plan_tasks(inputs, models, protocol, fps=args.fps, shard_s=args.shard)
-    run = run_bench(tasks, backend, TaskCache(args.out / "tasks"), progress=not args.quiet,
-                    on_failure=_print_failure)
+    try:
+        run = run_bench(tasks, backend, TaskCache(args.out / "tasks"),
+                        progress=not args.quiet, on_failure=_print_failure)
+    except RuntimeError as exc:
+        parser.exit(2, f"{parser.prog}: error: {exc}\n")
     written = write_results(run.results, args.out, plots=not args.no_plots, npz=args.npz,
                             failures=run.failures)
     (args.out / "run.json").write_text(json.dumps(run.to_dict(), indent=2) + "\n")
