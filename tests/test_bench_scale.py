@@ -127,6 +127,10 @@ def test_tasks_are_plain_records_and_keys_follow_the_inputs(tmp_path):
     csv.write_text("frameNum,carId,carCenterXft,carCenterYft\n1,1,2,4\n")  # an edited file
     edited = plan_tasks([(csv, None)], ["cv"], Protocol(duration_s=10), shard_s=4.0)
     assert not {t.key for t in edited} & {t.key for t in tasks}
+    (tmp_path / "r.lanes.json").write_text("{}")  # the sidecar lanes the loader would read
+    with_lanes = plan_tasks([(csv, None)], ["cv"], Protocol(duration_s=10), shard_s=4.0)
+    assert not {t.key for t in with_lanes} & {t.key for t in edited}
+    assert with_lanes[0].size_bytes == csv.stat().st_size + 2
 
 
 class CountingCV(Predictor):

@@ -241,7 +241,10 @@ def run_bench(
         hit = cache.load(t) if cache is not None else None
         if hit is not None:
             done[i] = hit
-    todo = [t for i, t in enumerate(tasks) if i not in done]
+    # biggest first (longest processing time first): the last tasks to finish are short ones,
+    # so workers idle less at the end; the merge below restores the task order
+    todo = sorted((t for i, t in enumerate(tasks) if i not in done),
+                  key=lambda t: (-t.size_bytes, position[t]))
     cached = len(done)
     failed: list[tuple[int, dict[str, Any]]] = []
     rss: dict[int, int] = {}

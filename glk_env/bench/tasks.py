@@ -63,6 +63,11 @@ class BenchTask:
         return f"{name} [shard {self.shard_index + 1}/{self.shard_count}]"
 
     @property
+    def size_bytes(self) -> int:
+        """Bytes of the input files when planned: the runner starts the biggest first."""
+        return sum(size for _, size, _ in self.fingerprint)
+
+    @property
     def key(self) -> str:
         """A file-name-safe id, unique for the task's inputs and options (the cache key)."""
         doc = {
@@ -163,6 +168,10 @@ def shard_windows(duration_s: float, shard_s: float | None) -> list[tuple[float,
 def _fingerprint(*paths: str | None) -> tuple[tuple[str, int, int], ...]:
     files = list(paths)
     for p in paths:
+        if p is not None and p.lower().endswith((".csv", ".csv.gz")):
+            from glk_env.data.io import lanes_sidecar
+
+            files.append(str(lanes_sidecar(p)))  # read when no lanes are given
         if p is not None and p.lower().endswith(".parquet"):
             from glk_env.data.av2 import find_av2_map
 
