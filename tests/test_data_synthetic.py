@@ -241,3 +241,22 @@ def test_a_recording_without_cars_is_a_valid_empty_file(tmp_path: Path) -> None:
     assert tuple(df.columns) == CITYSIM_COLUMNS
     assert len(df) == 0  # the first arrival of seed 0 comes later than 0.2 s
     assert _lanes(lanes_path)[0].num_lanes == 20
+
+
+def test_simulation_leaves_highway_envs_idm_class_settings_alone():
+    # intersection-v0's reset writes DISTANCE_WANTED etc. onto IDMVehicle itself; a later
+    # highway-fast-v0 in the same process must drive as if no recording had been generated
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    from glk_env.data.synthetic import simulate_intersection
+
+    names = ("DISTANCE_WANTED", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN")
+    before = {k: IDMVehicle.__dict__.get(k) for k in names}
+    IDMVehicle.COMFORT_ACC_MAX = 1.25  # a value intersection-v0 would overwrite with 6
+    try:
+        simulate_intersection(seed=0, duration_s=1.0, fps=10.0, warmup_s=0.0)
+        assert IDMVehicle.COMFORT_ACC_MAX == 1.25
+        assert {k: IDMVehicle.__dict__.get(k) for k in names if k != "COMFORT_ACC_MAX"} == {
+            k: v for k, v in before.items() if k != "COMFORT_ACC_MAX"}
+    finally:
+        IDMVehicle.COMFORT_ACC_MAX = before["COMFORT_ACC_MAX"]

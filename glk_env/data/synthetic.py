@@ -132,6 +132,10 @@ def _check_positive(name: str, value: float, allow_zero: bool = False) -> float:
     return value
 
 
+_IDM_CLASS_SETTINGS = ("DISTANCE_WANTED", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN")
+"""IDMVehicle class attributes that highway-env's intersection-v0 overwrites on reset."""
+
+
 def simulate_intersection(
     seed: int = 0,
     duration_s: float = 120.0,
@@ -225,6 +229,10 @@ def simulate_intersection(
             self.stuck_s = self.stuck_s + dt if self.speed < 0.5 else 0.0
 
     saved_state = np.random.get_state()
+    # intersection-v0's reset writes its IDM settings onto highway-env's IDMVehicle class
+    # itself; put them back afterwards, or every later highway-env run in this process (say
+    # highway-fast-v0) drives with the intersection's gaps and accelerations
+    saved_idm = {k: IDMVehicle.__dict__[k] for k in _IDM_CLASS_SETTINGS if k in IDMVehicle.__dict__}
     np.random.seed(seed % 2**32)
     try:
         env = IntersectionEnv(config={"initial_vehicle_count": 1, "controlled_vehicles": 1})
@@ -314,6 +322,11 @@ def simulate_intersection(
         env.close()
     finally:
         np.random.set_state(saved_state)
+        for k in _IDM_CLASS_SETTINGS:
+            if k in saved_idm:
+                setattr(IDMVehicle, k, saved_idm[k])
+            elif k in IDMVehicle.__dict__:
+                delattr(IDMVehicle, k)
 
     if rows_frame:
         frame = np.concatenate(rows_frame)
