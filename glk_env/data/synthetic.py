@@ -232,7 +232,7 @@ def simulate_intersection(
     # intersection-v0's reset writes its IDM settings onto highway-env's IDMVehicle class
     # itself; put them back afterwards, or every later highway-env run in this process (say
     # highway-fast-v0) drives with the intersection's gaps and accelerations
-    saved_idm = {k: IDMVehicle.__dict__[k] for k in _IDM_CLASS_SETTINGS if k in IDMVehicle.__dict__}
+    saved_idm = {a: IDMVehicle.__dict__[a] for a in _IDM_CLASS_SETTINGS if a in IDMVehicle.__dict__}
     np.random.seed(seed % 2**32)
     try:
         env = IntersectionEnv(config={"initial_vehicle_count": 1, "controlled_vehicles": 1})
@@ -322,11 +322,11 @@ def simulate_intersection(
         env.close()
     finally:
         np.random.set_state(saved_state)
-        for k in _IDM_CLASS_SETTINGS:
-            if k in saved_idm:
-                setattr(IDMVehicle, k, saved_idm[k])
-            elif k in IDMVehicle.__dict__:
-                delattr(IDMVehicle, k)
+        for attr in _IDM_CLASS_SETTINGS:
+            if attr in saved_idm:
+                setattr(IDMVehicle, attr, saved_idm[attr])
+            elif attr in IDMVehicle.__dict__:
+                delattr(IDMVehicle, attr)
 
     if rows_frame:
         frame = np.concatenate(rows_frame)
