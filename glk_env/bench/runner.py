@@ -14,6 +14,7 @@ partly failed run keeps everything computed, and a rerun only computes what is m
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import time
@@ -57,6 +58,24 @@ class SerialBackend:
         return None
 
 
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                "NUMBA_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _one_thread_per_worker() -> Iterator[None]:
+    """Environment for spawning workers: one BLAS / OpenMP / numba thread each (as Ray does
+    for its tasks), so N workers on N cores do not each start a pool of N threads. Variables
+    the user set are kept."""
+    unset = [v for v in _THREAD_VARS if v not in os.environ]
+    os.environ.update(dict.fromkeys(unset, "1"))
+    try:
+        yield
+    finally:
+        for v in unset:
+            os.environ.pop(v, None)
+
+
 def _died(task: BenchTask, exc: BaseException) -> TaskOutcome:
     return TaskOutcome(task, None, f"the worker running it died ({type(exc).__name__}: {exc})")
 
@@ -83,7 +102,8 @@ class ProcessBackend:
     def imap(self, tasks: Sequence[BenchTask]) -> Iterator[TaskOutcome]:
         from concurrent.futures import as_completed
 
-        futures = {self._pool.submit(run_task, t): t for t in tasks}
+        with _one_thread_per_worker():  # the workers are spawned on submit, with this env
+            futures = {self._pool.submit(run_task, t): t for t in tasks}
         for fut in as_completed(futures):
             try:
                 yield fut.result()
