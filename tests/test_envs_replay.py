@@ -247,6 +247,7 @@ def test_collision_terminates(straight: Recording) -> None:
     env = CitySimReplayEnv({"recording": rec, "ego": 1, "start": "first", "duration": 9.0,
                             "action": {"type": "ContinuousAction"}})
     env.reset(seed=0)
+    assert env.glk_crashed_ids().size == 0
     rewards = []
     for _ in range(80):
         _, reward, term, _, info = env.step(np.zeros(2, dtype=np.float32))
@@ -254,6 +255,9 @@ def test_collision_terminates(straight: Recording) -> None:
         if term:
             break
     assert term and info["crashed"] and info["rewards"]["collision_reward"] == 1.0
+    # the ego and the stopped car it hit are the crashed ones, not the car 100 m away
+    assert env.glk_ego_id() == 1
+    assert sorted(env.glk_crashed_ids().tolist()) == [0, 1]
     # front bumper at 60 - 2 - 2 = 56 m: the crash happens once x > 56
     assert env.glk_scene().position[0, 0] == pytest.approx(56.0, abs=1.0 + 1e-9)
     # unnormalised (the default): the crash step costs the collision weight, 5
@@ -563,3 +567,29 @@ def test_default_recording_without_config() -> None:
     by_path.reset(seed=0)
     assert by_path.lanes is not None and by_path.lanes.num_lanes > 0
     assert by_path.recording.fps / 5 == by_path._frames_per_step
+
+
+def test_a_10fps_file_replays_at_10fps_without_being_told(tmp_path) -> None:
+    # issue 18.1: read at an assumed 30 fps, the ego of a 10 fps file crawled at a third of
+    # its speed; the replay env reads through load_recording and gets the file's own rate
+    import pandas as pd
+
+    from glk_env.data.synthetic import default_recording_paths
+
+    csv, lanes = default_recording_paths()
+    df = pd.read_csv(csv)
+    df = df[df.frameNum % 3 == 0].copy()
+    df["frameNum"] //= 3
+    ten = tmp_path / "ten.csv"
+    df.to_csv(ten, index=False)
+    env = CitySimReplayEnv({"recording": str(ten), "lanes": str(lanes), "duration": 2.0,
+                            "ego": 1, "start": "first"})
+    env.reset(seed=0)
+    assert env.recording.fps == 10.0
+    assert env.recording.provenance["fps_source"] == "speed column"
+    full = CitySimReplayEnv({"recording": str(csv), "lanes": str(lanes), "duration": 2.0,
+                             "ego": 1, "start": "first"})
+    full.reset(seed=0)
+    assert env.recording.duration == pytest.approx(full.recording.duration, abs=0.1)
+    env.close()
+    full.close()

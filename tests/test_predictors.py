@@ -80,7 +80,6 @@ def test_registry_names():
         ("ls-cv-mm", {"max_routes_per_lane": 0}, "max_routes_per_lane must be an integer >= 1"),
         ("glk-cv", {"window": True}, "window must be an integer >= 1, got True"),
         ("glk-cv", {"remark1": "no"}, "remark1 must be True or False, got 'no'"),
-        ("glk-cv", {"share_plan": "false"}, "share_plan must be True or False"),
         ("glk-cv", {"route_margin": "x"}, r"route_margin must be a number in \(0.0, inf\]"),
         ("cv-turn", {"eps": "x"}, r"eps must be a number in \[0.0, inf\], got 'x'"),
         ("glk-idm", {"num_particles": 1.5}, "num_particles must be an integer >= 1, got 1.5"),
@@ -471,12 +470,10 @@ def test_lane_plan_rows():
     assert make("glk-cv").plan(Scene.empty(lanes=FORK), 6.0).agent.size == 0
 
 
-def test_structured_covariance_path_matches_matmul_steps():
-    """Rollouts of >= _SOA_MIN_ROWS rows with a scalar gain use M = A blockdiag(P, Q)."""
-    from glk_env.predictors.blend import _SOA_MIN_ROWS
-
+def test_block_covariance_kernel_matches_matmul_steps():
+    """The compiled rollout's 2x2-block covariance update equals M Sigma M^T + Sigma."""
     rng = np.random.default_rng(7)
-    r = _SOA_MIN_ROWS + 16
+    r = 166
     rb = RouteBatch.from_polylines([circle(30.0, 120, sweep=np.pi)])
     ang = rng.uniform(0.3, 1.5, r)
     rad = 30.0 + rng.normal(0, 0.5, r)

@@ -16,9 +16,10 @@ import os
 import re
 import time
 import traceback
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from glk_env.bench.protocol import BenchResult, Protocol
 
@@ -53,6 +54,9 @@ class BenchTask:
     shard_count: int = 1
     input_index: int = 0
     fingerprint: tuple[tuple[str, int, int], ...] = ()
+    lanes_from: str | None = None
+    estimator: str = "causal"
+    lanes_split: float | None = None
 
     @property
     def label(self) -> str:
@@ -73,7 +77,8 @@ class BenchTask:
         doc = {
             "path": str(Path(self.path).resolve()), "lanes": self.lanes, "models": self.models,
             "protocol": self.protocol.to_dict(), "fps": self.fps, "shard": self.shard,
-            "fingerprint": self.fingerprint,
+            "fingerprint": self.fingerprint, "lanes_from": self.lanes_from,
+            "estimator": self.estimator, "lanes_split": self.lanes_split,
         }
         digest = hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
         stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", Path(self.path).name.split(".")[0])[:48]
@@ -124,8 +129,8 @@ def peak_rss_bytes() -> int:
 
 def run_task(task: BenchTask) -> TaskOutcome:
     """Load and evaluate one task; never raises for a bad file or a failing model."""
-    from glk_env.bench.protocol import evaluate_recording
-    from glk_env.data.io import FROM_TRACKS, load_recording
+    from glk_env.bench.protocol import evaluate_path
+    from glk_env.data.io import FROM_TRACKS
 
     tic = time.perf_counter()
     stage = "load"
@@ -133,11 +138,17 @@ def run_task(task: BenchTask) -> TaskOutcome:
         lanes: str | Path | None = task.lanes
         if lanes is not None and lanes != FROM_TRACKS:
             lanes = Path(lanes)
-        recording = load_recording(task.path, fps=task.fps, lanes=lanes)
+        from glk_env.data.io import load_recording
+
+        # load first on its own: a file that cannot be read is the user's to fix (stage
+        # "load"); evaluate_path then reads it again, which is cheap beside the evaluation
+        load_recording(task.path, fps=task.fps, lanes=lanes, estimator=task.estimator,
+                       lanes_from=task.lanes_from, lanes_split=task.lanes_split)
         stage = "evaluate"
         models = None if task.models is None else list(task.models)
-        result = evaluate_recording(recording, models, task.protocol, shard=task.shard)
-        del recording  # only the result travels back
+        result = evaluate_path(task.path, models, task.protocol, lanes=lanes, fps=task.fps,
+                               estimator=task.estimator, lanes_from=task.lanes_from,
+                               lanes_split=task.lanes_split, shard=task.shard)
         result.record["path"] = task.path
         result.record["lanes_path"] = task.lanes
     except Exception as exc:  # every failure is reported by recording, the others go on
@@ -188,14 +199,19 @@ def _fingerprint(*paths: str | None) -> tuple[tuple[str, int, int], ...]:
 
 
 def plan_tasks(
-    inputs: Sequence[tuple[str | Path, str | Path | None]],
+    inputs: Sequence[tuple[str | Path, str | Path | None] | Mapping[str, Any]],
     models: Sequence[str] | None,
     protocol: Protocol,
     *,
     fps: float | None = None,
     shard_s: float | None = None,
+    estimator: str = "causal",
+    lanes_split: float | None = None,
 ) -> list[BenchTask]:
-    """The tasks of `(recording, lanes)` inputs, without reading any recording.
+    """The tasks of the inputs, without reading any recording.
+
+    An input is `(recording, lanes)` or a mapping with "path" and optionally "lanes",
+    "lanes_from", "fps" (per recording; `fps` is the default for all).
 
     Each recording gives `ceil(protocol.duration_s / shard_s)` shard tasks (one without
     `shard_s`), in input order then time order: the order the results are merged in.
@@ -203,10 +219,15 @@ def plan_tasks(
     windows = shard_windows(protocol.duration_s, shard_s)
     names = None if models is None else tuple(models)
     tasks = []
-    for i, (rec, lanes) in enumerate(inputs):
-        lanes_s = None if lanes is None else str(lanes)
-        finger = _fingerprint(str(rec), lanes_s)
+    for i, given in enumerate(inputs):
+        item: dict[str, Any] = (dict(given) if isinstance(given, Mapping)
+                                else {"path": given[0], "lanes": given[1]})
+        lanes_s = None if item.get("lanes") is None else str(item["lanes"])
+        other = None if item.get("lanes_from") is None else str(item["lanes_from"])
+        rec_fps = fps if item.get("fps") is None else float(item["fps"])
+        finger = _fingerprint(str(item["path"]), lanes_s, other)
         for j, window in enumerate(windows):
-            tasks.append(BenchTask(str(rec), lanes_s, names, protocol, fps, window, j,
-                                   len(windows), i, finger))
+            tasks.append(BenchTask(str(item["path"]), lanes_s, names, protocol, rec_fps,
+                                   window, j, len(windows), i, finger, other, estimator,
+                                   lanes_split))
     return tasks
