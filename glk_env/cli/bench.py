@@ -5,27 +5,29 @@
     glk-bench --recording scenario_x.parquet --models cv,glk-cv --duration 20 --out results/av2
     glk-bench --recording a10hz.csv b.csv --fps 10 30 --lanes-from other.csv
     glk-bench --recording mine.csv --lanes-split 0.5   # lanes of the first half, score the rest
+    glk-bench --recording av2/val/ --workers 2 --out results/av2   # one folder per scenario
+    glk-bench --recording recordings/ --ray auto --out results/many # on a running Ray cluster
 
-Thin: options -> `Protocol`, files -> `Recording` (`glk_env.data.io.load_recording`),
-evaluation in `glk_env.bench.protocol`, output in `glk_env.bench.report`.
+Thin: options -> `Protocol` and `BenchTask`s (`glk_env.bench.tasks`), tasks run by
+`glk_env.bench.runner` (serial, process pool or Ray; cached per task in `<out>/tasks`), output
+in `glk_env.bench.report`. Exit status: 0; 1 when a model failed on a recording; 2 when a
+recording could not be read or an argument is wrong (the others are evaluated all the same).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import json
 import math
 import sys
-import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from glk_env.bench.protocol import PAPER_MODELS, Protocol, evaluate_recording
-from glk_env.bench.report import console_summary, write_results
+from glk_env.bench.protocol import PAPER_MODELS, Protocol
+from glk_env.bench.report import MAX_WIDE_RECORDINGS, console_summary, write_results
 from glk_env.data.state_estimation import DEFAULT_ESTIMATOR, ESTIMATORS
-from glk_env.predictors.base import Predictor
 
 __all__ = ["build_parser", "main"]
 
@@ -39,8 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--recording", action="extend", nargs="+", type=Path, metavar="PATH",
                    help="CitySim CSV(.gz) or AV2 scenario parquet; several paths (a shell "
-                   "glob) or repeated (one ADE/FDE column pair each). Default: the embedded "
-                   "synthetic recording.")
+                   "glob) or repeated (one ADE/FDE column pair each); a folder stands for the "
+                   "recordings in it and in the folders directly below it (AV2: one folder "
+                   "per scenario). Default: the embedded synthetic recording.")
     p.add_argument("--lanes", action="extend", nargs="+", metavar="PATH",
                    help="glk-lanes/1 JSON, or 'from_tracks' to derive the lanes; one for all "
                    "recordings or one per recording. Default: the recording's own map, else "
@@ -84,6 +87,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--npz", action="store_true", help="also save per-prediction errors (.npz)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="local worker processes (default 1: in this process); with --ray "
+                   "and no address, the CPUs of the local Ray instance")
+    p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                   help="run the tasks on Ray: the cluster at ADDRESS ('auto', HOST:6379 or "
+                   "ray://HOST:10001), or a local instance when no address is given "
+                   "(pip install 'glk-env[ray]')")
+    p.add_argument("--shard", type=float, default=None, metavar="SECONDS",
+                   help="split each recording's window into tasks of this many seconds of "
+                   "issue instants (same numbers as unsplit; default: one task per recording)")
     return p
 
 
@@ -111,7 +124,14 @@ def _inputs(args: argparse.Namespace, parser: argparse.ArgumentParser) -> list[d
     """Per recording: {"path", "lanes", "lanes_from", "fps"} (lanes/lanes_from/fps may be None)."""
     lanes: list[str | Path] = [_lanes_arg(v) for v in (args.lanes or [])]
     if args.recording:
-        recordings = list(args.recording)
+        from glk_env.data.io import recording_files
+
+        recordings = []
+        for given_path in args.recording:
+            try:
+                recordings += recording_files(given_path)
+            except (OSError, ValueError) as exc:
+                parser.error(str(exc))
     else:
         from glk_env.data.synthetic import default_recording_paths
 
@@ -154,20 +174,13 @@ def _output_dir(out: Path, parser: argparse.ArgumentParser) -> None:
         parser.error(f"--out {out}: cannot create the output directory ({exc.strerror})")
 
 
-def _with_params(
-    args: argparse.Namespace,
-    models: list[str] | None,
-    protocol: Protocol,
-    parser: argparse.ArgumentParser,
-) -> tuple[Callable[[], Sequence[str | Predictor] | None], dict[str, Any] | None]:
-    """(a factory of the models to evaluate, the "params" record) for `--params`.
-
-    Without `--params` the models are the names (fresh defaults per recording) and the record
-    None. With it, every recording gets fresh instances built with the file's parameters."""
+def _check_params(args: argparse.Namespace, protocol: Protocol,
+                  parser: argparse.ArgumentParser) -> None:
+    """Read `--params` once here, so a bad file is a usage error before any task runs (the
+    tasks read it again, each in its own process)."""
     if args.params is None:
-        return (lambda: models), None
-    from glk_env.predictors import available
-    from glk_env.predictors.param_file import load_params, make_with_params
+        return
+    from glk_env.predictors.param_file import load_params
 
     try:
         params = load_params(args.params)
@@ -177,15 +190,59 @@ def _with_params(
         warnings.warn(f"{args.params}: the variances were fitted per {params.predict_dt} s "
                       f"step, the bench steps the models at {protocol.predict_dt} s",
                       stacklevel=2)
-    names = models or [m for m in PAPER_MODELS if m in available()]
-    skipped = [] if models else [m for m in PAPER_MODELS if m not in available()]
-    used = {n: params.to_json()["models"][n] for n in names if n in params.models}
-    record = {"path": str(args.params), "predict_dt": params.predict_dt, "models": used,
-              "skipped": skipped}
-    return (lambda: [make_with_params(n, params) for n in names]), record
+
+
+def _models(args: argparse.Namespace, parser: argparse.ArgumentParser) -> list[str] | None:
+    if args.models is None:
+        return None
+    models = [m.strip() for m in args.models.split(",") if m.strip()]
+    from glk_env.predictors import available
+
+    if not models:
+        parser.error(f"--models {args.models!r} names no model")
+    unknown = [m for m in models if m not in available()]
+    if unknown:
+        parser.error(f"unknown model(s) {unknown}; available: {', '.join(available())}")
+    dup = sorted({m for m in models if models.count(m) > 1})
+    if dup:
+        parser.error(f"--models names {dup} more than once")
+    return models
+
+
+def _backend(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Any:
+    import importlib.util
+
+    from glk_env.bench.runner import make_backend
+
+    if args.workers < 1:
+        parser.error(f"--workers must be >= 1, got {args.workers}")
+    if args.shard is not None and not args.shard > 0:
+        parser.error(f"--shard must be > 0 s, got {args.shard}")
+    if args.ray is not None and importlib.util.find_spec("ray") is None:
+        parser.error("--ray needs Ray: pip install 'glk-env[ray]'")
+    return make_backend(args.workers, args.ray or None, ray=args.ray is not None)
+
+
+def _print_failure(failure: dict[str, Any]) -> None:
+    print(f"glk-bench: error: {failure['task']}: {failure['error']}", file=sys.stderr,
+          flush=True)
+
+
+def _failure_summary(failures: list[dict[str, Any]], n_tasks: int) -> tuple[int, str]:
+    """(exit status, text) for the failed tasks: 2 when a file could not be read, else 1."""
+    lines = [f"glk-bench: {len(failures)} of {n_tasks} tasks failed (the others are in the "
+             "results; a rerun with the same --out computes only what is missing):"]
+    lines += [f"  {f['task']} ({f['path']}): {f['error']}" for f in failures]
+    status = 2 if any(f["stage"] == "load" for f in failures) else 1
+    return status, "\n".join(lines) + "\n"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from glk_env.bench.cache import TaskCache
+    from glk_env.bench.pooled import pooled_console
+    from glk_env.bench.runner import run_bench
+    from glk_env.bench.tasks import plan_tasks
+
     parser = build_parser()
     args = parser.parse_args(argv)
     protocol = Protocol(horizon_s=args.horizon, interval_s=args.interval, step_s=args.step,
@@ -195,52 +252,33 @@ def main(argv: Sequence[str] | None = None) -> int:
         protocol.validate()
     except ValueError as exc:
         parser.error(str(exc))
-    models = None
-    if args.models is not None:
-        models = [m.strip() for m in args.models.split(",") if m.strip()]
-        from glk_env.predictors import available
-
-        if not models:
-            parser.error(f"--models {args.models!r} names no model")
-        unknown = [m for m in models if m not in available()]
-        if unknown:
-            parser.error(f"unknown model(s) {unknown}; available: {', '.join(available())}")
-        dup = sorted({m for m in models if models.count(m) > 1})
-        if dup:
-            parser.error(f"--models names {dup} more than once")
-
-    from glk_env.data.io import load_recording
-
-    chosen, params_record = _with_params(args, models, protocol, parser)
+    models = _models(args, parser)
+    _check_params(args, protocol, parser)
+    backend = _backend(args, parser)
     inputs = _inputs(args, parser)
     _output_dir(args.out, parser)
-    tic = time.perf_counter()
-    results = []
-    for item in inputs:
-        try:
-            recording = load_recording(item["path"], fps=item["fps"], lanes=item["lanes"],
-                                       estimator=args.estimator,
-                                       lanes_from=item["lanes_from"],
-                                       lanes_split=args.lanes_split)
-        except (OSError, ValueError, EOFError) as exc:
-            # bad input files are the user's to fix: their message, not a traceback
-            parser.exit(2, f"{parser.prog}: error: {exc}\n")
-        proto = protocol
-        split_s = recording.provenance.get("lanes_split_s")
-        if split_s is not None:  # score only what the lanes were not derived from
-            proto = dataclasses.replace(protocol, start_s=float(split_s))
-        result = evaluate_recording(recording, chosen(), proto, progress=not args.quiet)
-        if params_record is not None:
-            result.record["skipped_models"] = params_record.pop("skipped", [])
-        result.record["params"] = params_record
-        result.record["path"] = str(item["path"])
-        result.record["lanes_path"] = None if item["lanes"] is None else str(item["lanes"])
-        results.append(result)
-    written = write_results(results, args.out, plots=not args.no_plots, npz=args.npz)
+    tasks = plan_tasks(inputs, models, protocol, shard_s=args.shard, estimator=args.estimator,
+                       lanes_split=args.lanes_split, params=args.params)
+    try:
+        run = run_bench(tasks, backend, TaskCache(args.out / "tasks"),
+                        progress=not args.quiet, on_failure=_print_failure)
+    except RuntimeError as exc:
+        parser.exit(2, f"{parser.prog}: error: {exc}\n")
+    written = write_results(run.results, args.out, plots=not args.no_plots, npz=args.npz,
+                            failures=run.failures)
+    (args.out / "run.json").write_text(json.dumps(run.to_dict(), indent=2) + "\n")
     if not args.quiet:
-        print(console_summary(results, args.out))
-        print(f"wall time {time.perf_counter() - tic:.1f} s; wrote {written['json']}, "
-              f"{written['markdown']} and {len(written['plots'])} plots")
+        if len(run.results) > MAX_WIDE_RECORDINGS:
+            from glk_env.bench.merge import pooled_record
+
+            print(pooled_console(pooled_record(run.results)))
+        else:
+            print(console_summary(run.results, args.out))
+        print(f"{run.tasks} tasks ({run.cached} from the cache) on {run.backend} x "
+              f"{run.workers}: {run.wall_s:.1f} s (+ {run.startup_s:.1f} s start-up); wrote "
+              f"{written['json']}, {written['markdown']} and {len(written['plots'])} plots")
+    if run.failures:
+        parser.exit(*_failure_summary(run.failures, run.tasks))
     return 0
 
 
