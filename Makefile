@@ -10,7 +10,7 @@ CONSTRAINTS ?= requirements/constraints.txt
 LATEST_VENV ?= .venv-latest
 LATEST_BIN := $(LATEST_VENV)/bin
 
-.PHONY: setup bench test lint typecheck benchmark test-latest lock clean
+.PHONY: setup bench test lint typecheck benchmark test-latest lock clean clean-jit
 
 $(BIN)/glk-bench: pyproject.toml $(CONSTRAINTS)
 	$(PYTHON) -m venv $(VENV)
@@ -54,5 +54,10 @@ lock:
 	{ sed -n '/^#/p' $(CONSTRAINTS); $(LATEST_BIN)/pip freeze --exclude-editable | grep -v '^glk-env' | sed -E 's/^(torch==[^+]*)\+.*/\1/'; } > $(CONSTRAINTS).new
 	mv $(CONSTRAINTS).new $(CONSTRAINTS)
 
-clean:
+# numba's cache (cache=True) keys a kernel on its own file only: after editing a kernel that
+# others inline (glk_env/geometry/kernels.py), drop every cached compilation.
+clean-jit:
+	find glk_env -name '*.nbi' -delete -o -name '*.nbc' -delete
+
+clean: clean-jit
 	rm -rf $(VENV) $(LATEST_VENV) results
