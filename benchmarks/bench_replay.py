@@ -76,7 +76,9 @@ def run(quick: bool = False) -> dict[str, Any]:
     `vehicles` (other vehicles present each step, all within the perception distance),
     `highway_fast_steps_per_s`, `vs_highway_fast` (ratio), `continuous_steps_per_s`
     (ContinuousAction ego, random actions), `idm_steps_per_s` (reactive IDM traffic),
-    `target_steps_per_s`.
+    `target_steps_per_s`, and through `PredictionWrapper` in the same run:
+    `wrapped_steps_per_s` (glk-cv features, glk-cv scored), `wrapped_idm_steps_per_s`
+    (glk-idm features; cv, glk-cv and glk-idm scored), with their targets.
     """
     steps = 300 if quick else 3000
     rec = dense_recording()
@@ -97,6 +99,18 @@ def run(quick: bool = False) -> dict[str, Any]:
         vehicles = env.unwrapped.glk_scene().num_agents - 1
         measured[name] = _steps_per_s(env, steps)
         env.close()
+    from glk_env.wrappers import PredictionWrapper
+
+    for name, (feature, scored) in {
+        "wrapped_steps_per_s": ("glk-cv", ("glk-cv",)),
+        "wrapped_idm_steps_per_s": ("glk-idm", ("cv", "glk-cv", "glk-idm")),
+    }.items():
+        env = PredictionWrapper(gym.make("glk_env/CitySimReplay-v0", config={
+            "recording": rec, "ego": ego, "start": "first", "duration": 1e6,
+            "offroad_terminal": False, "collision_terminal": False, "action": "LogReplay"}),
+            predictor=feature, score=scored)
+        measured[name] = _steps_per_s(env, max(steps // 3, 100))
+        env.close()
     import highway_env  # noqa: F401  (registers highway-fast-v0)
 
     hw = gym.make("highway-fast-v0")
@@ -108,6 +122,8 @@ def run(quick: bool = False) -> dict[str, Any]:
         "highway_fast_steps_per_s": hw_sps,
         "vs_highway_fast": measured["steps_per_s"] / hw_sps,
         "target_steps_per_s": 1000.0,
+        "target_wrapped_steps_per_s": 1000.0,
+        "target_wrapped_idm_steps_per_s": 500.0,
     }}
 
 

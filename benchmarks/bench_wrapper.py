@@ -33,7 +33,7 @@ from glk_env.wrappers.prediction import PredictionWrapper
 
 __all__ = ["run"]
 
-ENVS = ("highway-v0", "intersection-v0")
+ENVS = ("highway-v0", "intersection-v0", "highway-fast-v0")  # the last: the env RL trains on
 
 # CPU time of this process: other engineers' jobs share the 2 cores, and wall time would
 # charge their load to whichever env happened to be stepping
@@ -109,7 +109,8 @@ def _measure(env_id: str, steps: int, seed: int = 0) -> dict[str, Any]:
 
 
 def run(quick: bool = False) -> dict[str, Any]:
-    """`{"wrapper": {env_id: {"overhead_ratio": ..., ...}}}` for highway-v0, intersection-v0."""
+    """`{"wrapper": {env_id: {"overhead_ratio": ..., ...}}}` for highway-v0, intersection-v0
+    and highway-fast-v0."""
     steps = 8 if quick else 40
     out: dict[str, Any] = {env_id: _measure(env_id, steps) for env_id in ENVS}
     for entry in out.values():
