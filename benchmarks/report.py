@@ -26,9 +26,13 @@ def render(doc: dict[str, Any], source: str) -> str:
         "",
         f"`python benchmarks/run.py --json {source}`{' --quick' if doc.get('quick') else ''}"
         f" on {m.get('cpus', '?')} CPUs, Python {m.get('python', '?')}, numpy "
-        f"{m.get('numpy', '?')}. Every ratio compares two things measured in the same run.",
+        f"{m.get('versions', {}).get('numpy', m.get('numpy', '?'))}, numba "
+        f"{m.get('versions', {}).get('numba', '?')}. Every ratio compares two things measured "
+        "in the same run.",
         "",
     ]
+    if doc.get("note"):
+        out += [f"Note: {doc['note']}.", ""]
     preds = doc.get("predictors", {})
     ref = doc.get("reference_loop", {})
     hw = doc.get("highway_env", {})
@@ -43,9 +47,12 @@ def render(doc: dict[str, Any], source: str) -> str:
             " `predict_trajectory_constant_speed` per agent-step; `vs_write_bound`: our time over"
             " the time to fill an array the size of the output (1 is the memory bound).",
             "",
-            "| predictor | N | agent-steps/s | vs reference loop | vs highway-env |"
-            " vs write bound |",
-            "|---|---:|---:|---:|---:|---:|",
+            "`seconds`: one whole `predict` (association + routes + compiled rollout; the"
+            " model keeps its `MapIndex`); `rollout`: the kernel alone on the prepared plan.",
+            "",
+            "| predictor | N | seconds (ms) | rollout (ms) | agent-steps/s | vs reference loop |"
+            " vs highway-env | vs write bound |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for name, per_n in preds.items():
             for n in sizes:
@@ -53,7 +60,9 @@ def render(doc: dict[str, Any], source: str) -> str:
                 if not r or "vs_reference_loop" not in r:
                     continue
                 out.append(
-                    f"| {name} | {n} | {_f(r['agent_steps_per_s'])} | "
+                    f"| {name} | {n} | {_f(1e3 * r.get('seconds', float('nan')), 3)} | "
+                    f"{_f(1e3 * r.get('rollout_seconds', float('nan')), 3)} | "
+                    f"{_f(r['agent_steps_per_s'])} | "
                     f"{_f(r['vs_reference_loop'])} | {_f(r['vs_highway_env'])} | "
                     f"{_f(r['vs_write_bound'])} |"
                 )
@@ -63,6 +72,12 @@ def render(doc: dict[str, Any], source: str) -> str:
             out.append(f"| {n} | {_f(ref[n]['agent_steps_per_s'])} | "
                        f"{_f(hw.get(n, {}).get('agent_steps_per_s'))} |")
         out.append("")
+    jit = doc.get("jit")
+    if jit:
+        out += [f"numba: cold compile in a fresh process with an empty cache "
+                f"{_f(jit.get('cold_compile_s'))} s ({_f(jit.get('cold_compile_cpu_s'))} s CPU), "
+                f"a warm (cached) start {_f(jit.get('warm_s'), 2)} s; "
+                f"{jit.get('threads')} threads.", ""]
     pf = doc.get("particle_filter")
     if pf:
         out += ["## Interactive models", "",
@@ -74,17 +89,19 @@ def render(doc: dict[str, Any], source: str) -> str:
         for name in ("ls-idm", "glk-idm"):
             for n, r in sorted(preds.get(name, {}).items(), key=lambda kv: int(kv[0])):
                 out.append(f"| {name} | {n} | {_f(r.get('agent_steps_per_s'))} | "
-                           f"{_f(r.get('predict_ms'))} | {_f(r.get('observe_ms'))} |")
+                           f"{_f(r.get('predict_ms'), 2)} | {_f(r.get('observe_ms'), 2)} |")
         out.append("")
     wrapper = doc.get("wrapper")
     if wrapper:
         out += ["## PredictionWrapper overhead", "",
                 "Wrapped step time / bare step time - 1, glk-cv features and three scored models,"
                 " same seed and actions (target < 0.05).", "",
-                "| env | overhead ratio | bare step ms |", "|---|---:|---:|"]
+                "| env | overhead ratio | wrapper update only | bare step ms |",
+                "|---|---:|---:|---:|"]
         for env_id, r in wrapper.items():
             bare = r.get("bare_step_ms", r.get("bare_ms"))
-            out.append(f"| {env_id} | {_f(r.get('overhead_ratio'), 3)} | {_f(bare)} |")
+            out.append(f"| {env_id} | {_f(r.get('overhead_ratio'), 3)} | "
+                       f"{_f(r.get('wrapper_only_ratio'), 3)} | {_f(bare)} |")
         out.append("")
     rep = doc.get("replay")
     if rep:
@@ -94,11 +111,46 @@ def render(doc: dict[str, Any], source: str) -> str:
                 f"| LogReplay | {_f(rep.get('steps_per_s'))} |",
                 f"| ContinuousAction | {_f(rep.get('continuous_steps_per_s'))} |",
                 f"| reactive IDM | {_f(rep.get('idm_steps_per_s'))} |",
+                f"| LogReplay + PredictionWrapper (glk-cv features, glk-cv scored) | "
+                f"{_f(rep.get('wrapped_steps_per_s'))} |",
+                f"| LogReplay + PredictionWrapper (glk-idm features; cv, glk-cv, glk-idm "
+                f"scored) | {_f(rep.get('wrapped_idm_steps_per_s'))} |",
                 f"| highway-fast-v0 (same run) | {_f(rep.get('highway_fast_steps_per_s'))} |",
                 "",
                 f"`vs_highway_fast` = {_f(rep.get('vs_highway_fast'))}x (targets: >= 1000 steps/s"
                 " and >= 10x).", ""]
+    out += _learned(doc.get("learned_inference")) + _scale(doc.get("bench_scale"))
     return "\n".join(out)
+
+
+def _learned(doc: dict[str, Any] | None) -> list[str]:
+    if not doc:
+        return []
+    out = ["## Learned predictor", "", "`predict` of the shipped `learned` checkpoint (one torch "
+           "thread) against the compiled glk-cv at the same N.", "",
+           "| N | learned ms | glk-cv ms | learned / glk-cv |", "|---:|---:|---:|---:|"]
+    for n, r in sorted(doc.get("learned", {}).items(), key=lambda kv: int(kv[0])):
+        g = doc.get("glk_cv", {}).get(n, {})
+        out.append(f"| {n} | {_f(1e3 * r['seconds'], 2)} | {_f(1e3 * g.get('seconds', 0.0), 2)}"
+                   f" | {_f(r.get('vs_glk_cv'))} |")
+    return [*out, ""]
+
+
+def _scale(doc: dict[str, Any] | None) -> list[str]:
+    if not doc:
+        return []
+    w, r = doc.get("workers_2", {}), doc.get("ray_local", {})
+    return ["## glk-bench scale-out", "",
+            f"{doc.get('recordings')} synthetic recordings of {_f(doc.get('recording_s'))} s at "
+            f"{_f(doc.get('fps'))} fps, models {', '.join(doc.get('models', []))}; serial "
+            f"{_f(doc.get('serial_s'))} s; identical results: {doc.get('identical_results')}.",
+            "", "| backend | wall s | speedup | target | peak RSS / single run |",
+            "|---|---:|---:|---:|---:|",
+            f"| --workers 2 | {_f(w.get('wall_s'))} | {_f(w.get('speedup'), 2)} | "
+            f"{_f(w.get('target_speedup'))} | {_f(w.get('peak_rss_ratio'), 2)} |",
+            f"| Ray local, num_cpus={r.get('num_cpus')} (start-up {_f(r.get('startup_s'))} s "
+            f"apart) | {_f(r.get('wall_s'))} | {_f(r.get('speedup'), 2)} | "
+            f"{_f(r.get('target_speedup'))} | {_f(r.get('peak_rss_ratio'), 2)} |", ""]
 
 
 def main(argv: list[str] | None = None) -> int:
