@@ -268,8 +268,10 @@ def run_bench(
     cached = len(done)
     failed: list[tuple[int, dict[str, Any]]] = []
     rss: dict[int, int] = {}
+    from glk_env.bench.protocol import show_progress  # a bar only on a terminal (issue 18)
+
     bar = tqdm(total=len(tasks), initial=cached, desc="glk-bench", unit="task",
-               disable=not progress, file=sys.stderr)
+               disable=not show_progress(progress, sys.stderr), file=sys.stderr)
     tic = time.perf_counter()
     startup = 0.0
     try:
