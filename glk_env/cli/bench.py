@@ -27,6 +27,7 @@ from typing import Any
 
 from glk_env.bench.protocol import PAPER_MODELS, Protocol
 from glk_env.bench.report import MAX_WIDE_RECORDINGS, console_summary, write_results
+from glk_env.cli.protocol_args import add_protocol_args, protocol_from_args
 from glk_env.data.state_estimation import DEFAULT_ESTIMATOR, ESTIMATORS
 
 __all__ = ["build_parser", "main"]
@@ -65,20 +66,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--min-history", type=float, default=d.min_history_s, metavar="S",
                    help="s of contiguous track before an agent is predicted (default "
                    "%(default)s)")
-    p.add_argument("--horizon", type=float, default=d.horizon_s, help="s (default %(default)s)")
-    p.add_argument("--interval", type=float, default=d.interval_s,
-                   help="s between predictions (default %(default)s)")
-    p.add_argument("--step", type=float, default=d.step_s,
-                   help="s between scored points (default %(default)s)")
-    p.add_argument("--duration", type=float, default=d.duration_s,
-                   help="s of each recording evaluated from its start (default %(default)s)")
-    p.add_argument("--ignore-first", type=float, default=d.ignore_first_s,
-                   help="s after an agent appears without scored predictions (Table 2: 2)")
+    add_protocol_args(p)
     p.add_argument("--models", type=str, default=None,
                    help=f"comma list of registry names (default: {','.join(PAPER_MODELS)}, "
                    "those available)")
-    p.add_argument("--predict-dt", type=float, default=d.predict_dt,
-                   help="s, the models' internal step; must divide --step (default %(default)s)")
     p.add_argument("--params", type=Path, default=None, metavar="FILE",
                    help="glk-params/1 JSON (from glk-fit): parameters of the models it names; "
                    "the others keep their defaults. Recorded in results.json.")
@@ -245,13 +236,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
-    protocol = Protocol(horizon_s=args.horizon, interval_s=args.interval, step_s=args.step,
-                        duration_s=args.duration, ignore_first_s=args.ignore_first,
-                        predict_dt=args.predict_dt, min_history_s=args.min_history)
-    try:
-        protocol.validate()
-    except ValueError as exc:
-        parser.error(str(exc))
+    protocol = protocol_from_args(args, parser, min_history_s=args.min_history)
     models = _models(args, parser)
     _check_params(args, protocol, parser)
     backend = _backend(args, parser)

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from glk_env.bench.fit import COMPONENTS, FIT_PARAMS, fit_recording, fitted_params
-from glk_env.bench.protocol import Protocol
+from glk_env.cli.protocol_args import add_protocol_args, protocol_from_args
 from glk_env.predictors.param_file import ParamFile, write_params
 
 __all__ = ["DEFAULT_FIT_MODELS", "build_parser", "main"]
@@ -26,7 +26,6 @@ DEFAULT_FIT_MODELS = ("cv", "ls-cv", "glk-cv")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    d = Protocol()
     p = argparse.ArgumentParser(
         prog="glk-fit",
         description="Fit the per-step variances sigma_cv2 and sigma_ls2 (and so the GLK gain "
@@ -49,17 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "defaults); repeatable")
     p.add_argument("--max-evals", type=int, default=60,
                    help="objective evaluations per model (default %(default)s)")
-    p.add_argument("--horizon", type=float, default=d.horizon_s, help="s (default %(default)s)")
-    p.add_argument("--interval", type=float, default=d.interval_s,
-                   help="s between predictions (default %(default)s)")
-    p.add_argument("--step", type=float, default=d.step_s,
-                   help="s between scored points (default %(default)s)")
-    p.add_argument("--duration", type=float, default=d.duration_s,
-                   help="s of the recording used from its start (default %(default)s)")
-    p.add_argument("--ignore-first", type=float, default=d.ignore_first_s,
-                   help="s after an agent appears without scored predictions")
-    p.add_argument("--predict-dt", type=float, default=d.predict_dt,
-                   help="s, the models' step; the variances are per step (default %(default)s)")
+    add_protocol_args(p)
     p.add_argument("--out", type=Path, default=Path("params.json"),
                    help="parameter file to write (default %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no summary")
@@ -102,13 +91,7 @@ def _models(text: str, parser: argparse.ArgumentParser) -> list[str]:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    protocol = Protocol(horizon_s=args.horizon, interval_s=args.interval, step_s=args.step,
-                        duration_s=args.duration, ignore_first_s=args.ignore_first,
-                        predict_dt=args.predict_dt)
-    try:
-        protocol.validate()
-    except ValueError as exc:
-        parser.error(str(exc))
+    protocol = protocol_from_args(args, parser)
     if args.max_evals < 1:
         parser.error(f"--max-evals must be >= 1, got {args.max_evals}")
     models = _models(args.models, parser)
