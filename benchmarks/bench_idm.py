@@ -19,12 +19,16 @@ active in the prediction). `update_ms` is the mean process CPU time of one filte
 vehicles x 500 particles over a stream (resampling included whenever the effective sample size
 drops below P/2), `update_ms_numpy` the same stream through the numpy reference
 (`backend="numpy"`) in the same process, `vs_numpy_reference` their ratio;
-`agent_steps_per_s` = agents x 60 steps / CPU time of one `predict(scene,
-6.0, 0.1)`; `vs_cv_counterpart` = that time / the time of ls-cv or glk-cv on the same scene.
-`observe_ms` is the median `observe` (a scene every 0.1 s); of it, `observe_leaders_ms` is the
-leader search of observe (`_agent_leaders`: association, routes, `find_leaders`) and
-`observe_filter_ms` the rest (the filter update). `leaders_ms` / `leaders_ms_numpy` time
-`find_leaders` alone on the same rows, compiled and numpy reference.
+The predictors are timed as they are used: each step (a new scene every 0.1 s, after
+2.5 s of observing) calls `observe(scene)` and then `predict(scene, 6.0, 0.1)` on that
+scene (so the plan reuses the association `observe` made, `kept_association`); the
+figures are medians over the steps. `agent_steps_per_s` = agents x 60 steps / CPU time of
+one `predict`; `vs_cv_counterpart` = that time / the time of ls-cv or glk-cv on the same
+scene. `observe_ms` is the median `observe`; of it, `observe_leaders_ms` is the
+leader search of observe (`_agent_leaders`: association, routes, `find_leaders`, on a
+scene not associated before) and `observe_filter_ms` the rest (the filter update).
+`leaders_ms` / `leaders_ms_numpy` time `find_leaders` alone on the same rows, compiled and
+numpy reference.
 `predict_plus_observe_ms` = predict_ms + observe_ms (issue 13's target at N = 50: <= 1.5 ms).
 Times are `time.process_time` (other engineers' jobs share the cores). Target: update < 1 ms.
 
@@ -164,10 +168,13 @@ def _leader_figures(
 ) -> dict[str, Any]:
     """Time the observe leader search and `find_leaders` alone (compiled and numpy)."""
     state = scene_state(scene)
-    t0 = _clock()
+    spent = 0.0
     for _ in range(repeats):
+        model.observed = None  # associate afresh, as observe does on a new scene
+        t0 = _clock()
         model._agent_leaders(scene, state)
-    observe_leaders = (_clock() - t0) / repeats
+        spent += _clock() - t0
+    observe_leaders = spent / repeats
     assert scene.lanes is not None
     routes, rq, _ = build_routes(scene.lanes, lane, np.full(scene.num_agents, 80.0), 1)
     row_s = project_on_routes(routes, state[rq, 0:2]).s
@@ -186,26 +193,31 @@ def _predictor_figures(name: str, n: int, quick: bool) -> dict[str, Any]:
     traffic = _Traffic(n)
     model = make(name, num_particles=500, seed=0)
     reference = make("ls-cv" if name.startswith("ls") else "glk-cv")
-    observe_cpu = []
     for _ in range(26):  # 2.5 s at 10 Hz: 25 informative updates, a converged filter
+        model.observe(traffic.scene())
+        traffic.step()
+    reference.predict(traffic.scene(), 6.0, DT)  # warm-up (compiled code, imports)
+    # the use: every step observes a new scene and predicts that scene
+    steps_timed = 5 if quick or n >= 1000 else 15
+    observe_cpu, predict_cpu, ref_cpu = [], [], []
+    for _ in range(steps_timed + 1):
         scene = traffic.scene()
         t0 = _clock()
         model.observe(scene)
-        observe_cpu.append(_clock() - t0)
-        traffic.step()
-    scene = traffic.scene()
-    repeats = 1 if quick or n >= 1000 else 3
-    model.predict(scene, 6.0, DT)  # warm-up (route caches, imports)
-    t0 = _clock()
-    for _ in range(repeats):
+        t1 = _clock()
         model.predict(scene, 6.0, DT)
-    spent = (_clock() - t0) / repeats
-    t0 = _clock()
-    for _ in range(repeats):
+        t2 = _clock()
         reference.predict(scene, 6.0, DT)
-    ref = (_clock() - t0) / repeats
-    steps = 60
+        t3 = _clock()
+        observe_cpu.append(t1 - t0)
+        predict_cpu.append(t2 - t1)
+        ref_cpu.append(t3 - t2)
+        traffic.step()
+    # the first step warms the prediction path up (route store, compiled code)
     observe = float(np.median(observe_cpu[1:]))
+    spent = float(np.median(predict_cpu[1:]))
+    ref = float(np.median(ref_cpu[1:]))
+    steps = 60
     out = {
         "agent_steps_per_s": round(n * steps / max(spent, 1e-9)),
         "predict_ms": round(1e3 * spent, 3),

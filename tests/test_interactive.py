@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from glk_env.geometry import LaneMap
-from glk_env.geometry.route_store import build_routes
+from glk_env.geometry.route_store import build_route_templates, build_routes
 from glk_env.geometry.routes import project_on_routes
 from glk_env.predictors import make
 from glk_env.predictors.idm import IDMParams, idm_acceleration
@@ -385,7 +385,8 @@ def test_compiled_leaders_equal_the_reference(
     heading = rng.uniform(-np.pi, np.pi, n)
     length = rng.uniform(3.0, 6.0, n)
     valid = rng.random(n) < 0.9
-    routes, rq, _ = build_routes(lm, rng.integers(0, 4, n), np.full(n, 300.0), 2)
+    lanes = rng.integers(0, 4, n)
+    routes, rq, _ = build_routes(lm, lanes, np.full(n, 300.0), 2)
     row_s = project_on_routes(routes, pos[rq]).s
     kw = {"lookahead": lookahead, "lateral_tol": lateral_tol, "heading_tol": heading_tol}
     fast = find_leaders(routes, rq, row_s, pos, heading, length, valid, **kw)
@@ -393,6 +394,14 @@ def test_compiled_leaders_equal_the_reference(
     np.testing.assert_array_equal(fast.leader, ref.leader)
     np.testing.assert_allclose(fast.gap, ref.gap, rtol=0, atol=1e-9)
     np.testing.assert_allclose(fast.ds, ref.ds, rtol=0, atol=1e-9)
+    # the same rows on shared route templates (`route_index`, as a plan holds them)
+    templates, rq2, _, row_route = build_route_templates(lm, lanes, np.full(n, 300.0), 2)
+    np.testing.assert_array_equal(rq2, rq)
+    for backend in ("numba", "numpy"):
+        shared = find_leaders(templates, rq, row_s, pos, heading, length, valid,
+                              route_index=row_route, backend=backend, **kw)
+        np.testing.assert_array_equal(shared.leader, ref.leader)
+        np.testing.assert_array_equal(shared.gap, fast.gap if backend == "numba" else ref.gap)
 
 
 def test_compiled_leaders_find_a_queue() -> None:
@@ -427,3 +436,67 @@ def test_compiled_idm_model_equals_the_numpy_backend(name: str, clip: bool) -> N
     np.testing.assert_allclose(a.cov, b.cov, rtol=0, atol=1e-9)
     cv = make("ls-cv" if name.startswith("ls") else "glk-cv-mm").predict(scenes[-1], 4.0, 0.1)
     assert not np.allclose(a.mean[1:], cv.mean[1:])  # the followers' IDM did act
+
+
+@pytest.mark.parametrize("name", ["glk-idm", "ls-idm-mm"])
+def test_plan_on_the_observed_association_is_the_fresh_plan(name: str) -> None:
+    """`observe` keeps its association and `plan` reuses it for that scene: the prediction
+    equals one on a plan made from scratch, also when the scene's arrays change in place
+    after `observe` (then the kept association must not be used)."""
+    from glk_env.predictors.lane_plan import make_plan
+
+    lm = LaneMap.from_polylines(
+        [[[0.0, 0.0], [300.0, 0.0]], [[300.0, 0.0], [600.0, 0.0]], [[300.0, 0.0], [500.0, 150.0]],
+         [[0.0, 4.0], [600.0, 4.0]]],
+        successors=[[1, 2], [], [], []],
+    )
+    scenes = platoon_scenes(lm, 3.0)
+    model = make(name, num_particles=50, seed=1)
+    for scene in scenes:
+        model.observe(scene)
+    last = scenes[-1]
+    assert isinstance(model, InteractivePredictor) and model.observed is not None
+    key = (model.max_lateral, model.max_heading, 4)
+    assert model.observed.matches(last, key)
+
+    def fresh(scene: Scene):
+        plan = make_plan(scene, 6.0, model.plan_params, model.map_index(lm))
+        return model.predict(scene, 6.0, 0.1, plan=plan)
+
+    want = fresh(last)
+    got = model.predict(last, 6.0, 0.1)
+    np.testing.assert_array_equal(got.mean, want.mean)
+    np.testing.assert_array_equal(got.cov, want.cov)
+    np.testing.assert_array_equal(got.prob, want.prob)
+    last.position[1] += [0.5, 3.7]  # now on the other lane: another association
+    last.heading[2] = np.pi
+    assert not model.observed.matches(last, key)
+    moved = model.predict(last, 6.0, 0.1)
+    np.testing.assert_array_equal(moved.mean, fresh(last).mean)
+    assert np.abs(moved.mean[1] - got.mean[1]).max() > 1.0
+
+
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(0, 12), c=st.integers(1, 5),
+       threshold=st.floats(0.0, 3.2))
+def test_first_usable_column_equals_numpy(seed: int, n: int, c: int, threshold: float) -> None:
+    """The compiled selection of `observe` == each valid agent's first usable column."""
+    from glk_env.predictors.interactive import _first_usable
+
+    rng = np.random.default_rng(seed)
+    valid = rng.random((n, c)) < 0.6
+    heading_diff = rng.uniform(-np.pi, np.pi, (n, c))
+    lane = rng.integers(0, 3, (n, c))
+    s = rng.normal(0.0, 50.0, (n, c))
+    offsets = np.array([0, 4, 9, 15])
+    seg = offsets[lane] + rng.integers(0, 4, (n, c))
+    agent_valid = rng.random(n) < 0.8
+    usable = valid & (np.abs(heading_diff) <= threshold) & agent_valid[:, None]
+    want_agent = np.flatnonzero(usable.any(axis=1))
+    col = np.argmax(usable, axis=1)[want_agent]
+    agent, lane_k, s_k, hint = _first_usable(valid, heading_diff, lane, s, seg, agent_valid,
+                                             offsets, threshold)
+    np.testing.assert_array_equal(agent, want_agent)
+    np.testing.assert_array_equal(lane_k, lane[want_agent, col])
+    np.testing.assert_array_equal(s_k, s[want_agent, col])
+    np.testing.assert_array_equal(hint, seg[want_agent, col] - offsets[lane[want_agent, col]])

@@ -106,6 +106,31 @@ def test_idm_kernel_equals_reference(scene, data):
     close(got[1], want[1])
 
 
+@settings(max_examples=30, deadline=None)
+@given(scene=route_scene(), data=st.data())
+def test_idm_kernel_on_shared_routes_equals_reference(scene, data):
+    """`route_index` (rows on shared route templates, as a LanePlan's) == the numpy
+    reference on one gathered route per row."""
+    routes, mu0, idx, hint = scene
+    r = mu0.shape[0]
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**16)))
+    gain, noise = glk_gain(0.2, 1.8, r)
+    use = rng.random(r) < 0.8
+    lead_row = np.where(rng.random(r) < 0.6, rng.integers(0, r, r), -1)
+    gap0 = rng.uniform(-1.0, 60.0, r)
+    params = IDMParams(v0=rng.uniform(1, 30, r), s0=rng.uniform(0, 4, r),
+                       s1=rng.uniform(0, 2, r), T=rng.uniform(0.5, 2, r),
+                       a_max=rng.uniform(0.5, 3, r), b=rng.uniform(0.5, 3, r))
+    steps = data.draw(st.integers(1, 40))
+    rest = (DT, steps, gain, noise, params, use, gap0, lead_row, rng.uniform(0, 20, r), hint)
+    got = idm_rollout(mu0, routes, *rest, route_index=idx)
+    want = idm_rollout(mu0, routes.take(idx), *rest, backend="numpy")
+    close(got[0], want[0])
+    close(got[1], want[1])
+    again = idm_rollout(mu0, routes, *rest, route_index=idx, backend="numpy")
+    close(again[0], want[0])
+
+
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**16), offset=st.sampled_from([0.0, 1e6]),
        steps=st.integers(1, 60))

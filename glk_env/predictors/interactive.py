@@ -51,9 +51,10 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+from numba import njit
 
-from glk_env.geometry.projection import lane_segment_offsets
-from glk_env.geometry.route_store import build_routes
+from glk_env.geometry.association import Association
+from glk_env.geometry.map_index import MapIndex
 from glk_env.geometry.routes import DEFAULT_WINDOW, RouteBatch, project_on_routes
 from glk_env.predictors.base import Prediction, Predictor, register
 from glk_env.predictors.blend import (
@@ -66,7 +67,13 @@ from glk_env.predictors.blend import (
 from glk_env.predictors.cv import scene_state
 from glk_env.predictors.glk import LaneFollowingPredictor, mark_lane_rows
 from glk_env.predictors.idm import MAX_DECEL, MIN_GAP, IDMParams, idm_acceleration
-from glk_env.predictors.lane_plan import LanePlan, scene_association
+from glk_env.predictors.kept_association import KeptAssociation
+from glk_env.predictors.lane_plan import (
+    LanePlan,
+    make_plan,
+    plan_candidates,
+    scene_association,
+)
 from glk_env.predictors.lane_snap import (
     DEFAULT_SIGMA_LS2_SNAP,
     LS_CV_SIGMA_CV2,
@@ -175,6 +182,7 @@ def idm_rollout(
     out_mean: np.ndarray | None = None,
     out_cov: np.ndarray | None = None,
     out_rows: np.ndarray | None = None,
+    route_index: np.ndarray | None = None,
     backend: str = "numba",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Joint rollout of R rows with IDM speeds (see the module docstring, step 2).
@@ -193,6 +201,8 @@ def idm_rollout(
         min_gap, max_decel, clip_desired_gap: as in `idm_acceleration`.
         out_mean, out_cov, out_rows: as `blend_rollout` (`[Q, T, ...]` outputs, row i to
             `out_rows[i]`).
+        route_index: `[R]` row i follows route `route_index[i]` of `routes` (shared
+            templates; default: route i), as `routes.take(route_index)` without the copy.
         backend: "numba" (`rollout_kernels.idm_rows`) or "numpy" (`idm_rollout_reference`).
 
     Returns:
@@ -209,13 +219,15 @@ def idm_rollout(
     if r == 0 or steps == 0:
         return mean, cov
     if backend == "numpy":
-        m, c = idm_rollout_reference(mu, routes, dt, steps, gain, noise, params, use_idm, gap0,
-                                     lead_row, lead_speed, seg_hint, window, min_gap=min_gap,
-                                     max_decel=max_decel, clip_desired_gap=clip_desired_gap)
+        row_routes = routes if route_index is None else routes.take(route_index)
+        m, c = idm_rollout_reference(mu, row_routes, dt, steps, gain, noise, params, use_idm,
+                                     gap0, lead_row, lead_speed, seg_hint, window,
+                                     min_gap=min_gap, max_decel=max_decel,
+                                     clip_desired_gap=clip_desired_gap)
         mean[rows_out], cov[rows_out] = m, c
         return mean, cov
     theta = kernel_array(params.as_array(), (r, 6))
-    geo, lo, hi, hint = _packed_rows(routes, r, None, seg_hint)
+    geo, lo, hi, hint = _packed_rows(routes, r, route_index, seg_hint)
     km, kc, copied = kernel_outputs(mean, cov)
     idm_rows(mu, geo, lo, hi, hint, -1 if seg_hint is None else int(window), int(window),
              float(dt), int(steps), gain, noise, theta, use_idm, gap0, lead_row, lead_speed,
@@ -225,13 +237,34 @@ def idm_rollout(
     return mean, cov
 
 
-def _row_routes(plan: LanePlan) -> RouteBatch:
-    """One route per plan row (the plan may hold shared route templates plus a row index)."""
-    routes = plan.route_batch()
-    index = np.asarray(plan.route_index, dtype=np.int64)
-    if index.shape[0] == routes.num_routes and np.array_equal(index, np.arange(index.shape[0])):
-        return routes
-    return routes.take(index)
+@njit(cache=True, nogil=True)
+def _first_usable(
+    valid: np.ndarray, heading_diff: np.ndarray, lane: np.ndarray, s: np.ndarray,
+    seg: np.ndarray, agent_valid: np.ndarray, seg_offsets: np.ndarray,
+    heading_threshold: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`(agent, lane, s, hint)` of every valid agent with a usable association column
+    (valid, |dtheta| <= threshold): its first (best) one; `hint` = the lane segment."""
+    n, c = valid.shape
+    col = np.full(n, -1, np.int64)
+    count = 0
+    for i in range(n):
+        if agent_valid[i]:
+            for j in range(c):
+                if valid[i, j] and abs(heading_diff[i, j]) <= heading_threshold:
+                    col[i] = j
+                    count += 1
+                    break
+    agent, lane_out = np.empty(count, np.int64), np.empty(count, np.int64)
+    s_out, hint = np.empty(count), np.empty(count, np.int64)
+    k = 0
+    for i in range(n):
+        j = col[i]
+        if j >= 0:
+            agent[k], lane_out[k], s_out[k] = i, lane[i, j], s[i, j]
+            hint[k] = seg[i, j] - seg_offsets[lane[i, j]]
+            k += 1
+    return agent, lane_out, s_out, hint
 
 
 class InteractivePredictor(LaneFollowingPredictor):
@@ -289,12 +322,42 @@ class InteractivePredictor(LaneFollowingPredictor):
             seed=seed, clip_desired_gap=self.clip_desired_gap, backend=self.backend,
         )
         self._last_time: float | None = None
+        # the association of the last scene `observe` associated, for its plan
+        self.observed: KeptAssociation | None = None
 
     def reset(self) -> None:
         self.filter.reset()
         self._last_time = None
+        self.observed = None
 
     # ------------------------------------------------------------------ observing
+
+    def _association_key(self, max_candidates: int) -> tuple[float | None, float, int]:
+        return (self.max_lateral, self.max_heading, int(max_candidates))
+
+    def _observe_association(self, scene: Scene, index: MapIndex) -> Association:
+        """The association `observe` reads (4 candidates, as a unimodal plan), kept in
+        `observed` for the plan of the same scene (see `kept_association`)."""
+        key = self._association_key(4)
+        kept = self.observed
+        if kept is not None and kept.matches(scene, key):
+            return kept.association
+        assoc = scene_association(scene, self.max_lateral, self.max_heading, 4, index=index)
+        self.observed = KeptAssociation.of(scene, key, assoc)
+        return assoc
+
+    def plan(self, scene: Scene, horizon_s: float, index: MapIndex | None = None) -> LanePlan:
+        """`LaneFollowingPredictor.plan`, on the association `observe` kept when it is this
+        scene's (the same plan: `kept_association`)."""
+        if index is None and scene.lanes is not None:
+            index = self.map_index(scene.lanes)
+        params = self.plan_params
+        kept = self.observed
+        assoc = None
+        if kept is not None and kept.matches(scene, self._association_key(
+                plan_candidates(params))):
+            assoc = kept.association
+        return make_plan(scene, horizon_s, params, index, association=assoc)
 
     def _agent_leaders(self, scene: Scene, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """`(leader [N], gap [N])` of every agent on its first usable lane's route (-1, inf)."""
@@ -304,31 +367,24 @@ class InteractivePredictor(LaneFollowingPredictor):
         lm = scene.lanes
         if lm is None or lm.num_segments == 0 or n < 2:
             return leader, gap
-        # the same association as `plan` (max_candidates 4 when single-mode): shared
         index = self.map_index(lm)
-        assoc = scene_association(scene, self.max_lateral, self.max_heading, 4, index=index)
-        usable = (
-            assoc.valid
-            & (np.abs(assoc.heading_diff) <= self.heading_threshold)
-            & scene.valid[:, None]
-        )
-        agent = np.flatnonzero(usable.any(axis=1))
+        assoc = self._observe_association(scene, index)
+        agent, lane, s, hint = _first_usable(
+            assoc.valid, assoc.heading_diff, assoc.lane, assoc.s, assoc.seg, scene.valid,
+            index.seg_offsets, self.heading_threshold)
         if agent.size == 0:
             return leader, gap
-        col = np.argmax(usable, axis=1)[agent]
-        lane = assoc.lane[agent, col]
-        s = assoc.s[agent, col]
         need = np.maximum(s, 0.0) + self.lookahead + self.lateral_tol + self.route_margin
-        routes, rq, _ = build_routes(lm, lane, need, 1, store=index.routes)
-        hint = assoc.seg[agent, col] - lane_segment_offsets(lm)[lane]
+        # one straightest route per query, so row k is query k
+        routes, _, _, route = index.routes.table_rows(lane, need, 1)
         found = find_leaders(
-            routes, agent[rq], s[rq], state[:, 0:2], scene.heading,
+            routes, agent, s, state[:, 0:2], scene.heading,
             vehicle_lengths(scene.size, self.default_length), scene.valid,
-            seg_hint=hint[rq], lookahead=self.lookahead, lateral_tol=self.lateral_tol,
-            heading_tol=self.heading_tol, backend=self.backend,
+            seg_hint=hint, lookahead=self.lookahead, lateral_tol=self.lateral_tol,
+            heading_tol=self.heading_tol, route_index=route, backend=self.backend,
         )
-        leader[agent[rq]] = found.leader
-        gap[agent[rq]] = found.gap
+        leader[agent] = found.leader
+        gap[agent] = found.gap
         return leader, gap
 
     def observe(self, scene: Scene) -> None:
@@ -370,18 +426,18 @@ class InteractivePredictor(LaneFollowingPredictor):
         n, steps = scene.num_agents, pred.times.shape[0]
 
         mode = plan.mode
-        routes = _row_routes(plan)
+        routes, route = plan.route_batch(), plan.route_index  # shared templates, row index
         gain, noise = self._row_gains(plan)  # K and Sigma per row, Remark 1 included
 
         mu0 = state[agent]
         hint = plan.hint
-        s0 = project_on_routes(routes, mu0[:, 0:2], hint, self.window).s
+        s0 = project_on_routes(routes, mu0[:, 0:2], hint, self.window, route).s
         speed = np.hypot(state[:, 2], state[:, 3])
         found = find_leaders(
             routes, agent, s0, state[:, 0:2], scene.heading,
             vehicle_lengths(scene.size, self.default_length), scene.valid,
             seg_hint=hint, lookahead=self.lookahead, lateral_tol=self.lateral_tol,
-            heading_tol=self.heading_tol, backend=self.backend,
+            heading_tol=self.heading_tol, route_index=route, backend=self.backend,
         )
         theta, count = self.filter.estimate(scene.ids, self.estimate)
         use = found.has_leader & (count[agent] >= self.min_observations)
@@ -395,7 +451,7 @@ class InteractivePredictor(LaneFollowingPredictor):
             found.gap, lead_row, speed[lead], hint, self.window,
             out_mean=pred.mean.reshape(n * m, steps, 4),
             out_cov=pred.cov.reshape(n * m, steps, 4, 4),
-            out_rows=agent * m + mode, backend=self.backend,
+            out_rows=agent * m + mode, route_index=route, backend=self.backend,
             clip_desired_gap=self.clip_desired_gap,
         )
         mark_lane_rows(pred, plan)

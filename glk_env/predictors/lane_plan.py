@@ -29,7 +29,7 @@ from glk_env.geometry.map_index import MapIndex
 from glk_env.geometry.routes import RouteBatch
 from glk_env.scene import Scene
 
-__all__ = ["LanePlan", "PlanParams", "make_plan", "scene_association"]
+__all__ = ["LanePlan", "PlanParams", "make_plan", "plan_candidates", "scene_association"]
 
 
 @dataclass(frozen=True)
@@ -136,13 +136,22 @@ def _freeze(*arrays: np.ndarray) -> None:
         a.flags.writeable = False
 
 
+def plan_candidates(params: PlanParams) -> int:
+    """The association columns (`max_candidates`) a plan with `params` reads."""
+    return max(params.max_modes, 4)
+
+
 def make_plan(
-    scene: Scene, horizon_s: float, params: PlanParams, index: MapIndex | None = None
+    scene: Scene, horizon_s: float, params: PlanParams, index: MapIndex | None = None,
+    *, association: Association | None = None,
 ) -> LanePlan:
     """Associate lanes, apply the heading threshold and build routes (no rollout).
 
     `index` is the `MapIndex` of `scene.lanes` (built for this call when None). A pure
     function: equal inputs give equal plans, whatever the index has seen before.
+    `association`: the caller's `scene_association(scene, params.max_lateral,
+    params.max_heading, plan_candidates(params))` of this scene when it has it already
+    (an IDM model's `observe` made it), used instead of associating again.
     """
     n = scene.num_agents
     lm = scene.lanes
@@ -150,8 +159,8 @@ def make_plan(
         return LanePlan.empty()
     index = MapIndex.of(lm, index)
     multimodal = params.max_modes > 1
-    assoc = _associate_scene(scene, index, params.max_lateral, params.max_heading,
-                             max(params.max_modes, 4))
+    assoc = association if association is not None else _associate_scene(
+        scene, index, params.max_lateral, params.max_heading, plan_candidates(params))
     cand_agent, cand_col, lane_c, need = _plan_candidates(
         assoc.valid, assoc.heading_diff, assoc.lane, assoc.s, scene.valid, scene.velocity,
         params.heading_threshold, multimodal, float(horizon_s), params.route_margin)

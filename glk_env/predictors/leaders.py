@@ -389,11 +389,12 @@ def _window_frenet(
 def _leaders_kernel(
     vertices: np.ndarray, num_vertices: np.ndarray, seg_dir: np.ndarray,
     geo: tuple, seg_heading: np.ndarray, lo: np.ndarray, hi: np.ndarray,  # type: ignore[type-arg]
-    row_agent: np.ndarray, row_s: np.ndarray, seg_lo: np.ndarray, width: int,
-    position: np.ndarray, heading: np.ndarray, length: np.ndarray, valid: np.ndarray,
-    lookahead: float, lateral_tol: float, heading_tol: float,
+    route: np.ndarray, row_agent: np.ndarray, row_s: np.ndarray, seg_lo: np.ndarray,
+    width: int, position: np.ndarray, heading: np.ndarray, length: np.ndarray,
+    valid: np.ndarray, lookahead: float, lateral_tol: float, heading_tol: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`(leader [R], gap [R], ds [R])`, see `find_leaders` (rows with agents `row_agent`)."""
+    """`(leader [R], gap [R], ds [R])`, see `find_leaders` (rows with agents `row_agent`
+    on the batch rows `route [R]`; `lo, hi, seg_lo [R]` are per follower row)."""
     r_count = row_agent.shape[0]
     leader = np.full(r_count, -1, np.int64)
     gap = np.full(r_count, np.inf)
@@ -409,8 +410,9 @@ def _leaders_kernel(
         i = row_agent[r]
         if not valid[i]:
             continue
-        nseg = max(num_vertices[r] - 1, 0)
-        bx0, by0, bx1, by1 = _row_box(vertices, seg_dir, r, seg_lo[r], width, nseg, reach)
+        nseg = max(num_vertices[route[r]] - 1, 0)
+        bx0, by0, bx1, by1 = _row_box(vertices, seg_dir, route[r], seg_lo[r], width, nseg,
+                                      reach)
         xi, yi = position[i, 0], position[i, 1]
         a = np.searchsorted(xs, xi - reach, side="left")
         b = np.searchsorted(xs, xi + reach, side="right")
@@ -449,18 +451,24 @@ def find_leaders(
     lookahead: float = DEFAULT_LOOKAHEAD,
     lateral_tol: float = DEFAULT_LATERAL_TOL,
     heading_tol: float = DEFAULT_HEADING_TOL,
+    route_index: np.ndarray | None = None,
     backend: str = "numba",
 ) -> Leaders:
     """Leaders of R follower rows among N agents (arguments as `find_leaders_reference`).
 
-    `backend="numba"` runs the compiled kernel (one pass over rows, no pair arrays);
-    `backend="numpy"` the reference. Both give the same leaders and gaps. `seg_hint` only
-    speeds up the reference (the kernel locates the window by a direct count).
+    `route_index [R]` (optional): row r follows route `route_index[r]` of `routes` (shared
+    route templates, e.g. a `LanePlan`'s), the same as `routes.take(route_index)` without
+    the copy. `backend="numba"` runs the compiled kernel (one pass over rows, no pair
+    arrays); `backend="numpy"` the reference. Both give the same leaders and gaps.
+    `seg_hint` only speeds up the reference (the kernel locates the window by a direct
+    count).
     """
     if backend not in ("numba", "numpy"):
         raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     kw = {"lookahead": lookahead, "lateral_tol": lateral_tol, "heading_tol": heading_tol}
     if backend == "numpy":
+        if route_index is not None:
+            routes = routes.take(route_index)
         return find_leaders_reference(
             routes, row_agent, row_s, position, heading, length, valid, seg_hint=seg_hint, **kw
         )
@@ -469,7 +477,15 @@ def find_leaders(
     heading_tol = _check("heading_tol", heading_tol)
     p = np.ascontiguousarray(position, dtype=np.float64).reshape(-1, 2)
     n = p.shape[0]
-    r = routes.num_routes
+    if route_index is None:
+        r = routes.num_routes
+        route = np.arange(r, dtype=np.int64)
+    else:
+        route = np.ascontiguousarray(route_index, dtype=np.int64).reshape(-1)
+        r = route.shape[0]
+        if r and (route.min() < 0 or route.max() >= routes.num_routes):
+            raise ValueError(f"find_leaders: route_index out of range for "
+                             f"{routes.num_routes} routes")
     row_agent = np.asarray(row_agent, dtype=np.int64).reshape(r)
     row_s = np.asarray(row_s, dtype=np.float64).reshape(r)
     heading = np.asarray(heading, dtype=np.float64).reshape(n)
@@ -479,11 +495,12 @@ def find_leaders(
         return Leaders(np.full(r, -1, np.int64), np.full(r, np.inf), np.full(r, np.inf))
     pk = routes.packed
     geo = (pk.ax, pk.ay, pk.ux, pk.uy, pk.ln, pk.s0)
-    seg_lo, width = _windows(pk.s0, pk.ln, pk.lo, pk.hi, row_s, lookahead + lateral_tol)
+    lo, hi = pk.lo[route], pk.hi[route]
+    seg_lo, width = _windows(pk.s0, pk.ln, lo, hi, row_s, lookahead + lateral_tol)
     leader, gap, ds = _leaders_kernel(
-        routes.vertices, routes.num_vertices, routes.seg_dir, geo, pk.heading, pk.lo, pk.hi,
-        row_agent, row_s, seg_lo, width, p, heading, length, valid, lookahead, lateral_tol,
-        heading_tol,
+        routes.vertices, routes.num_vertices, routes.seg_dir, geo, pk.heading, lo, hi,
+        route, row_agent, row_s, seg_lo, width, p, heading, length, valid, lookahead,
+        lateral_tol, heading_tol,
     )
     return Leaders(leader=leader, gap=gap, ds=ds)
 
