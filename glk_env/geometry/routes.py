@@ -28,6 +28,7 @@ __all__ = [
     "RouteBatch",
     "RouteProjection",
     "SegmentPack",
+    "arc_length_on_routes",
     "frenet_to_cartesian",
     "locate_on_routes",
     "point_on_routes",
@@ -311,6 +312,34 @@ def _hints(pack: SegmentPack, rows: np.ndarray, seg_hint: np.ndarray | None) -> 
     return pack.lo[rows] + np.asarray(seg_hint, dtype=np.int64).reshape(rows.shape[0])
 
 
+def _project_flat(
+    routes: RouteBatch, points: np.ndarray, seg_hint: np.ndarray | None, window: int,
+    route_index: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """`(p [Q, 2], rows [Q], s, d [Q] m, flat segment f [Q], lo [Q])` of `project_on_routes`
+    from the kernel; None when there is nothing to project (no query or no segment)."""
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise ValueError(f"points must have shape [R, 2], got {p.shape}")
+    if int(window) < 1:
+        raise ValueError(f"window must be >= 1, got {window!r}")
+    q = p.shape[0]
+    rows = _rows(routes, q, route_index)
+    if q == 0 or routes.seg_length.shape[1] == 0:
+        return None
+    pk = routes.packed
+    lo, hi = pk.lo[rows], pk.hi[rows]
+    s, d, dist = np.empty(q), np.empty(q), np.empty(q)
+    f = np.empty(q, np.int64)
+    win = -1 if seg_hint is None else int(window)
+    px, py = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
+    kernels.project_points(
+        px, py, pk.ax, pk.ay, pk.ux, pk.uy, pk.ln, pk.s0, lo, hi, _hints(pk, rows, seg_hint),
+        win, TIE_TOLERANCE_M2, s, d, f, dist,
+    )
+    return p, rows, s, d, f, lo
+
+
 def project_on_routes(
     routes: RouteBatch,
     points: np.ndarray,
@@ -325,27 +354,14 @@ def project_on_routes(
     rows (then `points` is `[Q, 2]`), so many agents can share one route without copies.
     Routes without segments give finite zeros. The kernel: `kernels.project_point`.
     """
-    p = np.asarray(points, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 2:
-        raise ValueError(f"points must have shape [R, 2], got {p.shape}")
-    if int(window) < 1:
-        raise ValueError(f"window must be >= 1, got {window!r}")
-    q = p.shape[0]
-    rows = _rows(routes, q, route_index)
-    kseg = routes.seg_length.shape[1]
-    if q == 0 or kseg == 0:
-        z = np.zeros(q)
-        return RouteProjection(z, z.copy(), z.copy(), z.copy(), np.zeros(q, np.int64), p.copy())
+    done = _project_flat(routes, points, seg_hint, window, route_index)
+    if done is None:
+        p = np.asarray(points, dtype=np.float64)
+        z = np.zeros(p.shape[0])
+        return RouteProjection(z, z.copy(), z.copy(), z.copy(), np.zeros(p.shape[0], np.int64),
+                               p.copy())
+    p, rows, s, d, f, lo = done
     pk = routes.packed
-    lo, hi = pk.lo[rows], pk.hi[rows]
-    s, d, dist = np.empty(q), np.empty(q), np.empty(q)
-    f = np.empty(q, np.int64)
-    win = -1 if seg_hint is None else int(window)
-    px, py = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
-    kernels.project_points(
-        px, py, pk.ax, pk.ay, pk.ux, pk.uy, pk.ln, pk.s0, lo, hi, _hints(pk, rows, seg_hint),
-        win, TIE_TOLERANCE_M2, s, d, f, dist,
-    )
     t = s - pk.s0.take(f)
     foot = np.stack([pk.ax.take(f) + t * pk.ux.take(f), pk.ay.take(f) + t * pk.uy.take(f)], 1)
     has = routes.num_segments[rows] > 0
@@ -357,6 +373,22 @@ def project_on_routes(
         seg=f - lo,
         foot=np.where(has[:, None], foot, p),
     )
+
+
+def arc_length_on_routes(
+    routes: RouteBatch,
+    points: np.ndarray,
+    seg_hint: np.ndarray | None = None,
+    window: int = DEFAULT_WINDOW,
+    route_index: np.ndarray | None = None,
+) -> np.ndarray:
+    """`[Q]` m: `project_on_routes(...).s` alone (arguments as there), without the other
+    fields' arrays."""
+    done = _project_flat(routes, points, seg_hint, window, route_index)
+    if done is None:
+        return np.zeros(np.asarray(points).shape[0])
+    _, rows, s, _, _, _ = done
+    return np.where(routes.num_segments[rows] > 0, s, 0.0)
 
 
 def locate_on_routes(

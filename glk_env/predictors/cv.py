@@ -16,6 +16,7 @@ below (t = 1..T steps):
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from glk_env.predictors.base import Prediction, Predictor, register, time_grid
 from glk_env.predictors.params import BACKENDS, check_choice
@@ -35,6 +36,7 @@ __all__ = [
     "kernel_inputs",
     "output_rows",
     "scene_state",
+    "scene_state_reference",
 ]
 
 DEFAULT_SIGMA_CV2 = 0.2  # per step, m^2 and (m/s)^2; at dt = 0.1 s: ~12 m std after 6 s
@@ -108,8 +110,41 @@ def cv_moments(
 
 
 def scene_state(scene: Scene) -> np.ndarray:
-    """`[N, 4]` (x, y, vx, vy) with invalid agents zeroed (they may hold NaN)."""
+    """`[N, 4]` (x, y, vx, vy) with invalid agents zeroed (they may hold NaN).
+
+    Compiled (`_finite_state`, one call per scene); `scene_state_reference` is the numpy
+    spec it equals.
+    """
+    return _finite_state(scene.position, scene.velocity, scene.valid)
+
+
+def scene_state_reference(scene: Scene) -> np.ndarray:
+    """`scene_state` in numpy: `where(valid, nan_to_num(state), 0)`."""
     return np.where(scene.valid[:, None], np.nan_to_num(scene.state), 0.0)
+
+
+_FLOAT_MAX = float(np.finfo(np.float64).max)
+
+
+@njit(cache=True, nogil=True)
+def _finite_state(position: np.ndarray, velocity: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """`[N, 4]` from `position, velocity [N, 2]`: 0 for invalid agents, else `nan_to_num`
+    (NaN -> 0, +-inf -> +-float max) of each value."""
+    n = position.shape[0]
+    out = np.zeros((n, 4))
+    for i in range(n):
+        if not valid[i]:
+            continue
+        for k in range(4):
+            x = position[i, k] if k < 2 else velocity[i, k - 2]
+            if x != x:
+                x = 0.0
+            elif x > _FLOAT_MAX:
+                x = _FLOAT_MAX
+            elif x < -_FLOAT_MAX:
+                x = -_FLOAT_MAX
+            out[i, k] = x
+    return out
 
 
 def empty_prediction(scene: Scene, times: np.ndarray, modes: int, model: str) -> Prediction:

@@ -221,6 +221,12 @@ class LaneFollowingPredictor(Predictor):
     def _row_gains(self, plan: LanePlan) -> tuple[np.ndarray, np.ndarray]:
         """Blend gain K and noise Sigma `[R, 4]` of the plan's rows."""
         r = plan.agent.shape[0]
+        if self.blend == "glk" and not self.remark1:
+            # glk_gain of the (validated) [4] variances, computed once and repeated per row
+            cv, ls = self.sigma_cv2, self.sigma_ls2
+            total = cv + ls
+            return (np.broadcast_to(cv / total, (r, 4)),
+                    np.broadcast_to(cv * ls / total, (r, 4)))
         if self.blend == "glk":
             ls2 = np.broadcast_to(self.sigma_ls2, (r, 4))
             if self.remark1:

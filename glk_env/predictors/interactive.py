@@ -55,7 +55,12 @@ from numba import njit
 
 from glk_env.geometry.association import Association
 from glk_env.geometry.map_index import MapIndex
-from glk_env.geometry.routes import DEFAULT_WINDOW, RouteBatch, project_on_routes
+from glk_env.geometry.routes import (
+    DEFAULT_WINDOW,
+    RouteBatch,
+    arc_length_on_routes,
+    project_on_routes,
+)
 from glk_env.predictors.base import Prediction, Predictor, register
 from glk_env.predictors.blend import (
     _packed_rows,
@@ -161,6 +166,18 @@ def idm_rollout_reference(
     return mean, cov
 
 
+def _kernel_input(
+    value: np.ndarray, shape: tuple[int, ...], dtype: type = np.float64
+) -> np.ndarray:
+    """`value` as the array type the kernels are compiled for (C-contiguous, writable,
+    `dtype`, `shape`): itself when it is one already (`idm_rows` writes none of its inputs),
+    else a copy (`blend.kernel_array`)."""
+    a: np.ndarray = np.asarray(value, dtype=dtype)
+    if a.shape == shape and a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return kernel_array(a, shape, dtype)
+
+
 def idm_rollout(
     mu0: np.ndarray,
     routes: RouteBatch,
@@ -168,7 +185,7 @@ def idm_rollout(
     steps: int,
     gain: np.ndarray,
     noise: np.ndarray,
-    params: IDMParams,
+    params: IDMParams | np.ndarray,
     use_idm: np.ndarray,
     gap0: np.ndarray,
     lead_row: np.ndarray,
@@ -191,7 +208,8 @@ def idm_rollout(
         mu0: `[R, 4]` initial states (m, m/s).
         routes: R routes.
         gain, noise: `[R, 4]` blend gain K and per-step noise (see `blend_step`).
-        params: IDM parameters broadcastable to `[R]`.
+        params: IDM parameters broadcastable to `[R]`, or their `[R, 6]` array in
+            `PARAM_NAMES` order (`IDMParams.as_array()`; what the filter's estimate gives).
         use_idm: `[R]` bool, rows whose speed follows the IDM (others: CV counterpart).
         gap0: `[R]` m initial bumper-to-bumper gap to the leader (ignored where not use_idm).
         lead_row: `[R]` int row of the leader (its predicted progress and speed), -1 for a
@@ -208,11 +226,11 @@ def idm_rollout(
     Returns:
         mean `[R, T, 4]`, cov `[R, T, 4, 4]` (Sigma_0 = 0), or the `out_*` arrays.
     """
-    mu = kernel_array(mu0, np.shape(mu0))
+    mu = _kernel_input(mu0, np.shape(mu0))
     r = mu.shape[0]
-    gain, noise = kernel_array(gain, (r, 4)), kernel_array(noise, (r, 4))
-    use_idm = kernel_array(np.asarray(use_idm).reshape(r), (r,), np.bool_)
-    lead_row = kernel_array(np.asarray(lead_row).reshape(r), (r,), np.int64)
+    gain, noise = _kernel_input(gain, (r, 4)), _kernel_input(noise, (r, 4))
+    use_idm = _kernel_input(np.asarray(use_idm).reshape(r), (r,), np.bool_)
+    lead_row = _kernel_input(np.asarray(lead_row).reshape(r), (r,), np.int64)
     lead_speed = np.where(use_idm, np.asarray(lead_speed, dtype=np.float64).reshape(r), 0.0)
     gap0 = np.where(use_idm, np.asarray(gap0, dtype=np.float64).reshape(r), 1e3)
     rows_out, mean, cov = rollout_outputs(r, steps, out_mean, out_cov, out_rows)
@@ -220,13 +238,16 @@ def idm_rollout(
         return mean, cov
     if backend == "numpy":
         row_routes = routes if route_index is None else routes.take(route_index)
+        if not isinstance(params, IDMParams):
+            params = IDMParams.from_array(np.broadcast_to(params, (r, 6)))
         m, c = idm_rollout_reference(mu, row_routes, dt, steps, gain, noise, params, use_idm,
                                      gap0, lead_row, lead_speed, seg_hint, window,
                                      min_gap=min_gap, max_decel=max_decel,
                                      clip_desired_gap=clip_desired_gap)
         mean[rows_out], cov[rows_out] = m, c
         return mean, cov
-    theta = kernel_array(params.as_array(), (r, 6))
+    theta = _kernel_input(params.as_array() if isinstance(params, IDMParams) else params,
+                          (r, 6))
     geo, lo, hi, hint = _packed_rows(routes, r, route_index, seg_hint)
     km, kc, copied = kernel_outputs(mean, cov)
     idm_rows(mu, geo, lo, hi, hint, -1 if seg_hint is None else int(window), int(window),
@@ -431,7 +452,7 @@ class InteractivePredictor(LaneFollowingPredictor):
 
         mu0 = state[agent]
         hint = plan.hint
-        s0 = project_on_routes(routes, mu0[:, 0:2], hint, self.window, route).s
+        s0 = arc_length_on_routes(routes, mu0[:, 0:2], hint, self.window, route)
         speed = np.hypot(state[:, 2], state[:, 3])
         found = find_leaders(
             routes, agent, s0, state[:, 0:2], scene.heading,
@@ -447,7 +468,7 @@ class InteractivePredictor(LaneFollowingPredictor):
         lead_row = np.where(found.has_leader, first_row[lead], -1)
         m = pred.num_modes
         idm_rollout(
-            mu0, routes, dt, steps, gain, noise, IDMParams.from_array(theta[agent]), use,
+            mu0, routes, dt, steps, gain, noise, theta[agent], use,
             found.gap, lead_row, speed[lead], hint, self.window,
             out_mean=pred.mean.reshape(n * m, steps, 4),
             out_cov=pred.cov.reshape(n * m, steps, 4, 4),

@@ -228,6 +228,7 @@ class IDMParticleFilter:
         self.max_decel = float(max_decel)
         self._low = np.asarray(self.prior.low, dtype=np.float64)[:, None, None]
         self._high = np.asarray(self.prior.high, dtype=np.float64)[:, None, None]
+        self._prior_mean = self.prior.mean  # [6]
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -251,6 +252,7 @@ class IDMParticleFilter:
         self._a_vlead = np.zeros(0)
         self._a_lead = np.zeros(0, dtype=bool)
         self._order = np.zeros(0, dtype=np.int64)
+        self._sorted_ids = np.zeros(0, dtype=np.int64)  # _ids[:n][_order], kept by _reindex
         self._buf = np.empty((2, 0, p), _HOT)  # scratch [2, n, P] of `_weigh`
 
     @property
@@ -267,13 +269,11 @@ class IDMParticleFilter:
         n = self._n
         if n == 0 or ids.size == 0:
             return np.full(ids.shape, -1, dtype=np.int64)
-        sorted_ids = self._ids[:n][self._order]
-        pos = np.minimum(np.searchsorted(sorted_ids, ids), n - 1)
-        found = sorted_ids[pos] == ids
-        return np.where(found, self._order[pos], -1)
+        return pf_kernels.lookup_rows(self._sorted_ids, self._order, ids)
 
     def _reindex(self) -> None:
         self._order = np.argsort(self._ids[: self._n], kind="stable")
+        self._sorted_ids = self._ids[: self._n][self._order]
 
     def _grow(self, extra: int) -> None:
         cap = self._ids.shape[0]
@@ -556,15 +556,14 @@ class IDMParticleFilter:
             raise ValueError(f"method must be 'best' or 'mean', got {method!r}")
         ids = np.asarray(ids, dtype=np.int64).reshape(-1)
         rows = self._rows(ids)
+        if method == "best":
+            return pf_kernels.best_estimate(rows, self._best, self._count, self._prior_mean)
         known = rows >= 0
         r = np.where(known, rows, 0)
         out = np.broadcast_to(self.prior.mean, (ids.shape[0], 6)).copy()
         count = np.zeros(ids.shape[0], dtype=np.int64)
         if self._n and np.any(known):
-            if method == "best":
-                vals = self._best[r]
-            else:
-                vals = np.einsum("kvp,vp->vk", self._theta[:, r], self._w[r])
+            vals = np.einsum("kvp,vp->vk", self._theta[:, r], self._w[r])
             out[known] = vals[known]
             count[known] = self._count[r[known]]
         return out, count

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["likelihood_exponent", "posterior", "resample_rows"]
+__all__ = ["best_estimate", "likelihood_exponent", "lookup_rows", "posterior", "resample_rows"]
 
 _BLOCK = 128  # numpy's PW_BLOCKSIZE
 
@@ -230,3 +230,38 @@ def resample_rows(
             k[4, r, p] = 0.5 / np.sqrt(max(th[4, p] * th[5, p], 1e-6))
             k[5, r, p] = th[4, p]
             w[row, p] = np.float32(1.0 / p_count)
+
+
+@njit(cache=True)
+def lookup_rows(sorted_ids: np.ndarray, order: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """`[N]` state row of each id (-1 when not tracked): binary search of `ids [N]` in the
+    tracked ids sorted (`sorted_ids [V] = ids_of_rows[order]`)."""
+    n = sorted_ids.shape[0]
+    out = np.full(ids.shape[0], -1, np.int64)
+    if n == 0:
+        return out
+    pos = np.searchsorted(sorted_ids, ids)
+    for i in range(ids.shape[0]):
+        p = min(pos[i], n - 1)
+        if sorted_ids[p] == ids[i]:
+            out[i] = order[p]
+    return out
+
+
+@njit(cache=True)
+def best_estimate(
+    rows: np.ndarray, best: np.ndarray, count: np.ndarray, prior_mean: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """`(theta [N, 6], informative [N])` of `IDMParticleFilter.estimate(method="best")`:
+    the best particle `best [V, 6]` and update count `count [V]` of each state row `rows
+    [N]`, the prior mean `[6]` and 0 where the row is -1 (untracked)."""
+    n = rows.shape[0]
+    out = np.empty((n, 6))
+    informative = np.zeros(n, np.int64)
+    for i in range(n):
+        r = rows[i]
+        for k in range(6):
+            out[i, k] = best[r, k] if r >= 0 else prior_mean[k]
+        if r >= 0:
+            informative[i] = count[r]
+    return out, informative

@@ -1,0 +1,96 @@
+"""The fast paths of one observe + predict step equal their readable references.
+
+`scene_state` (compiled) == `scene_state_reference`; `arc_length_on_routes` ==
+`project_on_routes(...).s`; the filter's compiled id lookup and best estimate == the numpy
+expressions they replace; a glk model's per-row gains == `glk_gain`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from glk_env.geometry import LaneMap
+from glk_env.geometry.route_store import build_route_templates
+from glk_env.geometry.routes import arc_length_on_routes, project_on_routes
+from glk_env.predictors import make
+from glk_env.predictors.blend import glk_gain
+from glk_env.predictors.cv import scene_state, scene_state_reference
+from glk_env.predictors.lane_plan import LanePlan
+from glk_env.predictors.particle_filter import IDMParticleFilter
+from glk_env.scene import Scene
+
+SPECIAL = [np.nan, np.inf, -np.inf, -0.0, 1e308, -1e308]
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(0, 20))
+def test_scene_state_equals_reference(seed: int, n: int) -> None:
+    rng = np.random.default_rng(seed)
+    position = rng.normal(0.0, 1e3, (n, 2)) + rng.choice([0.0, 1e6], (n, 1))
+    velocity = rng.normal(0.0, 10.0, (n, 2))
+    for arr in (position, velocity):  # non-finite values, also in valid agents
+        mask = rng.random(arr.shape) < 0.2
+        arr[mask] = rng.choice(SPECIAL, int(mask.sum()))
+    # built directly: `Scene.create` would refuse the non-finite valid agents
+    scene = Scene(ids=np.arange(n), position=position, velocity=velocity,
+                  heading=np.zeros(n), size=np.full((n, 2), np.nan),
+                  valid=rng.random(n) < 0.7)
+    got, want = scene_state(scene), scene_state_reference(scene)
+    assert got.dtype == want.dtype and got.shape == want.shape == (n, 4)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(np.signbit(got), np.signbit(want))  # -0.0 kept
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 30), hinted=st.booleans())
+def test_arc_length_equals_the_projection(seed: int, n: int, hinted: bool) -> None:
+    rng = np.random.default_rng(seed)
+    phi = np.linspace(0.0, np.pi, 12)
+    lm = LaneMap.from_polylines(
+        [np.c_[50 * np.cos(phi), 50 * np.sin(phi)], [[-50.0, 0.0], [-50.0, -80.0]],
+         [[0.0, -5.0], [90.0, -5.0]]],
+        successors=[[1], [], []],
+    )
+    templates, _, _, route = build_route_templates(
+        lm, rng.integers(0, 3, n), rng.uniform(0, 300, n), 1)
+    points = rng.uniform(-120, 120, (n, 2))
+    hint = rng.integers(0, 3, n) if hinted else None
+    want = project_on_routes(templates, points, hint, 2, route).s
+    np.testing.assert_array_equal(arc_length_on_routes(templates, points, hint, 2, route), want)
+
+
+def test_filter_lookup_and_best_estimate_equal_numpy() -> None:
+    rng = np.random.default_rng(4)
+    pf = IDMParticleFilter(40, seed=2)
+    ids = rng.permutation(1000)[:30]
+    for k in range(12):  # updates with leaders, so the best particles move off the prior
+        pf.update(ids, 0.1 * k, rng.uniform(5, 15, 30), rng.uniform(5, 40, 30),
+                  rng.uniform(5, 15, 30), rng.random(30) < 0.8)
+    query = np.r_[ids[::-2], [5000, -3], ids[:3]]
+    n = pf.num_vehicles
+    sorted_ids = pf._ids[:n][pf._order]
+    pos = np.minimum(np.searchsorted(sorted_ids, query), n - 1)
+    want_rows = np.where(sorted_ids[pos] == query, pf._order[pos], -1)
+    np.testing.assert_array_equal(pf._rows(query), want_rows)
+    theta, count = pf.estimate(query)
+    known = want_rows >= 0
+    want = np.broadcast_to(pf.prior.mean, (query.size, 6)).copy()
+    want[known] = pf._best[want_rows[known]]
+    np.testing.assert_array_equal(theta, want)
+    np.testing.assert_array_equal(count[known], pf._count[want_rows[known]])
+    assert np.all(count[~known] == 0) and np.any(count > 0)
+    assert not np.allclose(theta[known], pf.prior.mean)
+
+
+def test_glk_row_gains_equal_glk_gain() -> None:
+    rows = 7
+    z = np.zeros(rows, np.int64)
+    plan = LanePlan(z, z, np.ones(rows), z, z, np.zeros(rows), np.zeros(rows), z, None, 1)
+    for kw in ({}, {"sigma_cv2": [0.3, 0.1, 0.7, 0.2], "sigma_ls2": [1.0, 2.5, 0.4, 3.0]}):
+        model = make("glk-cv", **kw)
+        gain, noise = model._row_gains(plan)  # type: ignore[attr-defined]
+        want_gain, want_noise = glk_gain(model.sigma_cv2, model.sigma_ls2, rows)  # type: ignore[attr-defined]
+        np.testing.assert_array_equal(gain, want_gain)
+        np.testing.assert_array_equal(noise, want_noise)
