@@ -166,16 +166,19 @@ def posterior(
     for i in range(rows.shape[0]):
         r = rows[i]
         row = w[r] if in_place else lik[i]
-        for p in range(p_count):
-            if in_place:
-                if upd[i]:
+        # separate loops without branches inside, so each one vectorises
+        if in_place:
+            if upd[i]:
+                for p in range(p_count):
                     row[p] = row[p] * (lik[i, p] + floor)
-            else:
+        else:
+            for p in range(p_count):
                 row[p] = (lik[i, p] + floor) * w[r, p]
         total = _pairwise_sum(row, 0, p_count)
-        top, j = -np.inf, 0
         for p in range(p_count):
             row[p] = row[p] / total
+        top, j = -np.inf, 0
+        for p in range(p_count):
             if row[p] > top:
                 top, j = row[p], p
         if upd[i]:
