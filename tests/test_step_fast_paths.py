@@ -94,3 +94,34 @@ def test_glk_row_gains_equal_glk_gain() -> None:
         want_gain, want_noise = glk_gain(model.sigma_cv2, model.sigma_ls2, rows)  # type: ignore[attr-defined]
         np.testing.assert_array_equal(gain, want_gain)
         np.testing.assert_array_equal(noise, want_noise)
+
+
+def test_rows_no_rollout_writes_are_zero() -> None:
+    """Only the rows a rollout writes are left unset before it: padded modes and invalid
+    agents stay exact zeros, whatever memory the buffers reuse."""
+    lm = LaneMap.from_polylines(
+        [[[0.0, 0.0], [50.0, 0.0]], [[50.0, 0.0], [120.0, 0.0]], [[50.0, 0.0], [110.0, 40.0]],
+         [[0.0, 4.0], [120.0, 4.0]]],
+        successors=[[1, 2], [], [], []],
+    )
+    n = 6
+    position = np.array([[10.0, 0.2], [30.0, 0.0], [20.0, 4.1], [np.nan, 0.0], [60.0, 30.0],
+                         [5.0, 2.0]])
+    velocity = np.array([[10.0, 0.0], [8.0, 0.0], [12.0, 0.0], [0.0, 0.0], [0.0, 9.0],
+                         [9.0, 0.5]])
+    valid = np.array([True, True, True, False, True, True])
+    scene = Scene(ids=np.arange(n), position=position, velocity=velocity,
+                  heading=np.arctan2(velocity[:, 1], velocity[:, 0]),
+                  size=np.tile([4.5, 1.8], (n, 1)), valid=valid, time=0.0, lanes=lm)
+    for name in ("glk-cv-mm", "glk-cv", "glk-idm-mm", "ls-idm"):
+        model = make(name)
+        model.observe(scene)
+        junk = np.full((n, 8, 60, 4, 4), np.nan)  # freed: the next buffers may reuse it
+        del junk
+        pred = model.predict(scene, 6.0, 0.1)
+        pad = ~pred.valid
+        assert np.all(pred.mean[pad] == 0.0) and np.all(pred.cov[pad] == 0.0), name
+        assert np.all(np.isfinite(pred.mean)) and np.all(np.isfinite(pred.cov)), name
+        assert not pred.valid[3].any() and pred.valid[[0, 1, 2, 4, 5], 0].all(), name
+        if name.endswith("-mm"):
+            assert pad[valid].any(), name  # some agent has fewer modes than M

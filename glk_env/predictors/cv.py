@@ -147,18 +147,32 @@ def _finite_state(position: np.ndarray, velocity: np.ndarray, valid: np.ndarray)
     return out
 
 
-def empty_prediction(scene: Scene, times: np.ndarray, modes: int, model: str) -> Prediction:
+def empty_prediction(
+    scene: Scene, times: np.ndarray, modes: int, model: str,
+    written: np.ndarray | None = None,
+) -> Prediction:
     """A zero-filled `Prediction` for the scene's agents, `modes` modes, no valid mode.
 
     `mean [N, M, T, 4]` and `cov [N, M, T, 4, 4]` are C-contiguous, so `output_rows` views
     them as `[N M, T, ...]` rows that the compiled rollouts write into directly.
+    `written [N, M]` bool (optional): the (agent, mode) rows the caller's rollouts write in
+    full (every step); only the other rows are zero-filled (a rollout overwrites its rows
+    anyway, and filling them first is a pass over the largest arrays of a prediction).
     """
     n, t = scene.num_agents, times.shape[0]
+    if written is None:
+        mean, cov = np.zeros((n, modes, t, 4)), np.zeros((n, modes, t, 4, 4))
+    else:
+        mean, cov = np.empty((n, modes, t, 4)), np.empty((n, modes, t, 4, 4))
+        unwritten = ~np.asarray(written, dtype=bool).reshape(n, modes)
+        if unwritten.any():
+            mean[unwritten] = 0.0
+            cov[unwritten] = 0.0
     return Prediction(
         ids=scene.ids.copy(),
         times=times,
-        mean=np.zeros((n, modes, t, 4)),
-        cov=np.zeros((n, modes, t, 4, 4)),
+        mean=mean,
+        cov=cov,
         prob=np.zeros((n, modes)),
         valid=np.zeros((n, modes), bool),
         lane=np.full((n, modes), -1, np.int64),

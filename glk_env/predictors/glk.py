@@ -179,7 +179,9 @@ class LaneFollowingPredictor(Predictor):
     ) -> tuple[Prediction, LanePlan, np.ndarray]:
         """`(pred, plan, state [N, 4])`: the plan's `M` modes, and mode 0 of every valid agent
         without a lane row already holding its CV fallback (lane -1, prob 1). `plan`: this
-        model's plan of `scene` at `horizon_s` when the caller made it (`predict_together`)."""
+        model's plan of `scene` at `horizon_s` when the caller made it (`predict_together`).
+        The plan's rows of `pred.mean` / `pred.cov` are unset: the caller's rollout must
+        write every one of them (all steps), as `predict` does."""
         times = time_grid(horizon_s, dt)
         steps = times.shape[0]
         n = scene.num_agents
@@ -187,10 +189,15 @@ class LaneFollowingPredictor(Predictor):
         if plan is None:
             plan = self.plan(scene, horizon_s)
         m = plan.num_modes
-        pred = empty_prediction(scene, times, m, model)
         lane_agent = np.zeros(n, bool)
         lane_agent[plan.agent] = True
         fallback = np.flatnonzero(scene.valid & ~lane_agent)
+        # rows the rollouts write in full: the plan's (the caller's rollout) and the CV
+        # fallbacks' mode 0 (below); every other row is zero-filled
+        written = np.zeros((n, m), bool)
+        written[plan.agent, plan.mode] = True
+        written[fallback, 0] = True
+        pred = empty_prediction(scene, times, m, model, written)
         if fallback.size:
             mean, cov = output_rows(pred)  # mode 0 of each fallback agent
             cv_rollout(state[fallback], dt, steps, self.sigma_cv2, mean, cov, fallback * m,
