@@ -125,3 +125,52 @@ def test_rows_no_rollout_writes_are_zero() -> None:
         assert not pred.valid[3].any() and pred.valid[[0, 1, 2, 4, 5], 0].all(), name
         if name.endswith("-mm"):
             assert pad[valid].any(), name  # some agent has fewer modes than M
+
+
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(0, 25))
+def test_filter_bookkeeping_kernels_equal_numpy(seed: int, n: int) -> None:
+    """`update`'s compiled bookkeeping == the numpy expressions it replaced."""
+    from glk_env.predictors import pf_kernels
+
+    rng = np.random.default_rng(seed)
+    ids = rng.permutation(3 * n + 1)[:n].astype(np.int64)
+    speed, gap, lead = rng.uniform(0, 20, n), rng.uniform(-2, 60, n), rng.uniform(0, 20, n)
+    gap[rng.random(n) < 0.2] = np.inf
+    lead[rng.random(n) < 0.1] = np.nan
+    has = rng.random(n) < 0.7
+    got = pf_kernels.sorted_observations(ids, speed, gap, lead, has)
+    order = np.argsort(ids, kind="stable")
+    ok = has[order] & np.isfinite(gap[order]) & np.isfinite(lead[order])
+    want = (ids[order], speed[order], np.where(ok, gap[order], 1e3),
+            np.where(ok, lead[order], 0.0), ok)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(g, w)
+
+    v = n + 3  # tracked rows
+    rows = rng.permutation(v)[:n]
+    fresh = rng.random(n) < 0.2
+    a_time = rng.uniform(0, 2, v)
+    a_lead = rng.random(v) < 0.6
+    time, min_dt, forget = 2.0, 0.1 * (1 - 1e-9), 1.5
+    dt, due, informative = pf_kernels.due_updates(rows, fresh, time, a_time, a_lead, min_dt,
+                                                  forget)
+    want_dt = time - a_time[rows]
+    want_due = ~fresh & (want_dt > 0) & (want_dt >= min_dt)
+    np.testing.assert_array_equal(dt, want_dt)
+    np.testing.assert_array_equal(due, want_due)
+    np.testing.assert_array_equal(informative, want_due & a_lead[rows] & (want_dt <= forget))
+
+    state = [rng.uniform(0, 5, v), rng.uniform(0, 5, v), rng.uniform(0, 5, v),
+             rng.uniform(0, 5, v), rng.random(v) < 0.5, rng.uniform(0, 2.5, v)]
+    want_state = [a.copy() for a in state]
+    obs = (speed, np.where(has, gap, 1e3), np.where(has, lead, 0.0), has)
+    stale = pf_kernels.reanchor(rows, due, time, *obs, *state, v, forget)
+    r = rows[due]
+    want_state[0][r] = time
+    for k in range(4):
+        want_state[k + 1][r] = obs[k][due]
+    want_state[5][rows] = np.maximum(want_state[5][rows], time)
+    for g, w in zip(state, want_state, strict=True):
+        np.testing.assert_array_equal(g, w)
+    assert stale == bool(np.any(time - want_state[5] > forget))

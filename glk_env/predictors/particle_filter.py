@@ -338,41 +338,32 @@ class IDMParticleFilter:
             raise ValueError("IDMParticleFilter.update: speed has non-finite values")
         # Work in id order: prior draws, resampling and jitter take their random numbers row by
         # row, so the filter must not depend on the order in which a scene lists its agents
-        # (the replay env lists the ego first, a recording by id).
-        order = np.argsort(ids, kind="stable")
-        ids, speed, gap, lead_speed, has_leader = (
-            a[order] for a in (ids, speed, gap, lead_speed, has_leader)
-        )
-        # A missing leader makes gap/lead_speed meaningless; keep them finite for the arithmetic.
-        lead_ok = has_leader & np.isfinite(gap) & np.isfinite(lead_speed)
-        gap = np.where(lead_ok, gap, 1e3)
-        lead_speed = np.where(lead_ok, lead_speed, 0.0)
+        # (the replay env lists the ego first, a recording by id). A missing leader makes
+        # gap/lead_speed meaningless; they are made finite for the arithmetic.
+        ids, speed, gap, lead_speed, lead_ok = pf_kernels.sorted_observations(
+            ids, speed, gap, lead_speed, has_leader)
 
         rows = self._rows(ids)
         new = rows < 0
-        if np.any(new):
+        if new.any():
             self._add(ids[new], time, speed[new], gap[new], lead_speed[new], lead_ok[new])
             rows = self._rows(ids)
             fresh = new
         else:
-            fresh = np.zeros(n_obs, dtype=bool)
+            fresh = new  # all False
 
-        dt = time - self._a_time[rows]
-        due = ~fresh & (dt > 0) & (dt >= self.update_interval_s * (1.0 - 1e-9))
-        informative = due & self._a_lead[rows] & (dt <= self.forget_after_s)
-        if np.any(informative):
+        dt, due, informative = pf_kernels.due_updates(
+            rows, fresh, time, self._a_time, self._a_lead,
+            self.update_interval_s * (1.0 - 1e-9), self.forget_after_s)
+        if informative.any():
             self._weigh(rows[informative], dt[informative], speed[informative])
         # Re-anchor every row whose interval elapsed (informative or not).
-        r = rows[due]
-        self._a_time[r] = time
-        self._a_v[r] = speed[due]
-        self._a_gap[r] = gap[due]
-        self._a_vlead[r] = lead_speed[due]
-        self._a_lead[r] = lead_ok[due]
-        self._last_seen[rows] = np.maximum(self._last_seen[rows], time)
-
-        stale = time - self._last_seen[: self._n] > self.forget_after_s
-        if np.any(stale):
+        stale_any = pf_kernels.reanchor(
+            rows, due, time, speed, gap, lead_speed, lead_ok, self._a_time, self._a_v,
+            self._a_gap, self._a_vlead, self._a_lead, self._last_seen, self._n,
+            self.forget_after_s)
+        if stale_any:
+            stale = time - self._last_seen[: self._n] > self.forget_after_s
             self._compact(~stale)
             self._reindex()
 

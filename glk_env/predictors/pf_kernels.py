@@ -18,10 +18,21 @@ bit for bit:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
-__all__ = ["best_estimate", "likelihood_exponent", "lookup_rows", "posterior", "resample_rows"]
+__all__ = [
+    "best_estimate",
+    "due_updates",
+    "likelihood_exponent",
+    "lookup_rows",
+    "posterior",
+    "reanchor",
+    "resample_rows",
+    "sorted_observations",
+]
 
 _BLOCK = 128  # numpy's PW_BLOCKSIZE
 
@@ -268,3 +279,71 @@ def best_estimate(
         if r >= 0:
             informative[i] = count[r]
     return out, informative
+
+
+@njit(cache=True)
+def sorted_observations(
+    ids: np.ndarray, speed: np.ndarray, gap: np.ndarray, lead_speed: np.ndarray,
+    has_leader: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`IDMParticleFilter.update`'s observations `[N]` in id order (stable), with
+    `lead_ok = has_leader & finite(gap) & finite(lead_speed)` and, where not `lead_ok`,
+    `gap = 1e3`, `lead_speed = 0`: `(ids, speed, gap, lead_speed, lead_ok)`."""
+    order = np.argsort(ids, kind="mergesort")
+    n = ids.shape[0]
+    ids_s, speed_s = ids[order], speed[order]
+    gap_s, lead_s = np.empty(n), np.empty(n)
+    lead_ok = np.empty(n, np.bool_)
+    for i in range(n):
+        o = order[i]
+        ok = has_leader[o] and math.isfinite(gap[o]) and math.isfinite(lead_speed[o])
+        lead_ok[i] = ok
+        gap_s[i] = gap[o] if ok else 1e3
+        lead_s[i] = lead_speed[o] if ok else 0.0
+    return ids_s, speed_s, gap_s, lead_s, lead_ok
+
+
+@njit(cache=True)
+def due_updates(
+    rows: np.ndarray, fresh: np.ndarray, time: float, a_time: np.ndarray, a_lead: np.ndarray,
+    min_interval: float, forget_after: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`(dt [N] s, due [N], informative [N])` of the observed state rows `rows [N]`:
+    `dt = time - anchor time`, due = not fresh, `dt > 0` and `dt >= min_interval`;
+    informative = due, a leader at the anchor and `dt <= forget_after`."""
+    n = rows.shape[0]
+    dt = np.empty(n)
+    due = np.empty(n, np.bool_)
+    informative = np.empty(n, np.bool_)
+    for i in range(n):
+        r = rows[i]
+        d = time - a_time[r]
+        dt[i] = d
+        du = (not fresh[i]) and d > 0 and d >= min_interval
+        due[i] = du
+        informative[i] = du and a_lead[r] and d <= forget_after
+    return dt, due, informative
+
+
+@njit(cache=True)
+def reanchor(
+    rows: np.ndarray, due: np.ndarray, time: float, speed: np.ndarray, gap: np.ndarray,
+    lead_speed: np.ndarray, lead_ok: np.ndarray, a_time: np.ndarray, a_v: np.ndarray,
+    a_gap: np.ndarray, a_vlead: np.ndarray, a_lead: np.ndarray, last_seen: np.ndarray,
+    tracked: int, forget_after: float,
+) -> bool:
+    """Anchor the due rows at this observation, `last_seen = max(last_seen, time)` of every
+    observed row; True when some of the `tracked` rows went unseen longer than
+    `forget_after` s (the caller drops them)."""
+    for i in range(rows.shape[0]):
+        if due[i]:
+            r = rows[i]
+            a_time[r], a_v[r], a_gap[r] = time, speed[i], gap[i]
+            a_vlead[r], a_lead[r] = lead_speed[i], lead_ok[i]
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        last_seen[r] = max(last_seen[r], time)
+    for r in range(tracked):
+        if time - last_seen[r] > forget_after:
+            return True
+    return False
