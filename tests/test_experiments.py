@@ -74,6 +74,7 @@ def test_online_scoring_smoke(online_scoring: ModuleType, tmp_path: Path):
         ("online_scoring", ["--models", "foo"], "--models: unknown ['foo']"),
         ("idm_options", ["--models", "glk-cv"], "--models must name IDM models"),
         ("idm_options", ["--duration", "0"], "--duration must be > 0 s, got 0.0"),
+        ("route_cues", ["--duration", "0"], "--duration must be > 0 s, got 0.0"),
     ],
 )
 def test_scripts_refuse_bad_arguments_by_name(script, argv, message, tmp_path, capsys):
@@ -116,3 +117,21 @@ def test_idm_options_builds_every_option_set() -> None:
         assert p.min_observations == params["min_observations"]
         assert p.clip_desired_gap == params["clip_desired_gap"]
         assert p.filter.clip_desired_gap == params["clip_desired_gap"]
+
+
+def test_route_cues_builds_every_option_set(tmp_path: Path) -> None:
+    """Every model once per route option (set explicitly), ls-cv-mm once per cue set too; a
+    1 s run writes the table with both recordings' columns."""
+    module = _script("route_cues")
+    instances, label = module._instances()
+    assert len(instances) == len(module.MODELS) * len(module.OPTION_SETS) + len(module.CUE_SETS)
+    for p in instances:
+        model, opt = label[p.name]
+        if opt in module.OPTION_SETS:
+            assert p.route_model == module.OPTION_SETS[opt]["route_model"]
+        else:
+            assert model == "ls-cv-mm" and p.route_cues == module.CUE_SETS[opt]["route_cues"]
+    assert module.main(["--duration", "1", "--out", str(tmp_path)]) == 0
+    doc = json.loads((tmp_path / "route_cues.json").read_text())
+    assert "synthetic" in doc and len(doc["synthetic"]) == len(instances)
+    assert "| ls-cv-mm | equal (before) |" in (tmp_path / "route_cues.md").read_text()

@@ -134,6 +134,22 @@ class RouteBatch:
         """The flat segment arrays the projection kernels read (built once per batch)."""
         return SegmentPack.of(self)
 
+    @cached_property
+    def cum_turn(self) -> np.ndarray:
+        """`[R * K']` rad, flat as `packed` (segment j of row r at `r * K' + j`): the
+        heading change from the route's first segment to segment j, summed over the vertices
+        in between, `sum_{i<j} wrap(heading_{i+1} - heading_i)` (pads add 0). So the turn
+        between two arc lengths is `cum_turn[f_b] - cum_turn[f_a]` of their segments,
+        `int kappa ds` of the polyline, exact for any total angle (no wrap at +-pi)."""
+        h = self.seg_heading
+        turn = np.zeros(h.shape)
+        if h.shape[1] > 1:
+            step = (np.diff(h, axis=1) + np.pi) % (2.0 * np.pi) - np.pi
+            turn[:, 1:] = np.cumsum(step, axis=1)
+        flat = np.ascontiguousarray(turn).reshape(-1)
+        flat.flags.writeable = False
+        return flat
+
     @property
     def num_routes(self) -> int:
         return int(self.vertices.shape[0])

@@ -54,6 +54,7 @@ from glk_env.predictors.params import (
     check_integer,
     check_number,
 )
+from glk_env.predictors.route_cues import ROUTE_MODELS, RouteCues
 from glk_env.scene import Scene
 
 __all__ = [
@@ -98,11 +99,17 @@ class LaneFollowingPredictor(Predictor):
     (no map, no lane within `max_lateral`, heading beyond the threshold) get a CV mode with
     `lane = -1`.
 
-    Multi-modal (`max_modes > 1`): one mode per (usable associated lane, route through its
-    forks), best lane first, at most `max_modes`; M = the largest number of modes any agent
-    has. Mode probability: p(lane) ~ exp(-score / 2) (score of the association, a Gaussian
-    negative log-likelihood of d and the heading difference), split equally among the routes
-    of that lane; normalised over the agent's kept modes.
+    Route probabilities (`route_model="cues"`, default): every (usable associated lane,
+    route through its forks) row gets p ~ exp(-score / 2) / (routes of that lane) *
+    exp(sum of the cues' log-likelihoods) (`glk_env.predictors.route_cues`: yaw rate,
+    lateral velocity and lateral acceleration against each route's curvature ahead;
+    `route_cues` sets which and their scales); the score is the association's Gaussian
+    negative log-likelihood of d and the heading difference. Modes are the `max_modes` most
+    probable rows, most probable first, normalised over the kept ones (M = the largest
+    number of modes any agent has); a one-mode model takes the most probable route.
+    `route_model="equal"` is the split before issue 15: a lane's routes share its
+    probability equally, modes in lane-then-straightness order, a one-mode model takes the
+    best lane's straightest route.
 
     Remark 1 (`remark1=True`): per mode sigma_ls2 * (1 + (d0 / remark1_lateral_scale)^2 +
     (dtheta0 / remark1_heading_scale)^2) with the initial offset d0 (m) and heading
@@ -128,6 +135,8 @@ class LaneFollowingPredictor(Predictor):
         remark1_heading_scale: float = 0.2,
         route_margin: float = DEFAULT_ROUTE_MARGIN,
         window: int = DEFAULT_WINDOW,
+        route_model: str = "cues",
+        route_cues: RouteCues | None = None,
         backend: str = "numba",
     ) -> None:
         if blend not in ("glk", "ls"):
@@ -146,6 +155,10 @@ class LaneFollowingPredictor(Predictor):
         self.remark1_heading_scale = _check("remark1_heading_scale", remark1_heading_scale)
         self.route_margin = _check("route_margin", route_margin)
         self.window = int(window)
+        self.route_model = check_choice("route_model", route_model, ROUTE_MODELS)
+        if route_cues is not None and not isinstance(route_cues, RouteCues):
+            raise ValueError(f"route_cues must be a RouteCues or None, got {route_cues!r}")
+        self.route_cues = route_cues if route_cues is not None else RouteCues()
         self._index: MapIndex | None = None
         self.backend = check_choice("backend", backend, BACKENDS)
 
@@ -159,6 +172,8 @@ class LaneFollowingPredictor(Predictor):
             max_modes=self.max_modes,
             max_routes_per_lane=self.max_routes_per_lane,
             route_margin=self.route_margin,
+            route_model=self.route_model,
+            route_cues=self.route_cues,
         )
 
     def map_index(self, lane_map: LaneMap) -> MapIndex:

@@ -27,6 +27,7 @@ from glk_env.geometry.association import (
 )
 from glk_env.geometry.map_index import MapIndex
 from glk_env.geometry.routes import RouteBatch
+from glk_env.predictors.route_cues import RouteCues, route_loglik, yaw_rate
 from glk_env.scene import Scene
 
 __all__ = ["LanePlan", "PlanParams", "make_plan", "scene_association"]
@@ -85,6 +86,10 @@ class PlanParams:
         max_modes: modes per agent (1 = unimodal: the best usable lane's straightest route).
         max_routes_per_lane: routes per lane when multi-modal (forks branch).
         route_margin: m of route beyond `s + |v| horizon`.
+        route_model: "cues" (the routes ranked by `route_cues`, modes most probable first,
+            one-mode models take the most probable) or "equal" (before issue 15: a lane's
+            routes split its probability equally, one-mode models take the straightest).
+        route_cues: the cues and their scales (`glk_env.predictors.route_cues`).
     """
 
     max_lateral: float | None
@@ -93,6 +98,8 @@ class PlanParams:
     max_modes: int
     max_routes_per_lane: int
     route_margin: float
+    route_model: str = "cues"
+    route_cues: RouteCues = RouteCues()  # noqa: RUF009 (frozen: one shared default is safe)
 
 
 def scene_association(
@@ -149,19 +156,22 @@ def make_plan(
     if lm is None or lm.num_segments == 0 or n == 0:
         return LanePlan.empty()
     index = MapIndex.of(lm, index)
-    multimodal = params.max_modes > 1
+    ranked = params.route_model == "cues"
+    every_route = params.max_modes > 1 or ranked  # every usable lane and route is a candidate
     assoc = _associate_scene(scene, index, params.max_lateral, params.max_heading,
                              max(params.max_modes, 4))
     cand_agent, cand_col, lane_c, need = _plan_candidates(
         assoc.valid, assoc.heading_diff, assoc.lane, assoc.s, scene.valid, scene.velocity,
-        params.heading_threshold, multimodal, float(horizon_s), params.route_margin)
+        params.heading_threshold, every_route, float(horizon_s), params.route_margin)
     if cand_agent.size == 0:
         return LanePlan.empty()
     routes, rq, _, row_route = index.routes.table_rows(
-        lane_c, need, params.max_routes_per_lane if multimodal else 1)
+        lane_c, need, params.max_routes_per_lane if every_route else 1)
+    loglik = (_cue_loglik(scene, params.route_cues, assoc, routes, cand_agent[rq],
+                          cand_col[rq], row_route) if ranked else np.zeros(rq.shape[0]))
     agent, mode, prob, lane, hint, d0, dh0, route_index = _plan_rows(
         cand_agent, cand_col, lane_c, assoc.score, assoc.seg, assoc.d, assoc.heading_diff,
-        index.seg_offsets, rq, row_route, n, params.max_modes)
+        index.seg_offsets, rq, row_route, n, params.max_modes, loglik, ranked)
     _freeze(agent, mode, prob, lane, hint, d0, dh0, route_index)
     return LanePlan(
         agent=agent, mode=mode, prob=prob, lane=lane, hint=hint, d0=d0, dh0=dh0,
@@ -173,11 +183,12 @@ def make_plan(
 @njit(cache=True, nogil=True)
 def _plan_candidates(
     valid: np.ndarray, heading_diff: np.ndarray, lane: np.ndarray, s: np.ndarray,
-    agent_valid: np.ndarray, velocity: np.ndarray, heading_threshold: float, multimodal: bool,
+    agent_valid: np.ndarray, velocity: np.ndarray, heading_threshold: float, every_lane: bool,
     horizon_s: float, route_margin: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The (agent, association column) candidates, agent-major: every usable column when
-    multimodal, else the first (best) usable one; usable = valid, |dtheta| <= threshold and
+    `every_lane` (multimodal, or routes ranked by cues), else the first (best) usable
+    one; usable = valid, |dtheta| <= threshold and
     a valid agent (`velocity [N, 2]` m/s is read for those only). Returns `(agent, col,
     lane, need)`, need = the route length (m) `max(s, 0) + |v| horizon + margin`."""
     n, c = valid.shape
@@ -190,7 +201,7 @@ def _plan_candidates(
             if valid[i, j] and abs(heading_diff[i, j]) <= heading_threshold:
                 usable[i, j] = True
                 count += 1
-                if not multimodal:
+                if not every_lane:
                     break
     agent = np.empty(count, np.int64)
     col = np.empty(count, np.int64)
@@ -209,33 +220,105 @@ def _plan_candidates(
     return agent, col, lane_c, need
 
 
+def _cue_loglik(
+    scene: Scene, cues: RouteCues, assoc: Association, routes: RouteBatch,
+    row_agent: np.ndarray, row_col: np.ndarray, row_route: np.ndarray,
+) -> np.ndarray:
+    """`[R]` the cues' log-likelihood of each (agent, route) row (`route_cues`): the agent's
+    arc length on the route is its lane's (a route starts at its first lane's start), the
+    yaw rate comes from `scene.history` (the past only)."""
+    omega, known = yaw_rate(scene.history, scene.valid, cues.yaw_window_s)
+    speed = np.hypot(scene.velocity[:, 0], scene.velocity[:, 1])
+    return route_loglik(cues, routes, row_route, assoc.s[row_agent, row_col],
+                        assoc.d[row_agent, row_col], speed[row_agent],
+                        scene.heading[row_agent], omega[row_agent],
+                        known[row_agent])
+
+
+@njit(cache=True, nogil=True)
+def _row_weights(
+    cand_agent: np.ndarray, cand_col: np.ndarray, score: np.ndarray, row_query: np.ndarray,
+    n: int, loglik: np.ndarray, ranked: bool,
+) -> np.ndarray:
+    """`[R]` unnormalised row weights.
+
+    "equal": `w = exp(-(score - best) / 2) / (routes of that lane)` (the split before issue
+    15). Ranked: `log w = -(score - best) / 2 - log(routes of the lane) + loglik`, shifted by
+    the agent's largest log w before `exp` (so the best row has weight 1)."""
+    q = cand_agent.shape[0]
+    nrow = row_query.shape[0]
+    best = np.full(n, np.inf)
+    for k in range(q):
+        best[cand_agent[k]] = min(best[cand_agent[k]], score[cand_agent[k], cand_col[k]])
+    routes_of = np.zeros(q, np.int64)
+    for r in range(nrow):
+        routes_of[row_query[r]] += 1
+    w = np.empty(nrow)
+    top = np.full(n, -np.inf)
+    for r in range(nrow):
+        c = row_query[r]
+        a, j = cand_agent[c], cand_col[c]
+        if ranked:
+            w[r] = -0.5 * (score[a, j] - best[a]) - math.log(routes_of[c]) + loglik[r]
+            top[a] = max(top[a], w[r])
+        else:
+            w[r] = math.exp(-0.5 * (score[a, j] - best[a])) / routes_of[c]
+    if ranked:
+        for r in range(nrow):
+            w[r] = math.exp(w[r] - top[cand_agent[row_query[r]]])
+    return w
+
+
+@njit(cache=True, nogil=True)
+def _row_order(row_agent: np.ndarray, w: np.ndarray, ranked: bool) -> np.ndarray:
+    """`[R]` the rows in mode order: agent-major (rows arrive grouped by agent); within an
+    agent the arrival order ("equal": best lane first, straightest route first) or, ranked,
+    by decreasing weight (a stable insertion sort: ties keep the arrival order)."""
+    nrow = row_agent.shape[0]
+    order = np.arange(nrow)
+    if not ranked:
+        return order
+    start = 0
+    while start < nrow:
+        end = start
+        while end < nrow and row_agent[end] == row_agent[start]:
+            end += 1
+        for i in range(start + 1, end):
+            r = order[i]
+            k = i
+            while k > start and w[order[k - 1]] < w[r]:
+                order[k] = order[k - 1]
+                k -= 1
+            order[k] = r
+        start = end
+    return order
+
+
 @njit(cache=True, nogil=True)
 def _plan_rows(
     cand_agent: np.ndarray, cand_col: np.ndarray, lane_c: np.ndarray, score: np.ndarray,
     seg: np.ndarray, d: np.ndarray, heading_diff: np.ndarray, seg_offsets: np.ndarray,
     row_query: np.ndarray, row_route: np.ndarray, n: int, max_modes: int,
+    loglik: np.ndarray, ranked: bool,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
            np.ndarray, np.ndarray]:
     """The plan's rows from the candidates' (query-grouped) route rows.
 
-    Mode = rank of the row among its agent's rows, kept below `max_modes`. Probability
-    `p(mode) ~ exp(-(score - best) / 2) / (routes of that lane)`, normalised over the
-    agent's kept rows. Returns `(agent, mode, prob, lane, hint, d0, dh0, route_index)`."""
-    q = cand_agent.shape[0]
-    best = np.full(n, np.inf)
-    for k in range(q):
-        best[cand_agent[k]] = min(best[cand_agent[k]], score[cand_agent[k], cand_col[k]])
-    routes_of = np.zeros(q, np.int64)
-    for r in range(row_query.shape[0]):
-        routes_of[row_query[r]] += 1
+    Mode = rank of the row among its agent's rows in `_row_order`, kept below `max_modes`.
+    Probability: the row's `_row_weights`, normalised over the agent's kept rows. Returns
+    `(agent, mode, prob, lane, hint, d0, dh0, route_index)`."""
+    nrow = row_query.shape[0]
+    w = _row_weights(cand_agent, cand_col, score, row_query, n, loglik, ranked)
+    row_agent = np.empty(nrow, np.int64)
+    for r in range(nrow):
+        row_agent[r] = cand_agent[row_query[r]]
+    order = _row_order(row_agent, w, ranked)
     seen = np.zeros(n, np.int64)  # rows met per agent so far
-    keep = np.zeros(row_query.shape[0], np.bool_)
     kept = 0
-    for r in range(row_query.shape[0]):
-        a = cand_agent[row_query[r]]
-        keep[r] = seen[a] < max_modes
+    for i in range(nrow):
+        a = row_agent[order[i]]
+        kept += seen[a] < max_modes
         seen[a] += 1
-        kept += keep[r]
     agent, mode = np.empty(kept, np.int64), np.empty(kept, np.int64)
     prob, lane = np.empty(kept), np.empty(kept, np.int64)
     hint, d0 = np.empty(kept, np.int64), np.empty(kept)
@@ -243,18 +326,18 @@ def _plan_rows(
     total = np.zeros(n)
     seen[:] = 0
     k = 0
-    for r in range(row_query.shape[0]):
+    for i in range(nrow):
+        r = order[i]
         c = row_query[r]
         a, j = cand_agent[c], cand_col[c]
         m = seen[a]
         seen[a] += 1
-        if not keep[r]:
+        if m >= max_modes:
             continue
-        w = math.exp(-0.5 * (score[a, j] - best[a])) / routes_of[c]
-        agent[k], mode[k], prob[k], lane[k] = a, m, w, lane_c[c]
+        agent[k], mode[k], prob[k], lane[k] = a, m, w[r], lane_c[c]
         hint[k] = seg[a, j] - seg_offsets[lane_c[c]]
         d0[k], dh0[k], route_index[k] = d[a, j], heading_diff[a, j], row_route[r]
-        total[a] += w
+        total[a] += w[r]
         k += 1
     for k in range(kept):
         prob[k] = prob[k] / total[agent[k]]
