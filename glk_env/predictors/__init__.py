@@ -9,10 +9,12 @@ from glk_env.predictors import curvature, cv, glk, lane_snap, learned, multimoda
 from glk_env.predictors.base import Prediction, Predictor, available, make, register, time_grid
 from glk_env.predictors.blend import glk_jacobian, glk_rollout, glk_step, lane_snap_step
 from glk_env.predictors.joint import predict_together, predict_together_timed
+from glk_env.predictors.route_cues import RouteCues
 
 __all__ = [
     "Prediction",
     "Predictor",
+    "RouteCues",
     "available",
     "glk_jacobian",
     "glk_rollout",

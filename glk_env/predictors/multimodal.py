@@ -3,11 +3,15 @@
 One mode per usable associated lane and route through its forks, at most `max_modes`
 (default 6, up to `max_routes_per_lane` = 3 routes per lane). Mode probabilities
 
-    p(lane) ~ exp(-score / 2),  score = (d / 1 m)^2 + (dtheta / 0.25 rad)^2
+    p(route) ~ exp(-score / 2) / n_routes(lane) * L_cues(route),
+    score = (d / 1 m)^2 + (dtheta / 0.25 rad)^2
 
-(`glk_env.geometry.association`), split equally over that lane's routes and normalised over
-the agent's kept modes. Agents without a usable lane get one CV mode (lane = -1, p = 1);
-M is the largest number of modes any agent has; padded modes are invalid zeros.
+(`glk_env.geometry.association`; `L_cues` the cues' likelihood of the route,
+`glk_env.predictors.route_cues`), the `max_modes` most probable kept, most probable first,
+and normalised over them. `route_model="equal"` drops `L_cues` and keeps the lane-then-
+straightness order (before issue 15). Agents without a usable lane get one CV mode
+(lane = -1, p = 1); M is the largest number of modes any agent has; padded modes are
+invalid zeros.
 """
 
 from __future__ import annotations
