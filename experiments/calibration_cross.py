@@ -2,12 +2,16 @@
 
     python experiments/calibration_cross.py [--out experiments/results] [--duration 100]
         [--max-evals 80] [--max-evals-pos-vel 200] [--components scalar pos-vel]
+        [--objectives nll ade-scale]
 
 `glk-fit` (`glk_env.bench.fit`) on the embedded synthetic recording and on the shipped
 Argoverse 2 scenario, with one variance per model (scalar, the paper's) and with positions and
-velocities apart (pos-vel); then every parameter set, the package defaults and the former
-hand-set values are scored on both recordings under the paper's protocol (Table 1). The -mm
-model takes glk-cv's fit.
+velocities apart (pos-vel), under each fit objective (`nll`: every variance by maximum
+likelihood; `ade-scale`: the GLK gain by ADE, then a common scale of the variances by maximum
+likelihood, `glk_env.bench.fit_gain_scale`); then every parameter set, the package defaults and
+the former hand-set values are scored on both recordings under the paper's protocol (Table 1).
+The -mm model takes glk-cv's fit. Everything is computed from the code it runs with (no cached
+numbers), so after a change to the models the whole table is one command again.
 
 Targets (issue 15, part 4), on the recording a set was *not* fitted on: the 95 % coverage of
 glk-cv at 3 s within 90-98 %, and glk-cv ADE no worse than ls-cv. Writes
@@ -20,11 +24,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from itertools import product
 from pathlib import Path
 from typing import Any
 
 from glk_env.bench import Protocol, evaluate_recording
-from glk_env.bench.fit import COMPONENTS, fit_recording
+from glk_env.bench.fit import COMPONENTS, OBJECTIVES, fit_recording
 from glk_env.bench.report import json_ready
 from glk_env.data.io import load_recording
 from glk_env.data.recording import Recording
@@ -43,12 +48,12 @@ HAND_SET = ParamFile(models={  # the hand-set values every model had before glk-
 }, predict_dt=0.1)
 
 
-def _params(fits: dict[str, Any], protocol: Protocol, name: str) -> ParamFile:
+def _params(fits: dict[str, Any], protocol: Protocol, name: str, objective: str) -> ParamFile:
     models = {m: f.params for m, f in fits.items()}
     models["glk-cv-mm"] = dict(models["glk-cv"])  # the multimodal GLK takes glk-cv's fit
     return ParamFile(models=models, predict_dt=protocol.predict_dt,
                      fit={"recording": name, "protocol": protocol.to_dict(),
-                          "objective": "glk-bench nll (nats)",
+                          "objective": objective, "objective_text": OBJECTIVES[objective],
                           "models": {m: f.to_json() for m, f in fits.items()}})
 
 
@@ -71,7 +76,8 @@ def _verdict(scores: dict[str, Any]) -> dict[str, Any]:
     glk, ls = scores["glk-cv"], scores["ls-cv"]
     lo, hi = TARGET_COVERAGE
     return {"coverage_95_3s_in_90_98": lo <= glk["mode_95_3s"] <= hi,
-            "glk_ade_le_ls_ade": glk["ade"] <= ls["ade"]}
+            "glk_ade_le_ls_ade": glk["ade"] <= ls["ade"],
+            "glk_minus_ls_ade": glk["ade"] - ls["ade"]}
 
 
 def _fmt(v: Any, digits: int = 3) -> str:
@@ -82,29 +88,33 @@ def _markdown(doc: dict[str, Any]) -> str:
     lines = ["# Fit on one recording, score on the other", "",
              "Command: `python experiments/calibration_cross.py` "
              f"(duration {doc['protocol']['duration_s']} s, paper protocol). Parameter sets: the "
-             "package defaults, and the maximum-likelihood fits (`glk-fit`) on each recording "
-             "with scalar or pos-vel variances; *hand-set* is what every model had before the "
-             "fit existed (0.2 per step, glk-cv sigma_ls2 1.8), *defaults* the package "
+             "package defaults, and the fits (`glk-fit`) on each recording with scalar or "
+             "pos-vel variances, named fit-<recording>-<components>-<objective> (`nll`: every "
+             "variance by maximum likelihood; `ade-scale`: the GLK gain by ADE, then one common "
+             "scale of the variances by maximum likelihood); *hand-set* is what every model "
+             "had before the fit existed (0.2 per step, glk-cv sigma_ls2 1.8), *defaults* the "
+             "package "
              "defaults of this run. *held out* marks a set scored on the recording "
              "it was not fitted on.", "",
-             "| set | scored on | held out | ls-cv ADE | glk-cv ADE | glk-cv NLL | "
+             "| set | scored on | held out | ls-cv ADE | glk-cv ADE | glk - ls ADE | glk-cv NLL | "
              "glk-cv 68 % @ 3 s | glk-cv 95 % @ 3 s | glk-cv-mm mixture 95 % @ 3 s | "
              "cv NLL | ls-cv NLL | coverage target | ADE target |",
-             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|"]
+             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|"]
     for row in doc["rows"]:
         s, v = row["scores"], row["verdict"]
         lines.append(
             f"| {row['set']} | {row['scored_on']} | {'yes' if row['held_out'] else ''} | "
             f"{_fmt(s['ls-cv']['ade'])} | {_fmt(s['glk-cv']['ade'])} | "
-            f"{_fmt(s['glk-cv']['nll'])} | {_fmt(s['glk-cv']['mode_68_3s'])} | "
+            f"{v['glk_minus_ls_ade']:+.4f} | {_fmt(s['glk-cv']['nll'])} | "
+            f"{_fmt(s['glk-cv']['mode_68_3s'])} | "
             f"{_fmt(s['glk-cv']['mode_95_3s'])} | {_fmt(s['glk-cv-mm'].get('mixture_95_3s'))} | "
             f"{_fmt(s['cv']['nll'])} | {_fmt(s['ls-cv']['nll'])} | "
             f"{'met' if v['coverage_95_3s_in_90_98'] else 'NOT met'} | "
             f"{'met' if v['glk_ade_le_ls_ade'] else 'NOT met'} |")
     lines += ["", "Fitted values (per 0.1 s step; K and Sigma of Theorem 1 for glk-cv):", "",
               "| set | cv sigma_cv2 | ls-cv sigma_cv2 / sigma_ls2 | glk-cv sigma_cv2 | "
-              "glk-cv sigma_ls2 | glk-cv K | glk-cv Sigma | NLL start -> fit (glk-cv) |",
-              "|---|---|---|---|---|---|---|---|"]
+              "glk-cv sigma_ls2 | glk-cv K | glk-cv Sigma | scale c | NLL start -> fit (glk-cv) |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for name, p in doc["fits"].items():
         m, f = p["models"], p["fit"]["models"]["glk-cv"]
 
@@ -115,6 +125,7 @@ def _markdown(doc: dict[str, Any]) -> str:
             f"| {name} | {r(m['cv']['sigma_cv2'])} | {r(m['ls-cv']['sigma_cv2'])} / "
             f"{r(m['ls-cv']['sigma_ls2'])} | {r(m['glk-cv']['sigma_cv2'])} | "
             f"{r(m['glk-cv']['sigma_ls2'])} | {r(f['gain'])} | {r(f['noise'])} | "
+            f"{_fmt(f.get('scale'), 4)} | "
             f"{f['nll_start']:.3f} -> {f['nll']:.3f} |")
     lines.append("")
     return "\n".join(lines)
@@ -129,6 +140,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="per model, pos-vel fits")
     parser.add_argument("--components", nargs="+", choices=COMPONENTS, default=list(COMPONENTS),
                         help="variance forms to fit (default: both)")
+    parser.add_argument("--objectives", nargs="+", choices=list(OBJECTIVES),
+                        default=list(OBJECTIVES), help="fit objectives (default: all)")
     args = parser.parse_args(argv)
     if not args.duration > 0:
         parser.error(f"--duration must be > 0 s, got {args.duration}")
@@ -142,12 +155,13 @@ def main(argv: list[str] | None = None) -> int:
         "hand-set": (None, HAND_SET), "defaults": (None, None)}
     fits_doc: dict[str, Any] = {}
     for rec_name, rec in recordings.items():
-        for components in args.components:
+        for components, objective in product(args.components, args.objectives):
             evals = args.max_evals if components == "scalar" else args.max_evals_pos_vel
-            name = f"fit-{rec_name}-{components}"
+            name = f"fit-{rec_name}-{components}-{objective}"
             print(f"fitting {name}", file=sys.stderr)
-            fits = fit_recording(rec, FITTED, protocol, components=components, max_evals=evals)
-            params = _params(fits, protocol, rec.name)
+            fits = fit_recording(rec, FITTED, protocol, components=components, max_evals=evals,
+                                 objective=objective)
+            params = _params(fits, protocol, rec.name, objective)
             write_params(args.out / f"params_{name}.json", params)
             sets[name] = (rec_name, params)
             fits_doc[name] = params.to_json()

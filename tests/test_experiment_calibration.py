@@ -18,19 +18,26 @@ def test_calibration_cross_smoke(tmp_path: Path):
                         "--out", str(out)]) == 0
     doc = json.loads((out / "calibration_cross.json").read_text())
     sets = {r["set"] for r in doc["rows"]}
-    assert sets == {"hand-set", "defaults", "fit-synthetic-scalar", "fit-av2-scalar"}
+    assert sets == {"hand-set", "defaults"} | {
+        f"fit-{rec}-scalar-{obj}" for rec in ("synthetic", "av2") for obj in ("nll", "ade-scale")}
     for row in doc["rows"]:
         fitted_on = None if row["set"] in ("defaults", "hand-set") else row["set"].split("-")[1]
         assert row["held_out"] == (fitted_on is not None and fitted_on != row["scored_on"])
         glk, ls = row["scores"]["glk-cv"], row["scores"]["ls-cv"]
         assert row["verdict"]["glk_ade_le_ls_ade"] == (glk["ade"] <= ls["ade"])
+        assert row["verdict"]["glk_minus_ls_ade"] == pytest.approx(glk["ade"] - ls["ade"])
         assert row["verdict"]["coverage_95_3s_in_90_98"] == (0.9 <= glk["mode_95_3s"] <= 0.98)
         assert "mixture_95_3s" in row["scores"]["glk-cv-mm"]
-    params = load_params(out / "params_fit-av2-scalar.json")
+    params = load_params(out / "params_fit-av2-scalar-nll.json")
     assert params.models["glk-cv-mm"] == params.models["glk-cv"]
+    assert params.fit["objective"] == "nll"
     assert params.fit["models"]["glk-cv"]["nll"] <= params.fit["models"]["glk-cv"]["nll_start"]
+    split = load_params(out / "params_fit-av2-scalar-ade-scale.json")
+    assert split.fit["objective"] == "ade-scale"
+    assert split.fit["models"]["glk-cv"]["scale"] > 0
     md = (out / "calibration_cross.md").read_text()
-    assert "| fit-av2-scalar | synthetic | yes |" in md
+    assert "| fit-av2-scalar-nll | synthetic | yes |" in md
+    assert "| fit-av2-scalar-ade-scale | synthetic | yes |" in md
 
 
 def test_calibration_cross_refuses_bad_arguments(tmp_path, capsys):

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -53,7 +53,9 @@ from glk_env.scene import AgentHistory, Scene
 
 __all__ = [
     "COMPONENTS",
+    "DEFAULT_OBJECTIVE",
     "FIT_PARAMS",
+    "OBJECTIVES",
     "FitInstant",
     "ModelFit",
     "StackedInstants",
@@ -104,6 +106,11 @@ class ModelFit:
         gain: `[4]` per-step GLK gain K (Theorem 1) per component, for the GLK blends (None
             for the others: lane snapping has K = I whatever its variances).
         noise: `[4]` per-step GLK noise Sigma per component, likewise.
+        objective: "nll" (every parameter by the bench NLL) or "ade-scale" (the gain by the
+            bench ADE, then a common scale of both variances by the NLL:
+            `glk_env.bench.fit_gain_scale`; for a model without a gain it is the NLL fit).
+        ade: the bench ADE, m, of the fitted gain ("ade-scale" with a gain; else None).
+        scale: the maximum-likelihood common scale c of the variances (likewise).
     """
 
     model: str
@@ -116,15 +123,21 @@ class ModelFit:
     converged: bool
     gain: list[float] | None = None
     noise: list[float] | None = None
+    objective: str = "nll"
+    ade: float | None = None
+    scale: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The provenance record `glk-fit` writes under "fit" for this model."""
         out: dict[str, Any] = {
             "components": self.components, "start": self.start, "nll_start": self.nll_start,
             "nll": self.nll, "evaluations": self.evaluations, "converged": self.converged,
+            "objective": self.objective,
         }
         if self.gain is not None:
             out.update(gain=self.gain, noise=self.noise)
+        if self.ade is not None:
+            out.update(ade=self.ade, scale=self.scale)
         return out
 
 
@@ -240,6 +253,15 @@ def fitted_params(model: str) -> tuple[str, ...]:
 
 
 COMPONENTS = ("scalar", "pos-vel")
+OBJECTIVES: dict[str, str] = {
+    "nll": "glk-bench nll (nats): every variance by maximum likelihood",
+    "ade-scale": "glk-bench ade (m) for the GLK gain, then glk-bench nll (nats) for a common "
+                 "scale of both variances (fit_gain_scale); nll alone for models without a gain",
+}
+"""`glk-fit --objective` choices -> the description recorded in the parameter file."""
+DEFAULT_OBJECTIVE = "nll"
+"""The joint maximum likelihood of the issue: kept as the default because the split fit's
+held-out figures are not better on both recordings (docs/models.md, "Calibration")."""
 _LOG_BOUND = 30.0  # |log variance| cap: e^30 is far past any useful variance, and finite
 
 
@@ -354,9 +376,15 @@ def fit_recording(
     start: Mapping[str, Any] | None = None,
     components: str = "scalar",
     max_evals: int = 60,
+    objective: str = DEFAULT_OBJECTIVE,
 ) -> dict[str, ModelFit]:
     """Fit each of `models` on `recording` (instants built and stacked once); `start` applies
-    to every model for the names it fits."""
+    to every model for the names it fits; `objective` one of `OBJECTIVES`."""
+    # imported here: fit_gain_scale builds on this module's pieces
+    from glk_env.bench.fit_gain_scale import fit_gain_scale, has_gain
+
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {list(OBJECTIVES)}, got {objective!r}")
     protocol = protocol or Protocol()
     instants = fit_instants(recording, protocol)
     if not instants:
@@ -367,6 +395,11 @@ def fit_recording(
     for model in models:
         names = fitted_params(model)
         own = {k: v for k, v in (start or {}).items() if k in names}
-        out[model] = fit_model(model, stacked, protocol, start=own, components=components,
-                               max_evals=max_evals)
+        if objective == "ade-scale" and has_gain(model):
+            out[model] = fit_gain_scale(model, stacked, protocol, start=own,
+                                        components=components, max_evals=max_evals)
+        else:
+            fit = fit_model(model, stacked, protocol, start=own, components=components,
+                            max_evals=max_evals)
+            out[model] = replace(fit, objective=objective)  # no gain: the NLL fit is the split
     return out

@@ -2,6 +2,7 @@
 
     glk-fit                                          # the embedded default recording
     glk-fit --recording scenario.parquet --out params/av2.json --components pos-vel
+    glk-fit --objective ade-scale                    # GLK gain by ADE, then the scale by ML
     glk-bench --recording other.csv --params params/av2.json
 
 Thin: options -> `Protocol`, the file -> `Recording`, the fit in `glk_env.bench.fit`, the
@@ -16,7 +17,14 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from glk_env.bench.fit import COMPONENTS, FIT_PARAMS, fit_recording, fitted_params
+from glk_env.bench.fit import (
+    COMPONENTS,
+    DEFAULT_OBJECTIVE,
+    FIT_PARAMS,
+    OBJECTIVES,
+    fit_recording,
+    fitted_params,
+)
 from glk_env.cli.protocol_args import add_protocol_args, protocol_from_args
 from glk_env.predictors.param_file import ParamFile, write_params
 
@@ -43,6 +51,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--components", choices=COMPONENTS, default="scalar",
                    help="one variance per parameter (scalar, the paper's) or positions and "
                    "velocities apart (pos-vel) (default %(default)s)")
+    p.add_argument("--objective", choices=list(OBJECTIVES), default=DEFAULT_OBJECTIVE,
+                   help="nll: every variance by maximum likelihood; ade-scale: the GLK gain "
+                   "(the ratio sigma_ls2 / sigma_cv2, which alone sets the mean) by the bench "
+                   "ADE, then one common scale of both variances (which scales the covariance "
+                   "and leaves the mean) by maximum likelihood; models without a gain (cv, "
+                   "ls-cv) are fitted by nll either way (default %(default)s)")
     p.add_argument("--start", action="append", default=[], metavar="NAME=VALUE",
                    help=f"start value of {' or '.join(FIT_PARAMS)} (default: the package "
                    "defaults); repeatable")
@@ -109,7 +123,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         recording = load_recording(path, fps=args.fps, lanes=lanes_arg)
         tic = time.perf_counter()
         fits = fit_recording(recording, models, protocol, start=start,
-                             components=args.components, max_evals=args.max_evals)
+                             components=args.components, max_evals=args.max_evals,
+                             objective=args.objective)
     except (OSError, ValueError, EOFError) as exc:
         parser.exit(2, f"{parser.prog}: error: {exc}\n")
     params = ParamFile(
@@ -117,13 +132,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         predict_dt=protocol.predict_dt,
         fit={"recording": recording.name, "path": str(path),
              "lanes_path": None if lanes is None else str(lanes),
-             "protocol": protocol.to_dict(), "objective": "glk-bench nll (nats)",
+             "protocol": protocol.to_dict(), "objective": args.objective,
+             "objective_text": OBJECTIVES[args.objective],
              "models": {m: f.to_json() for m, f in fits.items()}},
     )
     written = write_params(args.out, params)
     if not args.quiet:
         for m, f in fits.items():
             gain = "" if f.gain is None else f"  K = {[round(k, 4) for k in f.gain]}"
+            if f.scale is not None:
+                gain += f"  ADE {f.ade:.3f} m, scale c {f.scale:.4g}"
             print(f"{m:<10} NLL {f.nll_start:8.3f} -> {f.nll:8.3f} nats in {f.evaluations} "
                   f"evaluations  {f.params}{gain}")
         print(f"fit {time.perf_counter() - tic:.1f} s; wrote {written}")
