@@ -194,6 +194,84 @@ def av2_track_ids(scenario_path: str | Path) -> tuple[str, ...]:
     return tuple(np.unique(col.astype(str).to_numpy()).tolist())
 
 
+def _read_table(path: Path) -> pd.DataFrame:
+    """The scenario's `AV2_REQUIRED` columns; ValueError naming the file on an unreadable
+    parquet, a missing column, no rows, or a null track id / object type (with its row)."""
+    try:
+        names = pq.read_schema(path).names
+    except Exception as exc:  # any pyarrow failure means "not a parquet file"
+        raise ValueError(f"{path}: not a readable parquet file ({exc})") from None
+    missing = [c for c in AV2_REQUIRED if c not in names]
+    if missing:
+        raise ValueError(f"{path}: missing required column(s) {missing}")
+    df = pd.read_parquet(path, columns=list(AV2_REQUIRED))
+    if len(df) == 0:
+        raise ValueError(f"{path}: no rows")
+    for name in ("track_id", "object_type"):
+        null = df[name].isna().to_numpy()
+        if null.any():
+            i = int(np.flatnonzero(null)[0])
+            raise ValueError(f"{path}: column {name!r} has a missing (null) value at row {i} "
+                             f"({int(null.sum())} rows in all)")
+    return df
+
+
+def _numeric_columns(
+    path: Path, df: pd.DataFrame, track: np.ndarray
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """`(frame [R] int64, {column: [R] float64})` of the numeric columns; ValueError naming the
+    file, column, row, value (and track) on a missing/non-numeric value, or a timestep that is
+    not an integer within the 64-bit range."""
+
+    def num(name: str) -> np.ndarray:
+        values = pd.to_numeric(df[name], errors="coerce").to_numpy(dtype=np.float64)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(
+                f"{path}: column {name!r} has a missing/non-numeric value {df[name].iloc[i]!r} "
+                f"at row {i} (track {track[i]})"
+            )
+        return values
+
+    timestep = num("timestep")
+    if np.any(timestep != np.rint(timestep)):
+        raise ValueError(f"{path}: column 'timestep' must hold integers")
+    if np.any(np.abs(timestep) >= 2.0**62):
+        i = int(np.flatnonzero(np.abs(timestep) >= 2.0**62)[0])
+        raise ValueError(f"{path}: column 'timestep' has {timestep[i]!r} at row {i}, beyond "
+                         "the 64-bit integer range")
+    cols = {c: num(c) for c in AV2_REQUIRED[3:]}
+    return timestep.astype(np.int64), cols
+
+
+def _kept_rows(path: Path, obj: np.ndarray, object_types: tuple[str, ...] | None) -> np.ndarray:
+    """`[R]` bool, the rows of `object_types` (None: all); ValueError when there is none."""
+    keep = np.ones(obj.shape[0], dtype=bool) if object_types is None else np.isin(
+        obj, np.asarray(object_types, dtype=str))
+    if not keep.any():
+        raise ValueError(
+            f"{path}: no agent of the kept object types {list(object_types or [])} (the "
+            f"scenario has {sorted(set(obj.tolist()))}); nothing to evaluate"
+        )
+    return keep
+
+
+def _check_unique_steps(
+    path: Path, uniq: np.ndarray, agent: np.ndarray, frame: np.ndarray
+) -> None:
+    """ValueError naming the track and timestep of the first duplicated (track, timestep)."""
+    f0 = int(frame.min())
+    key = agent.astype(np.int64) * (1 << 32) + (frame - f0)
+    if np.unique(key).shape[0] != key.shape[0]:
+        srt = np.sort(key)
+        k = int(srt[np.flatnonzero(np.diff(srt) == 0)[0]])
+        raise ValueError(
+            f"{path}: duplicated rows for track {uniq[k >> 32]!r} at timestep "
+            f"{(k & 0xFFFFFFFF) + f0}"
+        )
+
+
 def read_av2(
     scenario_path: str | Path,
     map_path: str | Path | None = None,
@@ -230,68 +308,19 @@ def read_av2(
     if not path.is_file():
         raise FileNotFoundError(f"{path}: AV2 scenario file not found")
     check_estimator(estimator, where=f"{path}: ")
-    try:
-        names = pq.read_schema(path).names
-    except Exception as exc:  # any pyarrow failure means "not a parquet file"
-        raise ValueError(f"{path}: not a readable parquet file ({exc})") from None
-    missing = [c for c in AV2_REQUIRED if c not in names]
-    if missing:
-        raise ValueError(f"{path}: missing required column(s) {missing}")
-    df = pd.read_parquet(path, columns=list(AV2_REQUIRED))
-    if len(df) == 0:
-        raise ValueError(f"{path}: no rows")
-    for name in ("track_id", "object_type"):
-        null = df[name].isna().to_numpy()
-        if null.any():
-            i = int(np.flatnonzero(null)[0])
-            raise ValueError(f"{path}: column {name!r} has a missing (null) value at row {i} "
-                             f"({int(null.sum())} rows in all)")
+    df = _read_table(path)
     track = df["track_id"].astype(str).to_numpy()
     uniq, agent = np.unique(track, return_inverse=True)
     obj = df["object_type"].astype(str).to_numpy()
-
-    def num(name: str) -> np.ndarray:
-        values = pd.to_numeric(df[name], errors="coerce").to_numpy(dtype=np.float64)
-        bad = ~np.isfinite(values)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise ValueError(
-                f"{path}: column {name!r} has a missing/non-numeric value {df[name].iloc[i]!r} "
-                f"at row {i} (track {track[i]})"
-            )
-        return values
-
-    timestep = num("timestep")
-    if np.any(timestep != np.rint(timestep)):
-        raise ValueError(f"{path}: column 'timestep' must hold integers")
-    if np.any(np.abs(timestep) >= 2.0**62):
-        i = int(np.flatnonzero(np.abs(timestep) >= 2.0**62)[0])
-        raise ValueError(f"{path}: column 'timestep' has {timestep[i]!r} at row {i}, beyond "
-                         "the 64-bit integer range")
-    cols = {c: num(c) for c in AV2_REQUIRED[3:]}
-    keep = np.ones(len(df), dtype=bool) if object_types is None else np.isin(
-        obj, np.asarray(object_types, dtype=str))
-    if not keep.any():
-        raise ValueError(
-            f"{path}: no agent of the kept object types {list(object_types or [])} (the "
-            f"scenario has {sorted(set(obj.tolist()))}); nothing to evaluate"
-        )
+    frame, cols = _numeric_columns(path, df, track)
+    keep = _kept_rows(path, obj, object_types)
     types, type_index = np.unique(obj, return_inverse=True)
     sizes = np.array([AV2_AGENT_SIZES.get(t, (np.nan, np.nan)) for t in types]).reshape(-1, 2)
     lanes = None
     if with_map:
         lanes = read_av2_map(map_path if map_path is not None else find_av2_map(path),
                              lane_types=lane_types)
-    frame = timestep.astype(np.int64)
-    f0 = int(frame.min())
-    key = agent.astype(np.int64) * (1 << 32) + (frame - f0)
-    if np.unique(key).shape[0] != key.shape[0]:
-        srt = np.sort(key)
-        k = int(srt[np.flatnonzero(np.diff(srt) == 0)[0]])
-        raise ValueError(
-            f"{path}: duplicated rows for track {uniq[k >> 32]!r} at timestep "
-            f"{(k & 0xFFFFFFFF) + f0}"
-        )
+    _check_unique_steps(path, uniq, agent, frame)
     vx, vy = _velocity(estimator, cols, agent, frame)
     return Recording.from_columns(
         path.name, AV2_FPS, frame[keep], agent[keep].astype(np.int64),

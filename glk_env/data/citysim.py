@@ -318,6 +318,48 @@ def _sizes(
     return causal_median(length, track_start), causal_median(width, track_start), axis
 
 
+def _check_options(
+    path: Path, fps: float | None, smoothing_window_s: float, estimator: str,
+    polyorder: int | None,
+) -> int:
+    """The reader's options checked (ValueError naming the file and the option); returns the
+    polynomial order (None: the estimator's own)."""
+    if fps is not None and not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"{path}: fps must be > 0, got {fps!r}")
+    if not (np.isfinite(smoothing_window_s) and smoothing_window_s > 0):
+        raise ValueError(f"{path}: smoothing_window_s must be > 0, got {smoothing_window_s!r}")
+    check_estimator(estimator, where=f"{path}: ")
+    if polyorder is None:
+        polyorder = CENTRED_ORDER if estimator == "centred" else CAUSAL_ORDER
+    if polyorder < 1:
+        raise ValueError(f"{path}: polyorder must be >= 1 (a derivative is taken), got {polyorder}")
+    return polyorder
+
+
+def _heading(
+    cols: dict[str, np.ndarray], vx: np.ndarray, vy: np.ndarray, estimator: str,
+    moving_speed: float, track_start: np.ndarray, starts: np.ndarray, window: int,
+    axis: np.ndarray | None,
+) -> np.ndarray:
+    """`[R]` rad: the file's course ("dataset"), else the velocity's direction while moving
+    faster than `moving_speed` m/s, held (`causal_heading`) or taken from the car's own
+    head-tail axis (`axis [R, 2]`, this frame) when slow or before a full velocity window."""
+    r = vx.shape[0]
+    moving = np.hypot(vx, vy) > moving_speed
+    fallback = np.arctan2(vy, vx)
+    axis_ok = np.zeros(r, dtype=bool)
+    if axis is not None:  # a slow car's own head-tail axis, measured in this very frame
+        axis_ok = np.isfinite(axis).all(axis=1) & (np.hypot(axis[:, 0], axis[:, 1]) > 0)
+        fallback = np.where(axis_ok, np.arctan2(axis[:, 1], axis[:, 0]), fallback)
+    if estimator == "dataset":
+        return np.radians(np.nan_to_num(cols[_COURSE]))
+    heading = causal_heading(np.arctan2(vy, vx), moving, track_start, fallback)
+    # the head-tail axis also where the velocity rests on less than a full window yet
+    lengths = np.diff(np.append(starts, r))
+    unsettled = np.arange(r) - np.repeat(starts, lengths) < window - 1
+    return np.where((~moving | unsettled) & axis_ok, fallback, heading)
+
+
 def read_citysim(
     path: str | Path,
     fps: float | None = None,
@@ -359,15 +401,7 @@ def read_citysim(
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: CitySim file not found")
-    if fps is not None and not (np.isfinite(fps) and fps > 0):
-        raise ValueError(f"{path}: fps must be > 0, got {fps!r}")
-    if not (np.isfinite(smoothing_window_s) and smoothing_window_s > 0):
-        raise ValueError(f"{path}: smoothing_window_s must be > 0, got {smoothing_window_s!r}")
-    check_estimator(estimator, where=f"{path}: ")
-    if polyorder is None:
-        polyorder = CENTRED_ORDER if estimator == "centred" else CAUSAL_ORDER
-    if polyorder < 1:
-        raise ValueError(f"{path}: polyorder must be >= 1 (a derivative is taken), got {polyorder}")
+    polyorder = _check_options(path, fps, smoothing_window_s, estimator, polyorder)
     cols = _read_sorted(path)
     rate = _frame_rate(path, cols, fps)
     frame, car = cols["frameNum"], cols["carId"]
@@ -380,21 +414,7 @@ def read_citysim(
     track_start = np.ones(car.shape[0], dtype=bool)
     track_start[1:] = car[1:] != car[:-1]
     length, width, axis = _sizes(cols, track_start)
-    moving = np.hypot(vx, vy) > moving_speed
-    fallback = np.arctan2(vy, vx)
-    axis_ok = np.zeros(car.shape[0], dtype=bool)
-    if axis is not None:  # a slow car's own head-tail axis, measured in this very frame
-        axis_ok = np.isfinite(axis).all(axis=1) & (np.hypot(axis[:, 0], axis[:, 1]) > 0)
-        fallback = np.where(axis_ok, np.arctan2(axis[:, 1], axis[:, 0]), fallback)
-    if estimator == "dataset":
-        heading = np.radians(np.nan_to_num(cols[_COURSE]))
-    else:
-        heading = causal_heading(np.arctan2(vy, vx), moving, track_start, fallback)
-        # the head-tail axis also where the velocity rests on less than a full window yet
-        lengths = np.diff(np.append(starts, car.shape[0]))
-        unsettled = np.arange(car.shape[0]) - np.repeat(starts, lengths) < window - 1
-        heading = np.where((~moving | unsettled) & axis_ok, fallback, heading)
-
+    heading = _heading(cols, vx, vy, estimator, moving_speed, track_start, starts, window, axis)
     lane_id = None
     if _LANE in cols:
         lane_raw = cols[_LANE]

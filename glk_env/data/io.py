@@ -128,6 +128,56 @@ def _derived(rec: Recording, lanes_from: str | Path | None, lanes_split: float |
         "lanes_source": "derived from the scored tracks", "lanes_from_scored_tracks": True}
 
 
+def _given_lanes(
+    path: Path, lanes: LaneMap | str | Path | None, lanes_from: str | Path | None,
+    lanes_split: float | None,
+) -> tuple[LaneMap | None, bool, dict[str, Any]]:
+    """`(given map or None, derive from tracks?, provenance)` from the lane options, checked
+    (ValueError naming the file: more than one of them, or a bad split)."""
+    _check_split(path, lanes_split)
+    if sum(x is not None for x in (lanes, lanes_from, lanes_split)) > 1:
+        raise ValueError(f"{path}: give at most one of lanes, lanes_from and lanes_split")
+    derive = (isinstance(lanes, str) and lanes == FROM_TRACKS) or lanes_from is not None or (
+        lanes_split is not None)
+    if isinstance(lanes, LaneMap):
+        return lanes, derive, {"lanes_source": "given (a LaneMap)"}
+    if lanes is not None and not derive:
+        return read_lanes(lanes), derive, {"lanes_source": f"given: {Path(lanes).name}"}
+    return None, derive, {}
+
+
+def _read_file(
+    path: Path, fps: float | None, agent_types: tuple[str, ...] | None, estimator: str,
+    given: LaneMap | None, derive: bool, source: dict[str, Any],
+) -> tuple[Recording, dict[str, Any]]:
+    """`(recording, provenance)`: the reader of the file's type, with the given lanes, else a
+    CSV's sidecar lanes file or the scenario's own AV2 map (when not deriving them)."""
+    low = path.name.lower()
+    if low.endswith(".csv") or low.endswith(".csv.gz"):
+        if given is None and not derive:
+            sidecar = lanes_sidecar(path)
+            if sidecar.is_file():
+                given, source = read_lanes(sidecar), {"lanes_source": f"lanes file {sidecar.name}"}
+        rec = read_citysim(path, fps=fps, agent_types=agent_types, lanes=given,
+                           estimator=estimator)
+        return rec, source
+    if low.endswith(".parquet"):
+        if fps is not None and fps != AV2_FPS:
+            raise ValueError(f"{path}: AV2 scenarios are {AV2_FPS:g} Hz, got fps={fps!r}")
+        rec = read_av2(
+            path,
+            object_types=("vehicle",) if agent_types is None else agent_types,
+            with_map=given is None and not derive,
+            estimator=estimator,
+        )
+        if given is not None:
+            return with_lanes(rec, given), source
+        if rec.lanes is not None:
+            return rec, {"lanes_source": "the scenario's AV2 map"}
+        return rec, source
+    raise ValueError(f"{path}: unknown recording type; expected .csv, .csv.gz or .parquet")
+
+
 def load_recording(
     path: str | Path,
     fps: float | None = None,
@@ -165,44 +215,8 @@ def load_recording(
             or any reader error.
     """
     path = Path(path)
-    low = path.name.lower()
-    _check_split(path, lanes_split)
-    if sum(x is not None for x in (lanes, lanes_from, lanes_split)) > 1:
-        raise ValueError(f"{path}: give at most one of lanes, lanes_from and lanes_split")
-    given: LaneMap | None = None
-    derive = (isinstance(lanes, str) and lanes == FROM_TRACKS) or lanes_from is not None or (
-        lanes_split is not None)
-    source: dict[str, Any] = {}
-    if isinstance(lanes, LaneMap):
-        given, source = lanes, {"lanes_source": "given (a LaneMap)"}
-    elif lanes is not None and not derive:
-        given, source = read_lanes(lanes), {"lanes_source": f"given: {Path(lanes).name}"}
-
-    if low.endswith(".csv") or low.endswith(".csv.gz"):
-        if given is None and not derive:
-            sidecar = lanes_sidecar(path)
-            if sidecar.is_file():
-                given, source = read_lanes(sidecar), {"lanes_source": f"lanes file {sidecar.name}"}
-        rec = read_citysim(path, fps=fps, agent_types=agent_types, lanes=given,
-                           estimator=estimator)
-    elif low.endswith(".parquet"):
-        if fps is not None and fps != AV2_FPS:
-            raise ValueError(f"{path}: AV2 scenarios are {AV2_FPS:g} Hz, got fps={fps!r}")
-        rec = read_av2(
-            path,
-            object_types=("vehicle",) if agent_types is None else agent_types,
-            with_map=given is None and not derive,
-            estimator=estimator,
-        )
-        if given is not None:
-            rec = with_lanes(rec, given)
-        elif rec.lanes is not None:
-            source = {"lanes_source": "the scenario's AV2 map"}
-    else:
-        raise ValueError(
-            f"{path}: unknown recording type; expected .csv, .csv.gz or .parquet"
-        )
-
+    given, derive, source = _given_lanes(path, lanes, lanes_from, lanes_split)
+    rec, source = _read_file(path, fps, agent_types, estimator, given, derive, source)
     if rec.lanes is None and given is None:
         derived, source = _derived(rec, lanes_from, lanes_split, estimator)
         rec = with_lanes(rec, derived)

@@ -49,6 +49,80 @@ def _is_number(value: Any) -> bool:
     )
 
 
+def _document(path: Path) -> tuple[list[Any], float]:
+    """`(lanes list, metres per unit)` of the file's top level; ValueError naming the file on
+    invalid JSON, a wrong `format`, unknown `units` or `lanes` not a list."""
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8-sig"))  # a BOM is accepted, as in CSVs
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise ValueError(f"{path}: top level must be a JSON object, got {type(doc).__name__}")
+    fmt = doc.get("format")
+    if fmt != LANES_FORMAT:
+        raise ValueError(f"{path}: 'format' must be {LANES_FORMAT!r}, got {fmt!r}")
+    units = doc.get("units", "m")
+    if units not in _UNITS:
+        raise ValueError(f"{path}: 'units' must be one of {sorted(_UNITS)}, got {units!r}")
+    lanes = doc.get("lanes")
+    if not isinstance(lanes, list):
+        raise ValueError(f"{path}: 'lanes' must be a list, got {type(lanes).__name__}")
+    return lanes, _UNITS[units]
+
+
+def _lane(path: Path, k: int, lane: Any) -> tuple[str, list[Any], Any, list[Any]]:
+    """`(id, centerline, width or None, successors)` of lane `k`, checked; ValueError naming
+    the file and the lane (index, id)."""
+    where = f"{path}: lane {k}"
+    if not isinstance(lane, dict):
+        raise ValueError(f"{where} must be an object, got {type(lane).__name__}")
+    lane_id = lane.get("id")
+    if isinstance(lane_id, bool) or not isinstance(lane_id, (str, int)) or lane_id == "":
+        raise ValueError(f"{where} has no valid 'id' (got {lane_id!r})")
+    lane_id = str(lane_id)
+    where = f"{path}: lane {k} (id {lane_id!r})"
+    if "centerline" not in lane:
+        raise ValueError(f"{where} has no 'centerline'")
+    line = lane["centerline"]
+    if (
+        not isinstance(line, list)
+        or len(line) == 0
+        or not all(
+            isinstance(p, list) and len(p) == 2 and all(_is_number(c) for c in p)
+            for p in line
+        )
+    ):
+        raise ValueError(
+            f"{where}: 'centerline' must be a non-empty list of [x, y] finite numbers"
+        )
+    width = lane.get("width")
+    if width is not None and not (_is_number(width) and float(width) > 0):
+        raise ValueError(f"{where}: 'width' must be a number > 0, got {width!r}")
+    nexts = lane.get("successors", [])
+    if not isinstance(nexts, list) or not all(
+        isinstance(s, (str, int)) and not isinstance(s, bool) for s in nexts
+    ):
+        raise ValueError(f"{where}: 'successors' must be a list of lane ids, got {nexts!r}")
+    return lane_id, line, width, nexts
+
+
+def _check_ids(path: Path, ids: list[str], succ_raw: list[list[str]]) -> None:
+    """ValueError naming the lane of a duplicated id or of a successor naming no lane."""
+    seen: dict[str, int] = {}
+    for k, lane_id in enumerate(ids):
+        if lane_id in seen:
+            raise ValueError(
+                f"{path}: lane {k} (id {lane_id!r}) duplicates the id of lane {seen[lane_id]}"
+            )
+        seen[lane_id] = k
+    for k, nexts in enumerate(succ_raw):
+        for s in nexts:
+            if s not in seen:
+                raise ValueError(
+                    f"{path}: lane {k} (id {ids[k]!r}) has unknown successor {s!r}"
+                )
+
+
 def read_lanes(path: str | Path) -> LaneMap:
     """Read a `glk-lanes/1` file into a `LaneMap` (metres).
 
@@ -68,76 +142,18 @@ def read_lanes(path: str | Path) -> LaneMap:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: lanes file not found")
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8-sig"))  # a BOM is accepted, as in CSVs
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(doc, dict):
-        raise ValueError(f"{path}: top level must be a JSON object, got {type(doc).__name__}")
-    fmt = doc.get("format")
-    if fmt != LANES_FORMAT:
-        raise ValueError(f"{path}: 'format' must be {LANES_FORMAT!r}, got {fmt!r}")
-    units = doc.get("units", "m")
-    if units not in _UNITS:
-        raise ValueError(f"{path}: 'units' must be one of {sorted(_UNITS)}, got {units!r}")
-    scale = _UNITS[units]
-    lanes = doc.get("lanes")
-    if not isinstance(lanes, list):
-        raise ValueError(f"{path}: 'lanes' must be a list, got {type(lanes).__name__}")
-
+    lanes, scale = _document(path)
     ids: list[str] = []
     lines: list[np.ndarray] = []
     widths: list[float | None] = []
     succ_raw: list[list[str]] = []
     for k, lane in enumerate(lanes):
-        where = f"{path}: lane {k}"
-        if not isinstance(lane, dict):
-            raise ValueError(f"{where} must be an object, got {type(lane).__name__}")
-        lane_id = lane.get("id")
-        if isinstance(lane_id, bool) or not isinstance(lane_id, (str, int)) or lane_id == "":
-            raise ValueError(f"{where} has no valid 'id' (got {lane_id!r})")
-        lane_id = str(lane_id)
-        where = f"{path}: lane {k} (id {lane_id!r})"
-        if "centerline" not in lane:
-            raise ValueError(f"{where} has no 'centerline'")
-        line = lane["centerline"]
-        if (
-            not isinstance(line, list)
-            or len(line) == 0
-            or not all(
-                isinstance(p, list) and len(p) == 2 and all(_is_number(c) for c in p)
-                for p in line
-            )
-        ):
-            raise ValueError(
-                f"{where}: 'centerline' must be a non-empty list of [x, y] finite numbers"
-            )
-        width = lane.get("width")
-        if width is not None and not (_is_number(width) and float(width) > 0):
-            raise ValueError(f"{where}: 'width' must be a number > 0, got {width!r}")
-        nexts = lane.get("successors", [])
-        if not isinstance(nexts, list) or not all(
-            isinstance(s, (str, int)) and not isinstance(s, bool) for s in nexts
-        ):
-            raise ValueError(f"{where}: 'successors' must be a list of lane ids, got {nexts!r}")
+        lane_id, line, width, nexts = _lane(path, k, lane)
         ids.append(lane_id)
         lines.append(np.asarray(line, dtype=np.float64) * scale)
         widths.append(None if width is None else float(width) * scale)
         succ_raw.append([str(s) for s in nexts])
-
-    seen: dict[str, int] = {}
-    for k, lane_id in enumerate(ids):
-        if lane_id in seen:
-            raise ValueError(
-                f"{path}: lane {k} (id {lane_id!r}) duplicates the id of lane {seen[lane_id]}"
-            )
-        seen[lane_id] = k
-    for k, nexts in enumerate(succ_raw):
-        for s in nexts:
-            if s not in seen:
-                raise ValueError(
-                    f"{path}: lane {k} (id {ids[k]!r}) has unknown successor {s!r}"
-                )
+    _check_ids(path, ids, succ_raw)
     try:
         return LaneMap.from_polylines(lines, ids=ids, widths=widths, successors=succ_raw)
     except ValueError as exc:  # the map's own checks (successor gaps, ...): name the file
