@@ -388,6 +388,158 @@ def _refine(
     return curve + shift[:, None] * normal
 
 
+def _check_knobs(
+    name: str, resample_points: int, min_tracks: int, savgol_window: int, savgol_order: int,
+    complete_fraction: float, distances: dict[str, float],
+) -> None:
+    """ValueError naming the recording and the knob on a non-positive or out-of-range value."""
+    if resample_points < 2:
+        raise ValueError(f"{name}: resample_points must be >= 2, got {resample_points}")
+    if min_tracks < 1:
+        raise ValueError(f"{name}: min_tracks must be >= 1, got {min_tracks}")
+    if savgol_order < 0 or savgol_window < 1:
+        raise ValueError(
+            f"{name}: savgol_window ({savgol_window}) must be >= 1 and savgol_order "
+            f"({savgol_order}) >= 0"
+        )
+    if not 0.0 <= complete_fraction <= 1.0:
+        raise ValueError(f"{name}: complete_fraction must be in [0, 1], got {complete_fraction!r}")
+    for label, value in distances.items():
+        if not (np.isfinite(value) and value >= 0):
+            raise ValueError(f"{name}: {label} must be >= 0, got {value!r}")
+
+
+def _moving_tracks(
+    recording: Recording, agent_types: tuple[str, ...] | None, min_travel_m: float,
+    savgol_window: int, savgol_order: int,
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """`(rows [R'], tracks)`: the recording rows of the kept types' tracks that move (bounding-box
+    diagonal >= min_travel_m, >= 2 rows), and those tracks smoothed, `[n_k, 2]` m each."""
+    rows = np.arange(recording.num_rows)
+    if agent_types is not None:
+        rows = rows[np.isin(recording.agent_type, np.asarray(agent_types, dtype=str))]
+    if rows.size == 0:
+        return rows, []
+    agent = recording.agent[rows]
+    bounds = _track_bounds(agent)
+    xy_all = np.stack([recording.x[rows], recording.y[rows]], axis=1)
+    lo = np.stack([np.minimum.reduceat(xy_all[:, i], bounds[:-1]) for i in (0, 1)], axis=1)
+    hi = np.stack([np.maximum.reduceat(xy_all[:, i], bounds[:-1]) for i in (0, 1)], axis=1)
+    travel = np.hypot(*(hi - lo).T)
+    moved = (travel >= max(min_travel_m, 1e-6)) & (np.diff(bounds) >= 2)
+    keep_rows = np.repeat(moved, np.diff(bounds))
+    rows, xy_all, agent = rows[keep_rows], xy_all[keep_rows], agent[keep_rows]
+    if rows.size == 0:
+        return rows, []
+    bounds = _track_bounds(agent)
+    return rows, [_smooth(xy_all[a:b], savgol_window, savgol_order)
+                  for a, b in itertools.pairwise(bounds)]
+
+
+def _zone_keys(
+    recording: Recording, rows: np.ndarray, num_tracks: int, min_zone_frames: int
+) -> tuple[list[object], np.ndarray, np.ndarray]:
+    """`(keys, valid [K], whole [K])` with zones: each track's zone sequence as its path key,
+    whether it has one, and every track complete (`track_paths`)."""
+    _, seqs = track_paths(recording, rows, min_zone_frames)
+    valid = np.array([len(s) > 0 for s in seqs], dtype=bool)
+    return list(seqs), valid, np.ones(num_tracks, dtype=bool)
+
+
+def _cluster_keys(
+    tracks: list[np.ndarray], resample_points: int, cut_m: float, boundary_margin_m: float,
+    max_lateral_m: float, complete_fraction: float, absorb_partial: bool,
+) -> tuple[list[object], np.ndarray, np.ndarray]:
+    """`(keys, valid [K], whole [K])` without zones: each track's cluster label as its path key,
+    whether it has one, and whether it is complete (`_cluster_tracks`)."""
+    labels, whole = _cluster_tracks(tracks, resample_points, cut_m, boundary_margin_m,
+                                    max_lateral_m, complete_fraction, absorb_partial)
+    return [int(c) for c in labels], labels >= 0, whole
+
+
+def _paths(
+    keys: list[object], valid: np.ndarray, min_tracks: int, use_lane_id: bool,
+    drop_subpaths: bool,
+) -> tuple[list[tuple[object, list[int]]], list[str]]:
+    """`(paths, ids)`: the tracks grouped by key (zone sequence or cluster), groups of at least
+    `min_tracks`, zone sequences contained in another dropped (`drop_subpaths`), in a stable
+    order (by sequence; by first track), with their lane ids."""
+    groups: dict[object, list[int]] = {}
+    for k, key in enumerate(keys):
+        if valid[k]:
+            groups.setdefault(key, []).append(k)
+    paths = [(key, members) for key, members in groups.items() if len(members) >= min_tracks]
+    if use_lane_id and drop_subpaths:
+        seqs_kept = [key for key, _ in paths]
+        paths = [(key, m) for key, m in paths
+                 if not any(_contains(other, key) for other in seqs_kept)]  # type: ignore[arg-type]
+    if use_lane_id:
+        paths.sort(key=lambda kv: kv[0])  # type: ignore[arg-type, return-value]
+        ids = ["-".join(str(z) for z in key) for key, _ in paths]  # type: ignore[attr-defined]
+    else:
+        paths.sort(key=lambda kv: min(kv[1]))
+        ids = [f"c{i}" for i in range(len(paths))]
+    return paths, ids
+
+
+def _centre_line(
+    tracks: list[np.ndarray], members: list[int], whole: np.ndarray, resample_points: int,
+    complete_fraction: float, refine_iterations: int, max_lateral_m: float,
+    savgol_window: int, savgol_order: int,
+) -> np.ndarray:
+    """`[resample_points, 2]` m: the path's centre line, the point-by-point average of its
+    (complete, long enough) tracks, refined laterally toward all of its points, smoothed."""
+    # without zones, a cluster of complete tracks averages those only (partial tracks
+    # joined it as support); a cluster of partial tracks averages all of its tracks
+    average = [k for k in members if whole[k]] or members
+    arc = np.array([_arc_length(tracks[k]) for k in average])
+    complete = [k for k, a in zip(average, arc, strict=True)
+                if a >= complete_fraction * arc.max()]
+    resampled = np.stack([resample_by_arc_length(tracks[k], resample_points)
+                          for k in complete])
+    curve = resampled.mean(axis=0)  # the paper: point-by-point average per path
+    points = np.concatenate([tracks[k] for k in members], axis=0)
+    for _ in range(max(0, refine_iterations)):
+        curve = _refine(curve, points, max_lateral_m)
+    return _smooth(curve, savgol_window, savgol_order)
+
+
+def _drop_contained(lines: list[np.ndarray], subpath_distance_m: float) -> list[np.ndarray]:
+    """The centre lines without those lying within `subpath_distance_m` of a longer one in
+    the same direction (a part of it)."""
+    length = np.array([np.sum(np.hypot(*np.diff(c, axis=0).T)) for c in lines])
+    heading = _mean_headings(np.stack([resample_by_arc_length(c, _CLUSTER_POINTS)
+                                       for c in lines]))
+    inside = [
+        any(length[j] > length[i]
+            and float(heading[i] @ heading[j]) > 0  # a lane the other way is no part
+            and _polyline_distance(lines[i], lines[j]).max() <= subpath_distance_m
+            for j in range(len(lines)) if j != i)
+        for i in range(len(lines))
+    ]
+    return [c for c, drop in zip(lines, inside, strict=True) if not drop]
+
+
+def _successors(
+    lines: list[np.ndarray], ids: list[str], successor_gap_m: float
+) -> dict[str, list[str]]:
+    """Lane id -> the lanes starting within `successor_gap_m` of its end, turning < pi/4."""
+    successors: dict[str, list[str]] = {lane_id: [] for lane_id in ids}
+    if not lines:
+        return successors
+    start = np.array([c[0] for c in lines])
+    end = np.array([c[-1] for c in lines])
+    h_start = np.array([np.arctan2(*(c[1] - c[0])[::-1]) for c in lines])
+    h_end = np.array([np.arctan2(*(c[-1] - c[-2])[::-1]) for c in lines])
+    gap = np.linalg.norm(end[:, None] - start[None], axis=2)
+    turn = np.abs((h_start[None] - h_end[:, None] + np.pi) % (2 * np.pi) - np.pi)
+    link = (gap < successor_gap_m) & (turn < np.pi / 4)
+    np.fill_diagonal(link, False)
+    for a, b in zip(*np.nonzero(link), strict=True):
+        successors[ids[a]].append(ids[b])
+    return successors
+
+
 def lanes_from_tracks(
     recording: Recording,
     resample_points: int = 100,
@@ -445,119 +597,29 @@ def lanes_from_tracks(
     Raises:
         ValueError: on non-positive knobs (`resample_points < 2`, `min_tracks < 1`, ...).
     """
-    name = recording.name
-    if resample_points < 2:
-        raise ValueError(f"{name}: resample_points must be >= 2, got {resample_points}")
-    if min_tracks < 1:
-        raise ValueError(f"{name}: min_tracks must be >= 1, got {min_tracks}")
-    if savgol_order < 0 or savgol_window < 1:
-        raise ValueError(
-            f"{name}: savgol_window ({savgol_window}) must be >= 1 and savgol_order "
-            f"({savgol_order}) >= 0"
-        )
-    if not 0.0 <= complete_fraction <= 1.0:
-        raise ValueError(f"{name}: complete_fraction must be in [0, 1], got {complete_fraction!r}")
-    for label, value in (("cluster_distance_m", cluster_distance_m),
-                         ("boundary_margin_m", boundary_margin_m),
-                         ("max_lateral_m", max_lateral_m), ("min_travel_m", min_travel_m)):
-        if not (np.isfinite(value) and value >= 0):
-            raise ValueError(f"{name}: {label} must be >= 0, got {value!r}")
-
-    rows = np.arange(recording.num_rows)
-    if agent_types is not None:
-        rows = rows[np.isin(recording.agent_type, np.asarray(agent_types, dtype=str))]
+    _check_knobs(recording.name, resample_points, min_tracks, savgol_window, savgol_order,
+                 complete_fraction, {"cluster_distance_m": cluster_distance_m,
+                 "boundary_margin_m": boundary_margin_m, "max_lateral_m": max_lateral_m,
+                 "min_travel_m": min_travel_m})
+    rows, tracks = _moving_tracks(recording, agent_types, min_travel_m, savgol_window,
+                                  savgol_order)
     if rows.size == 0:
         return LaneMap.empty()
-    agent = recording.agent[rows]
-    bounds = _track_bounds(agent)
-    xy_all = np.stack([recording.x[rows], recording.y[rows]], axis=1)
-    lo = np.stack([np.minimum.reduceat(xy_all[:, i], bounds[:-1]) for i in (0, 1)], axis=1)
-    hi = np.stack([np.maximum.reduceat(xy_all[:, i], bounds[:-1]) for i in (0, 1)], axis=1)
-    travel = np.hypot(*(hi - lo).T)
-    moved = (travel >= max(min_travel_m, 1e-6)) & (np.diff(bounds) >= 2)
-    keep_rows = np.repeat(moved, np.diff(bounds))
-    rows, xy_all, agent = rows[keep_rows], xy_all[keep_rows], agent[keep_rows]
-    if rows.size == 0:
-        return LaneMap.empty()
-    bounds = _track_bounds(agent)
-    tracks = [
-        _smooth(xy_all[a:b], savgol_window, savgol_order)
-        for a, b in itertools.pairwise(bounds)
-    ]
-
     if use_lane_id is None:
         use_lane_id = bool(np.any(recording.lane_id[rows] >= 0))
-    whole = np.ones(len(tracks), dtype=bool)  # tracks that may enter a path's average
-    if use_lane_id:
-        _, seqs = track_paths(recording, rows, min_zone_frames)
-        keys: list[object] = list(seqs)
-        valid = np.array([len(s) > 0 for s in seqs], dtype=bool)
-    else:
-        labels, whole = _cluster_tracks(
-            tracks, resample_points, cluster_distance_m, boundary_margin_m, max_lateral_m,
-            complete_fraction, drop_subpaths,
-        )
-        keys = [int(c) for c in labels]
-        valid = labels >= 0
-
-    groups: dict[object, list[int]] = {}
-    for k, key in enumerate(keys):
-        if valid[k]:
-            groups.setdefault(key, []).append(k)
-    paths = [(key, members) for key, members in groups.items() if len(members) >= min_tracks]
-    if use_lane_id and drop_subpaths:
-        seqs_kept = [key for key, _ in paths]
-        paths = [(key, m) for key, m in paths
-                 if not any(_contains(other, key) for other in seqs_kept)]  # type: ignore[arg-type]
-    if use_lane_id:
-        paths.sort(key=lambda kv: kv[0])  # type: ignore[arg-type, return-value]
-        ids = ["-".join(str(z) for z in key) for key, _ in paths]  # type: ignore[attr-defined]
-    else:
-        paths.sort(key=lambda kv: min(kv[1]))
-        ids = [f"c{i}" for i in range(len(paths))]
-
-    lines: list[np.ndarray] = []
-    for _, members in paths:
-        # without zones, a cluster of complete tracks averages those only (partial tracks
-        # joined it as support); a cluster of partial tracks averages all of its tracks
-        average = [k for k in members if whole[k]] or members
-        arc = np.array([_arc_length(tracks[k]) for k in average])
-        complete = [k for k, a in zip(average, arc, strict=True)
-                    if a >= complete_fraction * arc.max()]
-        resampled = np.stack([resample_by_arc_length(tracks[k], resample_points)
-                              for k in complete])
-        curve = resampled.mean(axis=0)  # the paper: point-by-point average per path
-        points = np.concatenate([tracks[k] for k in members], axis=0)
-        for _ in range(max(0, refine_iterations)):
-            curve = _refine(curve, points, max_lateral_m)
-        curve = _smooth(curve, savgol_window, savgol_order)
-        lines.append(curve)
-
+    keys, valid, whole = (
+        _zone_keys(recording, rows, len(tracks), min_zone_frames) if use_lane_id else
+        _cluster_keys(tracks, resample_points, cluster_distance_m, boundary_margin_m,
+                      max_lateral_m, complete_fraction, drop_subpaths))
+    paths, ids = _paths(keys, valid, min_tracks, use_lane_id, drop_subpaths)
+    lines = [
+        _centre_line(tracks, members, whole, resample_points, complete_fraction,
+                     refine_iterations, max_lateral_m, savgol_window, savgol_order)
+        for _, members in paths
+    ]
     if drop_subpaths and not use_lane_id and len(lines) > 1:
-        length = np.array([np.sum(np.hypot(*np.diff(c, axis=0).T)) for c in lines])
-        heading = _mean_headings(np.stack([resample_by_arc_length(c, _CLUSTER_POINTS)
-                                           for c in lines]))
-        inside = [
-            any(length[j] > length[i]
-                and float(heading[i] @ heading[j]) > 0  # a lane the other way is no part
-                and _polyline_distance(lines[i], lines[j]).max() <= subpath_distance_m
-                for j in range(len(lines)) if j != i)
-            for i in range(len(lines))
-        ]
-        lines = [c for c, drop in zip(lines, inside, strict=True) if not drop]
+        lines = _drop_contained(lines, subpath_distance_m)
         ids = [f"c{i}" for i in range(len(lines))]
-
-    successors: dict[str, list[str]] = {lane_id: [] for lane_id in ids}
-    if lines:
-        start = np.array([c[0] for c in lines])
-        end = np.array([c[-1] for c in lines])
-        h_start = np.array([np.arctan2(*(c[1] - c[0])[::-1]) for c in lines])
-        h_end = np.array([np.arctan2(*(c[-1] - c[-2])[::-1]) for c in lines])
-        gap = np.linalg.norm(end[:, None] - start[None], axis=2)
-        turn = np.abs((h_start[None] - h_end[:, None] + np.pi) % (2 * np.pi) - np.pi)
-        link = (gap < successor_gap_m) & (turn < np.pi / 4)
-        np.fill_diagonal(link, False)
-        for a, b in zip(*np.nonzero(link), strict=True):
-            successors[ids[a]].append(ids[b])
     widths = [width] * len(lines) if width is not None else None
-    return LaneMap.from_polylines(lines, ids=ids, widths=widths, successors=successors)
+    return LaneMap.from_polylines(lines, ids=ids, widths=widths,
+                                  successors=_successors(lines, ids, successor_gap_m))
