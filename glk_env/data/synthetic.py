@@ -50,6 +50,8 @@ from __future__ import annotations
 import gzip
 import io
 import json
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -136,49 +138,11 @@ _IDM_CLASS_SETTINGS = ("DISTANCE_WANTED", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN")
 """IDMVehicle class attributes that highway-env's intersection-v0 overwrites on reset."""
 
 
-def simulate_intersection(
-    seed: int = 0,
-    duration_s: float = 120.0,
-    fps: float = 30.0,
-    *,
-    warmup_s: float = 20.0,
-    mean_headway_s: float = 10.0,
-    min_headway_s: float = 2.0,
-    remove_margin_m: float = 3.0,
-    stuck_after_s: float = 4.0,
-) -> SyntheticTracks:
-    """Run the IDM intersection traffic and return the clean tracks (see the module docstring).
-
-    Args:
-        seed: seeds every random draw (spawns, destinations, driver parameters).
-        duration_s: recorded time, s (> 0); `round(duration_s * fps)` frames.
-        fps: frames per second = simulation frequency, Hz (> 0, at least 2).
-        warmup_s: simulated time before frame 0, s (>= 0).
-        mean_headway_s: mean time between arrivals at each of the four entries, s.
-        min_headway_s: smallest time between two arrivals at one entry, s.
-        remove_margin_m: cars are removed this far before the end of their exit lane, m.
-        stuck_after_s: a car stopped this long inside the junction ignores its leader and any
-            yield order until it moves again (breaks highway-env gridlocks), s.
-
-    Raises:
-        ValueError: naming the parameter, on non-positive durations/rates.
-    """
-    from highway_env.envs.intersection_env import IntersectionEnv
+def _intersection_idm(dt: float, stuck_after_s: float) -> type:
+    """The IDM vehicle class of the simulation (intersection-v0's settings on a subclass;
+    leaders kept only ahead, a yield order between two cars ahead of each other, and a
+    gridlock breaker), for simulation step `dt` s."""
     from highway_env.vehicle.behavior import IDMVehicle
-
-    from glk_env.wrappers.highway import lane_map_from_road
-
-    duration_s = _check_positive("duration_s", duration_s)
-    fps = _check_positive("fps", fps)
-    if fps < 2:
-        raise ValueError(f"fps must be >= 2 (highway-env regulates at 2 Hz), got {fps!r}")
-    warmup_s = _check_positive("warmup_s", warmup_s, allow_zero=True)
-    mean_headway_s = _check_positive("mean_headway_s", mean_headway_s)
-    min_headway_s = _check_positive("min_headway_s", min_headway_s, allow_zero=True)
-    remove_margin_m = _check_positive("remove_margin_m", remove_margin_m, allow_zero=True)
-    stuck_after_s = _check_positive("stuck_after_s", stuck_after_s)
-
-    dt = 1.0 / fps
 
     class _IntersectionIDM(IDMVehicle):
         # intersection-v0's settings, set on a subclass: highway-env sets them on IDMVehicle
@@ -228,6 +192,15 @@ def simulate_intersection(
             super().step(dt)
             self.stuck_s = self.stuck_s + dt if self.speed < 0.5 else 0.0
 
+    return _IntersectionIDM
+
+
+@contextmanager
+def _isolated_highway_env(seed: int) -> Iterator[None]:
+    """numpy's global generator seeded with `seed` inside, and it and highway-env's
+    IDMVehicle class settings restored afterwards (whatever happens inside)."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
     saved_state = np.random.get_state()
     # intersection-v0's reset writes its IDM settings onto highway-env's IDMVehicle class
     # itself; put them back afterwards, or every later highway-env run in this process (say
@@ -235,91 +208,7 @@ def simulate_intersection(
     saved_idm = {a: IDMVehicle.__dict__[a] for a in _IDM_CLASS_SETTINGS if a in IDMVehicle.__dict__}
     np.random.seed(seed % 2**32)
     try:
-        env = IntersectionEnv(config={"initial_vehicle_count": 1, "controlled_vehicles": 1})
-        env.reset(seed=int(seed))
-        road = env.road
-        rng = np.random.default_rng([int(seed), 20240611])
-        road.np_random = rng
-        road.vehicles = []  # no ego, no pre-placed traffic
-        env.controlled_vehicles = []
-        network = road.network
-        lanes, lane_index = lane_map_from_road(network)
-        names = tuple(lanes.ids)
-
-        warmup_steps = round(warmup_s * fps)
-        record_steps = round(duration_s * fps)
-        entries = [network.get_lane((f"o{k}", f"ir{k}", 0)) for k in range(4)]
-        spawn_s = 5.0
-        spawn_points = np.array([lane.position(spawn_s, 0.0) for lane in entries])
-        next_arrival = rng.exponential(mean_headway_s, size=4)
-        car_of: dict[int, int] = {}
-        keep_alive: list[Any] = []
-        crashed: set[int] = set()
-
-        rows_frame: list[np.ndarray] = []
-        rows_car: list[np.ndarray] = []
-        rows_state: list[np.ndarray] = []
-        rows_lane: list[np.ndarray] = []
-
-        for step in range(warmup_steps + record_steps):
-            t = step * dt
-            # Arrivals: a due car waits while another car is within 15 m of its spawn point.
-            for k in np.flatnonzero(next_arrival <= t):
-                if road.vehicles:
-                    pos = np.array([v.position for v in road.vehicles])
-                    d = np.hypot(*(pos - spawn_points[k]).T)
-                    if d.min() < 15.0:
-                        continue
-                destination = (k + rng.integers(1, 4)) % 4
-                vehicle = _IntersectionIDM.make_on_lane(
-                    road,
-                    (f"o{k}", f"ir{k}", 0),
-                    longitudinal=spawn_s,
-                    speed=float(rng.uniform(7.0, 9.0)),
-                )
-                vehicle.plan_route_to(f"o{destination}")
-                vehicle.randomize_behavior()
-                # highway-env's priority rules do not prevent every conflict, and a crashed
-                # car stops for good and jams the junction: cars here never crash (they may
-                # rarely overlap for a moment instead; `overlaps` counts such frames).
-                vehicle.collidable = False
-                road.vehicles.append(vehicle)
-                car_of[id(vehicle)] = len(keep_alive) + 1
-                vehicle.synth_id = len(keep_alive) + 1
-                keep_alive.append(vehicle)
-                next_arrival[k] = t + max(min_headway_s, rng.exponential(mean_headway_s))
-
-            if step >= warmup_steps and road.vehicles:
-                vs = road.vehicles
-                n = len(vs)
-                rows_frame.append(np.full(n, step - warmup_steps, dtype=np.int64))
-                rows_car.append(np.array([car_of[id(v)] for v in vs], dtype=np.int64))
-                rows_state.append(
-                    np.array(
-                        [(*v.position, v.heading, v.speed, v.LENGTH, v.WIDTH) for v in vs],
-                        dtype=np.float64,
-                    )
-                )
-                rows_lane.append(
-                    np.array([lane_index.get(tuple(v.lane_index), -1) for v in vs])
-                )
-                crashed.update(id(v) for v in vs if v.crashed)
-
-            road.act()
-            road.step(dt)
-
-            # Departures: near the end of an exit lane ("il*" -> "o*").
-            road.vehicles = [
-                v
-                for v in road.vehicles
-                if not (
-                    str(v.lane_index[0]).startswith("il")
-                    and str(v.lane_index[1]).startswith("o")
-                    and v.lane.local_coordinates(v.position)[0]
-                    >= v.lane.length - remove_margin_m
-                )
-            ]
-        env.close()
+        yield
     finally:
         np.random.set_state(saved_state)
         for attr in _IDM_CLASS_SETTINGS:
@@ -328,29 +217,165 @@ def simulate_intersection(
             elif attr in IDMVehicle.__dict__:
                 delattr(IDMVehicle, attr)
 
-    if rows_frame:
-        frame = np.concatenate(rows_frame)
-        car = np.concatenate(rows_car)
-        state = np.concatenate(rows_state)
-        lane = np.concatenate(rows_lane).astype(np.int64)
-    else:
-        frame = car = lane = np.zeros(0, dtype=np.int64)
-        state = np.zeros((0, 6))
-    order = np.lexsort((car, frame))
-    state = state[order]
-    return SyntheticTracks(
-        fps=fps,
-        frame=frame[order],
-        car=car[order],
-        position=state[:, 0:2],
-        heading=state[:, 2],
-        speed=state[:, 3],
-        size=state[:, 4:6],
-        lane=lane[order],
-        lanes=lanes,
-        lane_names=names,
-        crashes=len(crashed),
-    )
+
+_SPAWN_S = 5.0  # m along the approach lane where cars enter
+_SPAWN_CLEAR_M = 15.0  # a due car waits while another car is this close to its spawn point
+
+
+class _Traffic:
+    """One simulation's cars and rows (local to one `simulate_intersection` call)."""
+
+    def __init__(self, road: Any, rng: np.random.Generator, vehicle_class: type,
+                 lane_index: dict[Any, int], mean_headway_s: float, min_headway_s: float,
+                 remove_margin_m: float) -> None:
+        self.road, self.rng, self.vehicle_class = road, rng, vehicle_class
+        self.lane_index = lane_index
+        self.mean_headway_s, self.min_headway_s = mean_headway_s, min_headway_s
+        self.remove_margin_m = remove_margin_m
+        entries = [road.network.get_lane((f"o{k}", f"ir{k}", 0)) for k in range(4)]
+        self.spawn_points = np.array([lane.position(_SPAWN_S, 0.0) for lane in entries])
+        self.next_arrival = rng.exponential(mean_headway_s, size=4)
+        self.car_of: dict[int, int] = {}
+        self.keep_alive: list[Any] = []
+        self.crashed: set[int] = set()
+        self.rows: dict[str, list[np.ndarray]] = {"frame": [], "car": [], "state": [],
+                                                  "lane": []}
+
+    def arrivals(self, t: float) -> None:
+        """Cars due at time `t` s enter (a due car waits while its entry is occupied)."""
+        road, rng = self.road, self.rng
+        for k in np.flatnonzero(self.next_arrival <= t):
+            if road.vehicles:
+                pos = np.array([v.position for v in road.vehicles])
+                d = np.hypot(*(pos - self.spawn_points[k]).T)
+                if d.min() < _SPAWN_CLEAR_M:
+                    continue
+            destination = (k + rng.integers(1, 4)) % 4
+            vehicle = self.vehicle_class.make_on_lane(  # type: ignore[attr-defined]
+                road, (f"o{k}", f"ir{k}", 0), longitudinal=_SPAWN_S,
+                speed=float(rng.uniform(7.0, 9.0)),
+            )
+            vehicle.plan_route_to(f"o{destination}")
+            vehicle.randomize_behavior()
+            # highway-env's priority rules do not prevent every conflict, and a crashed
+            # car stops for good and jams the junction: cars here never crash (they may
+            # rarely overlap for a moment instead; `overlaps` counts such frames).
+            vehicle.collidable = False
+            road.vehicles.append(vehicle)
+            self.car_of[id(vehicle)] = len(self.keep_alive) + 1
+            vehicle.synth_id = len(self.keep_alive) + 1
+            self.keep_alive.append(vehicle)
+            self.next_arrival[k] = t + max(self.min_headway_s,
+                                           rng.exponential(self.mean_headway_s))
+
+    def record(self, frame: int) -> None:
+        """One row per car on the road at `frame`."""
+        vs = self.road.vehicles
+        if not vs:
+            return
+        self.rows["frame"].append(np.full(len(vs), frame, dtype=np.int64))
+        self.rows["car"].append(np.array([self.car_of[id(v)] for v in vs], dtype=np.int64))
+        self.rows["state"].append(np.array(
+            [(*v.position, v.heading, v.speed, v.LENGTH, v.WIDTH) for v in vs],
+            dtype=np.float64))
+        self.rows["lane"].append(
+            np.array([self.lane_index.get(tuple(v.lane_index), -1) for v in vs]))
+        self.crashed.update(id(v) for v in vs if v.crashed)
+
+    def departures(self) -> None:
+        """Cars near the end of an exit lane ("il*" -> "o*") leave."""
+        self.road.vehicles = [
+            v
+            for v in self.road.vehicles
+            if not (
+                str(v.lane_index[0]).startswith("il")
+                and str(v.lane_index[1]).startswith("o")
+                and v.lane.local_coordinates(v.position)[0]
+                >= v.lane.length - self.remove_margin_m
+            )
+        ]
+
+    def tracks(self, fps: float, lanes: LaneMap, names: tuple[str, ...]) -> SyntheticTracks:
+        """The recorded rows as `SyntheticTracks`, sorted by (frame, car)."""
+        if self.rows["frame"]:
+            frame, car, state, lane = (np.concatenate(self.rows[k])
+                                       for k in ("frame", "car", "state", "lane"))
+            lane = lane.astype(np.int64)
+        else:
+            frame = car = lane = np.zeros(0, dtype=np.int64)
+            state = np.zeros((0, 6))
+        order = np.lexsort((car, frame))
+        state = state[order]
+        return SyntheticTracks(
+            fps=fps, frame=frame[order], car=car[order], position=state[:, 0:2],
+            heading=state[:, 2], speed=state[:, 3], size=state[:, 4:6], lane=lane[order],
+            lanes=lanes, lane_names=names, crashes=len(self.crashed),
+        )
+
+
+def simulate_intersection(
+    seed: int = 0,
+    duration_s: float = 120.0,
+    fps: float = 30.0,
+    *,
+    warmup_s: float = 20.0,
+    mean_headway_s: float = 10.0,
+    min_headway_s: float = 2.0,
+    remove_margin_m: float = 3.0,
+    stuck_after_s: float = 4.0,
+) -> SyntheticTracks:
+    """Run the IDM intersection traffic and return the clean tracks (see the module docstring).
+
+    Args:
+        seed: seeds every random draw (spawns, destinations, driver parameters).
+        duration_s: recorded time, s (> 0); `round(duration_s * fps)` frames.
+        fps: frames per second = simulation frequency, Hz (> 0, at least 2).
+        warmup_s: simulated time before frame 0, s (>= 0).
+        mean_headway_s: mean time between arrivals at each of the four entries, s.
+        min_headway_s: smallest time between two arrivals at one entry, s.
+        remove_margin_m: cars are removed this far before the end of their exit lane, m.
+        stuck_after_s: a car stopped this long inside the junction ignores its leader and any
+            yield order until it moves again (breaks highway-env gridlocks), s.
+
+    Raises:
+        ValueError: naming the parameter, on non-positive durations/rates.
+    """
+    from highway_env.envs.intersection_env import IntersectionEnv
+
+    from glk_env.wrappers.highway import lane_map_from_road
+
+    duration_s = _check_positive("duration_s", duration_s)
+    fps = _check_positive("fps", fps)
+    if fps < 2:
+        raise ValueError(f"fps must be >= 2 (highway-env regulates at 2 Hz), got {fps!r}")
+    warmup_s = _check_positive("warmup_s", warmup_s, allow_zero=True)
+    mean_headway_s = _check_positive("mean_headway_s", mean_headway_s)
+    min_headway_s = _check_positive("min_headway_s", min_headway_s, allow_zero=True)
+    remove_margin_m = _check_positive("remove_margin_m", remove_margin_m, allow_zero=True)
+    stuck_after_s = _check_positive("stuck_after_s", stuck_after_s)
+    dt = 1.0 / fps
+    vehicle_class = _intersection_idm(dt, stuck_after_s)
+    with _isolated_highway_env(seed):
+        env = IntersectionEnv(config={"initial_vehicle_count": 1, "controlled_vehicles": 1})
+        env.reset(seed=int(seed))
+        road = env.road
+        rng = np.random.default_rng([int(seed), 20240611])
+        road.np_random = rng
+        road.vehicles = []  # no ego, no pre-placed traffic
+        env.controlled_vehicles = []
+        lanes, lane_index = lane_map_from_road(road.network)
+        traffic = _Traffic(road, rng, vehicle_class, lane_index, mean_headway_s,
+                           min_headway_s, remove_margin_m)
+        warmup_steps = round(warmup_s * fps)
+        for step in range(warmup_steps + round(duration_s * fps)):
+            traffic.arrivals(step * dt)
+            if step >= warmup_steps:
+                traffic.record(step - warmup_steps)
+            road.act()
+            road.step(dt)
+            traffic.departures()
+        env.close()
+    return traffic.tracks(fps, lanes, tuple(lanes.ids))
 
 
 def tracks_to_citysim(
