@@ -28,12 +28,27 @@ from itertools import product
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from glk_env.bench import Protocol, evaluate_recording
-from glk_env.bench.fit import COMPONENTS, OBJECTIVES, fit_recording
+from glk_env.bench.fit import (
+    COMPONENTS,
+    OBJECTIVES,
+    StackedInstants,
+    fit_instants,
+    fit_recording,
+    stack_instants,
+)
+from glk_env.bench.fit_gain_scale import AlignedPrediction, ml_scale, scaled_variances
+from glk_env.bench.protocol import aligned_prediction, score_sample_index
 from glk_env.bench.report import json_ready
 from glk_env.data.io import load_recording
 from glk_env.data.recording import Recording
 from glk_env.data.synthetic import default_recording_paths
+from glk_env.metrics.calibration import coverage, ellipse_level
+from glk_env.metrics.displacement import masked_mean
+from glk_env.metrics.probabilistic import mixture_nll
+from glk_env.predictors.base import make
 from glk_env.predictors.param_file import ParamFile, make_with_params, write_params
 
 REPO = Path(__file__).resolve().parents[1]
@@ -69,6 +84,74 @@ def _score(rec: Recording, params: ParamFile | None, protocol: Protocol) -> dict
                   "mode_68_3s": cov["mode_68"][j], "mode_95_3s": cov["mode_95"][j]}
         if "mixture_95" in cov:
             out[m]["mixture_95_3s"] = cov["mixture_95"][j]
+    return out
+
+
+def _glk_rows(
+    stacked: StackedInstants, params: ParamFile | None, protocol: Protocol,
+    scale: float = 1.0,
+) -> tuple[AlignedPrediction, np.ndarray]:
+    """glk-cv (the set's variances times `scale`) on the stacked instants, and `[R]` bool: the
+    rows on its CV fallback (no usable lane)."""
+    kw = dict(params.models.get("glk-cv", {})) if params is not None else {}
+    glk = make("glk-cv", **scaled_variances(kw, scale)) if kw else make("glk-cv")
+    pred = glk.predict(stacked.scene, protocol.horizon_s, protocol.predict_dt)
+    aligned = aligned_prediction(pred, stacked.scene.ids, score_sample_index(protocol))
+    return aligned, pred.lane[:, 0] < 0
+
+
+def _coverage_3s(aligned: AlignedPrediction, truth: np.ndarray, protocol: Protocol,
+                 rows: np.ndarray) -> float | None:
+    """95 % coverage at 3 s of the most probable (only) mode on `rows`."""
+    if not rows.any():
+        return None
+    j = int(np.argmin(np.abs(protocol.score_times - 3.0)))
+    xy, cov = aligned[0][rows, 0, j], aligned[1][rows, 0, j]
+    return coverage(ellipse_level(xy, cov, truth[rows, j]), 0.95)
+
+
+def _with_cv_fallback(
+    aligned: AlignedPrediction, fallback: np.ndarray, stacked: StackedInstants,
+    params: ParamFile | None, protocol: Protocol,
+) -> AlignedPrediction:
+    """The fallback rows' covariances replaced by the `cv` model's (the set's cv variance)."""
+    cv = make_with_params("cv", params).predict(stacked.scene, protocol.horizon_s,
+                                                protocol.predict_dt)
+    cv_cov = aligned_prediction(cv, stacked.scene.ids, score_sample_index(protocol))[1]
+    cov = np.where(fallback[:, None, None, None, None], cv_cov, aligned[1])
+    return aligned[0], cov, aligned[2], aligned[3]
+
+
+def _fallback_diagnostic(
+    stacked: dict[str, StackedInstants], fitted_on: str | None, params: ParamFile | None,
+    protocol: Protocol,
+) -> dict[str, Any]:
+    """Per scored recording: glk-cv's 95 % coverage at 3 s on its lane rows and on its CV
+    fallback rows, and, for a fitted set, the what-if "the fallback takes the cv model's own
+    fitted variance, the common scale c is refitted on the lane rows of the fit recording"
+    (not a model of the package: Theorem 1's fallback shares sigma_cv2 with the blend)."""
+    out: dict[str, Any] = {}
+    scale = None
+    if fitted_on is not None:
+        own = stacked[fitted_on]
+        aligned, fallback = _glk_rows(own, params, protocol)
+        lane = ~fallback
+        sub = tuple(a[lane] for a in aligned)
+        scale = ml_scale(sub, own.truth[lane])[0] if lane.any() else 1.0  # type: ignore[arg-type]
+    for name, st in stacked.items():
+        aligned, fallback = _glk_rows(st, params, protocol)
+        row: dict[str, Any] = {
+            "fallback_share": float(fallback.mean()),
+            "lane_95_3s": _coverage_3s(aligned, st.truth, protocol, ~fallback),
+            "fallback_95_3s": _coverage_3s(aligned, st.truth, protocol, fallback)}
+        if scale is not None:
+            what, fb = _glk_rows(st, params, protocol, scale)
+            what = _with_cv_fallback(what, fb, st, params, protocol)
+            row["what_if"] = {
+                "lane_scale": scale,
+                "nll": masked_mean(mixture_nll(*what[:2], st.truth, what[2], None, what[3]))[0],
+                "mode_95_3s": _coverage_3s(what, st.truth, protocol, np.ones(fb.size, bool))}
+        out[name] = row
     return out
 
 
@@ -127,6 +210,23 @@ def _markdown(doc: dict[str, Any]) -> str:
             f"{r(m['glk-cv']['sigma_ls2'])} | {r(f['gain'])} | {r(f['noise'])} | "
             f"{_fmt(f.get('scale'), 4)} | "
             f"{f['nll_start']:.3f} -> {f['nll']:.3f} |")
+    lines += ["", "glk-cv's CV fallback (agents without a usable lane take CV with glk-cv's own "
+              "sigma_cv2 = Sigma / (1 - K)): its share of the predictions and the 95 % "
+              "coverage at 3 s on lane and fallback rows. *What-if* (not a model of the "
+              "package): the fallback rows take the cv model's covariance with the set's cv "
+              "variance, and the common scale c of glk-cv is refitted on the lane rows of the "
+              "fit recording.", "",
+              "| set | scored on | held out | fallback share | lane rows 95 % @ 3 s | "
+              "fallback rows 95 % @ 3 s | what-if 95 % @ 3 s | what-if NLL |",
+              "|---|---|---|---:|---:|---:|---:|---:|"]
+    for row in doc["rows"]:
+        f = row["fallback"]
+        w = f.get("what_if", {})
+        lines.append(
+            f"| {row['set']} | {row['scored_on']} | {'yes' if row['held_out'] else ''} | "
+            f"{f['fallback_share']:.2f} | {_fmt(f['lane_95_3s'])} | "
+            f"{_fmt(f['fallback_95_3s'])} | {_fmt(w.get('mode_95_3s'))} | "
+            f"{_fmt(w.get('nll'))} |")
     lines.append("")
     return "\n".join(lines)
 
@@ -166,13 +266,16 @@ def main(argv: list[str] | None = None) -> int:
             sets[name] = (rec_name, params)
             fits_doc[name] = params.to_json()
     rows = []
+    stacked = {n: stack_instants(fit_instants(r, protocol)) for n, r in recordings.items()}
     for set_name, (fitted_on, params) in sets.items():
+        diagnostic = _fallback_diagnostic(stacked, fitted_on, params, protocol)
         for rec_name, rec in recordings.items():
             print(f"scoring {set_name} on {rec_name}", file=sys.stderr)
             scores = _score(rec, params, protocol)
             rows.append({"set": set_name, "scored_on": rec_name,
                          "held_out": fitted_on is not None and fitted_on != rec_name,
-                         "scores": scores, "verdict": _verdict(scores)})
+                         "scores": scores, "verdict": _verdict(scores),
+                         "fallback": diagnostic[rec_name]})
     doc = json_ready({"protocol": protocol.to_dict(), "target_coverage_95_3s": TARGET_COVERAGE,
                       "fits": fits_doc, "rows": rows})
     (args.out / "calibration_cross.json").write_text(json.dumps(doc, indent=2) + "\n")

@@ -28,6 +28,12 @@ def test_calibration_cross_smoke(tmp_path: Path):
         assert row["verdict"]["glk_minus_ls_ade"] == pytest.approx(glk["ade"] - ls["ade"])
         assert row["verdict"]["coverage_95_3s_in_90_98"] == (0.9 <= glk["mode_95_3s"] <= 0.98)
         assert "mixture_95_3s" in row["scores"]["glk-cv-mm"]
+        fb = row["fallback"]
+        assert 0.0 <= fb["fallback_share"] <= 1.0
+        assert ("what_if" in fb) == (fitted_on is not None)
+        if fb["fallback_share"] == 0.0:  # every row on a lane: the lane rows are all rows
+            assert fb["fallback_95_3s"] is None
+            assert fb["lane_95_3s"] == pytest.approx(glk["mode_95_3s"], abs=1e-12)
     params = load_params(out / "params_fit-av2-scalar-nll.json")
     assert params.models["glk-cv-mm"] == params.models["glk-cv"]
     assert params.fit["objective"] == "nll"
