@@ -25,6 +25,11 @@ with inverse s_cv^2 = Sigma / (1 - K), s_ls^2 = Sigma / K. Fitting the two varia
 therefore fitting the gain (which alone sets the mean: how fast the prediction turns onto the
 lane) and the noise level (which, with K, sets the spread) together; a third "gain" parameter
 would be a model outside Theorem 1. `ModelFit` reports K and Sigma beside the variances.
+
+Objectives (`OBJECTIVES`, `fit_recording(objective=...)`, `glk-fit --objective`): "nll" (the
+default, all of the above) or "ade-scale": scaling both variances by c keeps K, hence the mean,
+and scales every covariance by c, so the gain can be chosen for the mean (the bench ADE) and the
+common scale for the spread (the bench NLL): `glk_env.bench.fit_gain_scale`.
 """
 
 from __future__ import annotations
