@@ -84,6 +84,7 @@ from glk_env.geometry import kernels
 from glk_env.geometry.lane_map import LaneMap
 from glk_env.geometry.map_index import MapIndex
 from glk_env.geometry.projection import lane_segment_pack, project_onto_map
+from glk_env.history import HistoryBuffer, pack_states
 from glk_env.predictors.params import check_flag
 from glk_env.scene import AgentHistory, Scene
 
@@ -451,12 +452,9 @@ class CitySimReplayEnv(gym.Env):
             _RoadCheck(lanes) if lanes is not None and lanes.num_segments > 0 else None
         )
         self._reactive = ReactiveTraffic(rec) if cfg["reactive"] in (True, "idm") else None
-        self._hist_len = max(2, round(float(cfg["history_s"]) * pf) + 1)
-        a = rec.agent_ids.shape[0]
-        self._hist_pos = np.zeros((self._hist_len, a, 2))
-        self._hist_vel = np.zeros((self._hist_len, a, 2))
-        self._hist_head = np.zeros((self._hist_len, a))
-        self._hist_valid = np.zeros((self._hist_len, a), dtype=bool)
+        # simulated states by recording agent row (`_push_history`), one step = 1 / pf
+        self._ring = HistoryBuffer(max(2, round(float(cfg["history_s"]) * pf) + 1),
+                                   rec.agent_ids.shape[0], 1.0 / pf)
         self._dirty = False
 
     def _rng(self) -> np.random.Generator:
@@ -522,7 +520,7 @@ class CitySimReplayEnv(gym.Env):
             np.zeros(self.action_type.size, np.float32)  # action_space.shape == (size,)
             if isinstance(self.action_type, ContinuousAction) else 0
         )
-        self._hist_valid[:] = False
+        self._ring.clear()
         if self._reactive is not None:
             self._reactive.reset()
         self._crashed = False
@@ -685,17 +683,11 @@ class CitySimReplayEnv(gym.Env):
         return sim
 
     def _push_history(self) -> None:
-        slot = self.steps % self._hist_len
-        self._hist_valid[slot] = False
         sim = self._simulated()
-        if not sim.any():
-            return
         sc = self._current
         k = np.searchsorted(self.recording.agent_ids, sc.ids[sim])
-        self._hist_pos[slot, k] = sc.position[sim]
-        self._hist_vel[slot, k] = sc.velocity[sim]
-        self._hist_head[slot, k] = sc.heading[sim]
-        self._hist_valid[slot, k] = True
+        self._ring.push(self.steps, k, pack_states(sc.position[sim], sc.velocity[sim],
+                                                   sc.heading[sim]))
 
     def _collides(self) -> bool:
         return self._overlapping().size > 0
@@ -798,7 +790,7 @@ class CitySimReplayEnv(gym.Env):
             raise RuntimeError("call reset() before glk_scene()")
         sc = self._current
         rec = self.recording
-        h = self._hist_len
+        h = self._ring.num_steps
         back = np.arange(h - 1, -1, -1)  # steps back, oldest first
         frames = self._f0 + (self.steps - back) * self._frames_per_step
         rows, found = rec.rows_at(sc.ids[:, None], frames[None, :])
@@ -808,19 +800,15 @@ class CitySimReplayEnv(gym.Env):
         valid = found.copy()
         sim = self._simulated()
         if sim.any():
-            k = np.searchsorted(rec.agent_ids, sc.ids[sim])
-            steps_back = self.steps - back
-            in_ep = steps_back >= 0
-            slots = np.where(in_ep, steps_back, 0) % h
-            hv = self._hist_valid[slots][:, k].T & in_ep[None, :]  # [M, H]
-            hp = np.transpose(self._hist_pos[slots][:, k], (1, 0, 2))
-            hvel = np.transpose(self._hist_vel[slots][:, k], (1, 0, 2))
-            hh = self._hist_head[slots][:, k].T
+            past, in_ring = self._ring.window(self.steps, np.searchsorted(rec.agent_ids,
+                                                                          sc.ids[sim]))
+            hv = in_ring.T  # [M, H]
+            in_ep = self.steps - back >= 0  # [H]
             # in-episode steps of simulated agents come from the simulation only
             sub_valid = np.where(in_ep[None, :], hv, valid[sim])
-            pos[sim] = np.where(hv[..., None], hp, pos[sim])
-            vel[sim] = np.where(hv[..., None], hvel, vel[sim])
-            head[sim] = np.where(hv, hh, head[sim])
+            pos[sim] = np.where(hv[..., None], np.transpose(past[..., 0:2], (1, 0, 2)), pos[sim])
+            vel[sim] = np.where(hv[..., None], np.transpose(past[..., 2:4], (1, 0, 2)), vel[sim])
+            head[sim] = np.where(hv, past[..., 4].T, head[sim])
             valid[sim] = sub_valid
         pos = np.where(valid[..., None], pos, sc.position[:, None, :])
         vel = np.where(valid[..., None], vel, 0.0)

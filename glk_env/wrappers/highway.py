@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from glk_env.geometry.lane_map import LaneMap
+from glk_env.history import STATE_DIM, HistoryBuffer
 from glk_env.scene import AgentHistory, Scene
 
 __all__ = [
@@ -295,16 +296,8 @@ class HighwaySceneAdapter:
     def _reset_tracking(self) -> None:
         self._id_of: dict[int, int] = {}
         self._vehicles: list[Any] = []  # stable id -> vehicle (holds the references)
-        h = self.history_steps
-        cap = 64
-        # ring slot x stable id x (x, y, vx, vy, heading), slot-major: a step writes one
-        # contiguous slot, a history is one gather in the [H, n] order it is built in
-        self._buf = np.zeros((h, cap, _STATE_DIM))
-        self._buf_valid = np.zeros((h, cap), dtype=bool)
-        self._slot_time = [math.nan] * h  # s, the instant each ring slot holds
-        # [slot, k]: the ring slot k steps before the oldest ... newest, now in `slot`
-        back = np.arange(h - 1, -1, -1)
-        self._orders = (np.arange(h)[:, None] - back[None, :]) % h
+        # rows are stable ids; dt is the env's, set at the first `_record`
+        self._ring = HistoryBuffer(self.history_steps, 64, dt=1.0)
 
     @property
     def env(self) -> Any:
@@ -368,35 +361,19 @@ class HighwaySceneAdapter:
                 self._id_of[id(v)] = k
                 self._vehicles.append(v)
             out.append(k)
-        if len(self._vehicles) > self._buf.shape[1]:
-            self._grow(len(self._vehicles))
+        self._ring.reserve(len(self._vehicles))
         return out
 
-    def _grow(self, needed: int) -> None:
-        cap = self._buf.shape[1]
-        while cap < needed:
-            cap *= 2
-        extra = cap - self._buf.shape[1]
-        h = self.history_steps
-        self._buf = np.concatenate([self._buf, np.zeros((h, extra, _STATE_DIM))], axis=1)
-        self._buf_valid = np.concatenate(
-            [self._buf_valid, np.zeros((h, extra), dtype=bool)], axis=1
-        )
-
-    def _slot_of(self, time: float, dt: float) -> int:
-        # Slots are indexed by step number, so a skipped step leaves a hole, never a shift.
-        return round(time / dt) % self.history_steps
+    def _step_of(self, time: float, dt: float) -> int:
+        # highway-env's clock advances by exactly dt a step: its step number is the ring key
+        return round(time / dt)
 
     def _record(self, time: float, dt: float, rows: np.ndarray, state: np.ndarray) -> None:
         """Store `state [n, 5]` (x, y, vx, vy, heading) of the vehicles `rows [n]` at `time` s."""
-        slot = self._slot_of(time, dt)
-        held = self._slot_time[slot]
-        # = np.isclose(held, time) (rtol 1e-5, atol 1e-8) on two floats, without its overhead
-        if not (abs(held - time) <= 1e-8 + 1e-5 * abs(time) or held == time):
-            self._slot_time[slot] = time
-            self._buf_valid[slot] = False
-        self._buf[slot][rows] = state
-        self._buf_valid[slot][rows] = True
+        if dt != self._ring.dt:  # first record, or a new policy frequency: other steps
+            self._ring.clear()
+            self._ring.dt = dt
+        self._ring.push(self._step_of(time, dt), rows, state)
 
     def _history(
         self,
@@ -407,32 +384,7 @@ class HighwaySceneAdapter:
         vel: np.ndarray,
         head: np.ndarray,
     ) -> AgentHistory:
-        h = self.history_steps
-        order = self._orders[self._slot_of(time, dt)]  # [H] ring slots, oldest first
-        # Built step-major ([H, n, ...] in memory, returned as [n, H, ...] views): the
-        # memory layout these arrays have always had (from `buf[rows][:, order]` indexing),
-        # so consumers' reductions see the same layout.
-        valid = self._buf_valid[order[:, None], rows]  # [H, n]
-        # A slot counts only if it holds the expected instant t - (H-1-k) dt, not a stale
-        # sample from H or more steps ago: np.isclose(held, expected, atol=1e-6 max(1, dt)),
-        # written out on the H floats (the expected instants are finite).
-        atol = 1e-6 * max(1.0, dt)
-        for k, slot in enumerate(order.tolist()):
-            expected = time - dt * (h - 1 - k)
-            if not abs(self._slot_time[slot] - expected) <= atol + 1e-5 * abs(expected):
-                valid[k] = False
-        fill = ~valid
-        past = self._buf[order[:, None], rows]  # [H, n, 5]
-        hp = np.where(fill[..., None], pos[None, :, :], past[..., 0:2])
-        hv = np.where(fill[..., None], vel[None, :, :], past[..., 2:4])
-        hh = np.where(fill, head[None, :], past[..., 4])
-        return AgentHistory(
-            position=hp.transpose(1, 0, 2),
-            velocity=hv.transpose(1, 0, 2),
-            heading=hh.T,
-            valid=valid.T,
-            dt=dt,
-        )
+        return self._ring.history(self._step_of(time, dt), rows, pos, vel, head)
 
     # ------------------------------------------------------------------ scene
     def scene(self, include_ego: bool = True) -> Scene:
@@ -517,7 +469,6 @@ class HighwaySceneAdapter:
         return out
 
 
-_STATE_DIM = 5  # x, y (m), vx, vy (m/s), heading (rad)
 def _plain_kinematics(cls: type) -> bool:
     """Whether vehicles of `cls` have highway-env's own `velocity`, `speed * (cos heading,
     sin heading)` (`RoadObject.direction`): a few attribute look-ups per class and step."""
@@ -540,7 +491,7 @@ def _vehicle_states(vehicles: list[Any]) -> tuple[np.ndarray, np.ndarray]:
     the same bits on an array as on each scalar), so the values are identical.
     """
     n = len(vehicles)
-    state = np.empty((n, _STATE_DIM))
+    state = np.empty((n, STATE_DIM))
     if n == 0:
         return state, np.zeros((0, 2))
     state[:, 0:2] = [v.position for v in vehicles]
