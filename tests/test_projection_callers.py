@@ -14,7 +14,8 @@ from reference_geometry import clamped_segment_distance
 
 from glk_env.data.lanes_from_tracks import _distances_to_lines, _polyline_distance
 from glk_env.envs.actions import LaneFollower
-from glk_env.envs.replay import _project_polyline, _RoadCheck, _route_pack
+from glk_env.envs.road import RoadCheck
+from glk_env.envs.route import project_on_route, route_pack
 from glk_env.geometry import LaneMap
 
 
@@ -47,11 +48,11 @@ def test_replay_route_projection_equals_the_plain_loop(seed, k):
     poly = np.cumsum(rng.normal([1.0, 0.0], 1.0, size=(k, 2)), axis=0)
     poly[rng.random(k) < 0.1] = poly[0]  # repeated points: zero-length segments, loops
     cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(poly, axis=0).T))])
-    pack = _route_pack(poly, cum)
+    pack = route_pack(poly, cum)
     for _ in range(5):
         p = poly[rng.integers(0, k)] + rng.normal(0.0, 8.0, 2)
         near = int(rng.integers(0, max(k - 1, 1)))
-        s, h, j = _project_polyline(poly, pack, p, near, 0.3)
+        s, h, j = project_on_route(poly, pack, p, near, 0.3)
         ws, wh, wj = reference_route_projection(poly, p, near, 0.3)
         assert j == wj
         assert h == wh
@@ -63,7 +64,7 @@ def test_road_check_equals_a_scan_of_every_segment():
     lm = LaneMap.from_polylines([np.c_[20 * np.cos(th), 20 * np.sin(th)], [[0, 0], [50, 0]],
                                  [[50, 0], [80, 10]]], successors=[[], [2], []],
                                 widths=[3.0, 3.5, 4.0])
-    check = _RoadCheck(lm, radius=30.0)
+    check = RoadCheck(lm, radius=30.0)
     u = (lm.seg_end - lm.seg_start) / lm.seg_length[:, None]
     w = lm.widths[lm.seg_lane]
     open_end = lm.seg_last & np.array([not s for s in lm.successors])[lm.seg_lane]

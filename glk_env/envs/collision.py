@@ -14,7 +14,15 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["DEFAULT_VEHICLE_SIZE", "box_corners", "boxes_overlap", "fill_sizes"]
+from glk_env.scene import Scene
+
+__all__ = [
+    "DEFAULT_VEHICLE_SIZE",
+    "box_corners",
+    "boxes_overlap",
+    "ego_overlaps",
+    "fill_sizes",
+]
 
 DEFAULT_VEHICLE_SIZE = (5.0, 2.0)  # m (length, width), highway-env's Vehicle.LENGTH / WIDTH
 
@@ -90,3 +98,22 @@ def boxes_overlap(
     # axis n_b: r_b = wb, r_a = la |sin| + wa |cos|
     sep |= np.abs(-dx * sin_b + dy * cos_b) >= wb + la * sd + wa * cd
     return ~sep
+
+
+def ego_overlaps(scene: Scene) -> np.ndarray:
+    """`[C]` int64 rows of `scene` whose box overlaps the ego's (row 0), ascending.
+
+    Only the vehicles within the sum of the two boxes' half diagonals of the ego can overlap
+    it (the boxes' circumscribed circles must meet); SAT decides for those few.
+    """
+    if scene.num_agents < 2:
+        return np.zeros(0, dtype=np.int64)
+    pos, size = scene.position, scene.size
+    d = pos[1:] - pos[0]
+    reach = 0.5 * (np.hypot(*size[0]) + np.hypot(size[1:, 0], size[1:, 1]))
+    near = np.flatnonzero(np.einsum("ij,ij->i", d, d) < reach * reach) + 1
+    if near.size == 0:
+        return near
+    hit = boxes_overlap(pos[0], scene.heading[0], size[0],
+                        pos[near], scene.heading[near], size[near])
+    return near[np.asarray(hit, dtype=bool)]

@@ -202,6 +202,22 @@ class KinematicsObservation:
         idx = idx[: (self.vehicles_count if count is None else count) - 1] + 1
         return np.concatenate([[0], idx]).astype(np.int64)
 
+    def listed_ids(self, scene: Scene, count: int | None = None) -> np.ndarray:
+        """`[vehicles_count]` int64 agent ids of the last observation's rows (ego first, -1
+        pad); with `count` > vehicles_count, `[count]`: those rows, then the next vehicles of
+        `scene` (the scene observed last) the observation would have listed with more rows
+        (as highway-env's `close_objects_to` with a larger count), -1 padded."""
+        ids = self.observed_ids.copy()
+        if count is None or count <= ids.size:
+            return ids if count is None else ids[:count]
+        out = np.full(count, -1, dtype=np.int64)
+        out[: ids.size] = ids
+        if ids.size and np.all(ids >= 0) and scene.num_agents:
+            more = scene.ids[self.select(scene, count)]
+            more = more[~np.isin(more, ids)][: count - ids.size]
+            out[ids.size : ids.size + more.size] = more
+        return out
+
     def _norm_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Per-feature scale, offset, lo, hi so that normalising is `clip(v * scale + offset)`."""
         f = len(self.features)
