@@ -86,12 +86,19 @@ class HistoryBuffer:
         The first push of a step empties its slot (what it held is `num_steps` steps old);
         pushing the same step again adds or overwrites rows. `rows` may be empty.
         """
+        slot = self.open_step(step)
+        if len(rows):
+            self.states[slot][rows] = states
+            self.valid[slot][rows] = True
+
+    def open_step(self, step: int) -> int:
+        """Start recording integer `step` (emptying its slot unless it holds `step` already);
+        returns the slot. A step in which nothing is pushed is recorded empty this way."""
         slot = step % self.num_steps
         if self.slot_step[slot] != step:
             self.slot_step[slot] = step
             self.valid[slot] = False
-        self.states[slot][rows] = states
-        self.valid[slot][rows] = True
+        return slot
 
     def window(self, step: int, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The last `num_steps` steps up to `step`, oldest first, step-major.

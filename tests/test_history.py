@@ -120,6 +120,10 @@ def test_a_hand_written_wrap_around() -> None:
     assert states[1, 1, 0] == 3.0
     _, valid = ring.window(6, np.array([0, 1]))
     np.testing.assert_array_equal(valid[:, 0], [True, False, False])  # steps 4, 5, 6
+    assert ring.open_step(5) == 2  # step 5 recorded empty: it overwrites step 2's slot
+    states, valid = ring.window(5, np.array([0, 1]))
+    np.testing.assert_array_equal(valid[:, 0], [True, True, False])  # steps 3, 4, 5
+    np.testing.assert_array_equal(states[:2, 0, 0], [3.0, 4.0])
     ring.clear()
     assert not ring.window(4, np.array([0, 1]))[1].any()
 

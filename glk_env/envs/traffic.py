@@ -101,6 +101,9 @@ class Traffic:
 
     def record(self, ring: HistoryBuffer, step: int, scene: Scene, simulated: np.ndarray) -> None:
         """Push the simulated vehicles' states (rows: the recording's agent indices)."""
+        if not simulated.any():  # LogReplay among replayed traffic: nothing is simulated
+            ring.open_step(step)
+            return
         k = np.searchsorted(self.recording.agent_ids, scene.ids[simulated])
         ring.push(step, k, pack_states(scene.position[simulated], scene.velocity[simulated],
                                        scene.heading[simulated]))
