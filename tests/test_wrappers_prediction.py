@@ -346,7 +346,7 @@ def test_render_hides_crashed_and_removed_vehicles_and_adds_a_legend():
     ego = base.vehicle
     others = [v for v in base.road.vehicles if v is not ego]
     crashed, removed = others[0], others[1]
-    assert w._hidden_ids().size == 0
+    assert w.source.glk_hidden_ids(w.last_scene).size == 0
     plain = env.render()
     frame = w.render()
     # the legend: a light tile in the bottom-left corner of the frame
@@ -355,7 +355,7 @@ def test_render_hides_crashed_and_removed_vehicles_and_adds_a_legend():
     def path_pixels(frame, vehicle):
         """PATH_COLOR pixels within 1 px of the vehicle's predicted positions."""
         surface = base.viewer.sim_surface
-        row = int(np.flatnonzero(w.last_scene.ids == w._adapter.id_of(vehicle))[0])
+        row = int(np.flatnonzero(w.last_scene.ids == w.source.adapter.id_of(vehicle))[0])
         xy = w.last_prediction.mean[row, 0, 5:, :2]
         px = np.floor(world_to_pixel(xy, surface.origin, surface.scaling)).astype(int)
         h, wd = frame.shape[:2]
@@ -366,8 +366,8 @@ def test_render_hides_crashed_and_removed_vehicles_and_adds_a_legend():
     assert path_pixels(frame, crashed) > 0 and path_pixels(frame, removed) > 0
     crashed.crashed = True  # made here: a crash and a removal after the prediction was made
     base.road.vehicles.remove(removed)
-    ids = {w._adapter.id_of(crashed), w._adapter.id_of(removed)}
-    assert set(w._hidden_ids().tolist()) == ids
+    ids = {w.source.adapter.id_of(crashed), w.source.adapter.id_of(removed)}
+    assert set(w.source.glk_hidden_ids(w.last_scene).tolist()) == ids
     frame = w.render()
     assert path_pixels(frame, crashed) == 0 and path_pixels(frame, removed) == 0
     assert np.any(np.all(frame == PATH_COLOR, axis=-1))  # the others keep theirs

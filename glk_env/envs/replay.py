@@ -59,7 +59,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -86,6 +86,7 @@ from glk_env.geometry.map_index import MapIndex
 from glk_env.geometry.projection import lane_segment_pack, project_onto_map
 from glk_env.predictors.params import check_flag
 from glk_env.scene import AgentHistory, Scene
+from glk_env.wrappers.source import ObservationLayout, ObservedRows
 
 __all__ = ["CitySimReplayEnv"]
 
@@ -787,6 +788,23 @@ class CitySimReplayEnv(gym.Env):
             more = more[~np.isin(more, ids)][: count - ids.size]
             out[ids.size : ids.size + more.size] = more
         return out
+
+    # SceneSource (glk_env.wrappers.source): the wrapper reads the env through these four
+    def glk_observed(self, count: int, observation: Any = None) -> ObservedRows:
+        """`glk_observed_ids(count)` (the observation's rows, then the next nearest)."""
+        return ObservedRows(self.glk_observed_ids(count))
+
+    def glk_layout(self) -> ObservationLayout:
+        """The Kinematics observation's options, `duration` and `policy_frequency`."""
+        return ObservationLayout.from_kinematics(self.observation_type, self.config)
+
+    def glk_pixel_map(self) -> Callable[[np.ndarray], np.ndarray] | None:
+        """`world_to_pixel` once a frame was rendered, else None."""
+        return None if self._renderer is None else self.world_to_pixel
+
+    def glk_hidden_ids(self, scene: Scene) -> np.ndarray:
+        """`glk_crashed_ids()`: no predicted future is drawn for a crash."""
+        return self.glk_crashed_ids()
 
     def glk_scene(self) -> Scene:
         """All vehicles present now (ego first) with `history_s` of history at dt = 1 / pf.

@@ -16,16 +16,18 @@ Two pieces:
 from __future__ import annotations
 
 import math
-from collections.abc import Hashable
+from collections.abc import Callable, Hashable
 from typing import Any
 
 import numpy as np
 
 from glk_env.geometry.lane_map import LaneMap
 from glk_env.scene import AgentHistory, Scene
+from glk_env.wrappers.source import ObservationLayout, ObservedRows, timing_of
 
 __all__ = [
     "HighwaySceneAdapter",
+    "HighwaySource",
     "LaneIndex",
     "lane_id_of",
     "lane_map_from_road",
@@ -566,3 +568,220 @@ def scene_from_env(env: Any, include_ego: bool = True) -> Scene:
     """
     return HighwaySceneAdapter(env, history_steps=1).scene(include_ego=include_ego)
 
+
+
+# ---------------------------------------------------------------------- SceneSource
+_STRAIGHT_SPACING_M = 1.0e6  # m, one segment per straight highway-env lane
+_KINEMATICS = ("vehicles_count", "features", "absolute", "normalize")
+
+
+def _listing(obs_type: Any, k_slots: int) -> list[Any]:
+    """The ego and the objects highway-env's Kinematics observation lists now, as many as
+    `max(k_slots, vehicles_count)` (its own call: `close_objects_to` sorted or in road
+    order, so the first `vehicles_count` are exactly the observation's rows)."""
+    env = obs_type.env
+    ego = getattr(obs_type, "observer_vehicle", None) or env.vehicle
+    count = max(k_slots, int(obs_type.vehicles_count)) - 1
+    if count <= 0:
+        return [ego]
+    close = env.road.close_objects_to(
+        ego,
+        env.PERCEPTION_DISTANCE,
+        count=count,
+        see_behind=obs_type.see_behind,
+        sort=obs_type.order == "sorted",
+        vehicles_only=not getattr(obs_type, "include_obstacles", True),
+    )
+    return [ego, *close]
+
+
+class _ListingObserve:
+    """Stands in for a Kinematics observation's `observe`: lists the vehicles first (into
+    `listed`), then observes. Some envs change the road after observing it in `step`
+    (intersection-v0 removes and spawns vehicles), so listing the road afterwards could pair
+    a row with another vehicle's prediction. A plain object, not a closure over the source,
+    so that copies of the env carry their own."""
+
+    def __init__(self, obs_type: Any, k_slots: int) -> None:
+        self.obs_type = obs_type
+        self.observe = obs_type.observe  # the bound original
+        self.k_slots = k_slots
+        self.listed: list[Any] | None = None  # None: not observed since the hook was set
+
+    def __call__(self) -> Any:
+        self.listed = _listing(self.obs_type, self.k_slots)
+        return self.observe()
+
+
+def _unshuffle(objs: list[Any], obs_type: Any, observation: Any) -> list[Any]:
+    """Reorder `objs[1:vehicles_count]` the way highway-env shuffled the observation's rows
+    (`order="shuffled"`): rows and objects are matched on their presence/x/y/vx/vy features,
+    normalised as Kinematics does (`linear_sum_assignment`)."""
+    from scipy.optimize import linear_sum_assignment
+
+    vc = int(obs_type.vehicles_count)
+    feats = [f for f in ("presence", "x", "y", "vx", "vy") if f in obs_type.features]
+    obs = np.asarray(observation["observation"] if isinstance(observation, dict)
+                     else observation).reshape(vc, len(obs_type.features))
+    shuffled = obs[1:, [obs_type.features.index(f) for f in feats]].astype(np.float64)
+    ego, others = objs[0], objs[1:vc]
+    mine = np.zeros_like(shuffled)  # [vc-1, F]
+    if others:
+        pos = np.array([o.position for o in others], dtype=np.float64)
+        vel = np.array([o.velocity for o in others], dtype=np.float64)
+        if not obs_type.absolute:
+            pos, vel = pos - ego.position, vel - ego.velocity
+        table = {"presence": np.ones(len(others)), "x": pos[:, 0], "y": pos[:, 1],
+                 "vx": vel[:, 0], "vy": vel[:, 1]}
+        fr = obs_type.features_range or {}
+        for j, f in enumerate(feats):
+            v = table[f]
+            if obs_type.normalize and f in fr:
+                lo, hi = fr[f]
+                v = -1.0 + (v - lo) * 2.0 / (hi - lo)  # utils.lmap to [-1, 1]
+                if obs_type.clip:
+                    v = np.clip(v, -1.0, 1.0)
+            mine[: len(others), j] = v.astype(np.float32)
+    cost = np.abs(shuffled[:, None, :] - mine[None, :, :]).sum(axis=2)
+    r, c = linear_sum_assignment(cost)
+    padded = [*others, *([None] * (vc - 1 - len(others)))]
+    return [ego, *[padded[j] for j in c[np.argsort(r)]], *objs[vc:]]
+
+
+class HighwaySource:
+    """A highway-env env as a `glk_env.wrappers.source.SceneSource`.
+
+    - Scene: a `HighwaySceneAdapter` (straight lanes as single segments: highway-env's 10 km
+      roads sampled every metre would make every lane projection 5000x dearer).
+    - Observed rows with a Kinematics observation: the ego, then
+      `road.close_objects_to(ego, PERCEPTION_DISTANCE, count, see_behind, sort=order ==
+      "sorted", vehicles_only=not include_obstacles)`, listed when the observation is made
+      (the observation's `observe` is wrapped to record it, from the first scene after each
+      reset): envs such as intersection-v0 remove and spawn vehicles after observing, and a
+      vehicle removed after the observation is an empty row. With `order="shuffled"` the
+      rows are matched back to the list (`_unshuffle`, needs x and y among the features).
+      Static road objects (obstacles) in the rows are listed with their positions. Any other
+      observation type: the ego and its `count - 1` nearest vehicles within
+      `PERCEPTION_DISTANCE`.
+    - Layout: the Kinematics options (`ObservationLayout.from_kinematics`).
+    - Drawing: highway-env's viewer (`sim_surface.origin`, `.scaling`: the map of `pos2pix`)
+      as left by the last render; crashed vehicles and vehicles off the road are hidden.
+
+    Args:
+        env: a highway-env env (wrappers are looked through via `.unwrapped`).
+        adapter: the scene adapter (`scene(include_ego=True) -> Scene`, `id_of(vehicle)`,
+            `vehicle_of(id)`), default a new `HighwaySceneAdapter`.
+
+    Raises:
+        ValueError: not a highway-env env, or `order="shuffled"` without x and y features.
+    """
+
+    def __init__(self, env: Any, adapter: Any = None) -> None:
+        base = env.unwrapped
+        if not hasattr(base, "road"):
+            raise ValueError(
+                f"{type(base).__name__} is neither a highway-env env nor a SceneSource: pass "
+                "PredictionWrapper(env, source=...) (see glk_env.wrappers.source)"
+            )
+        self._env = env
+        self.adapter = adapter if adapter is not None else HighwaySceneAdapter(
+            env, straight_spacing_m=_STRAIGHT_SPACING_M)
+        obs_type: Any = getattr(base, "observation_type", None)
+        self._kinematic = all(hasattr(obs_type, a) for a in _KINEMATICS)
+        if (self._kinematic and obs_type.order == "shuffled"
+                and int(obs_type.vehicles_count) > 2 and not {"x", "y"} <= set(obs_type.features)):
+            raise ValueError(
+                f"observation order='shuffled' needs 'x' and 'y' among the Kinematics features "
+                f"(got {list(obs_type.features)}): the wrapper follows highway-env's shuffle by "
+                "matching rows to vehicles on their positions"
+            )
+        self._count = 1  # slots asked for (the hook lists as many)
+        self._scene: Scene | None = None  # the last scene built (for `_nearest`)
+
+    def glk_scene(self) -> Scene:
+        base = self._env.unwrapped
+        obs_type = base.observation_type
+        # highway-env makes a new observation type at every reset: hook it before its next
+        # observation (the reset's own was made from the road as it is now)
+        if self._kinematic and not isinstance(obs_type.observe, _ListingObserve):
+            obs_type.observe = _ListingObserve(obs_type, self._count)
+        self._scene = self.adapter.scene(include_ego=True)
+        return self._scene
+
+    def glk_observed(self, count: int, observation: Any = None) -> ObservedRows:
+        base = self._env.unwrapped
+        ego = getattr(base, "vehicle", None)
+        none = ObservedRows(np.full(count, -1, dtype=np.int64), origin=np.zeros(2))
+        if ego is None or not base.road.vehicles:
+            return none
+        origin = np.asarray(ego.position, dtype=np.float64)
+        if not self._kinematic:
+            return ObservedRows(self._nearest(ego, origin, count), origin=origin)
+        obs_type = base.observation_type
+        hook = obs_type.observe
+        if isinstance(hook, _ListingObserve):
+            hook.k_slots = self._count = max(self._count, count)
+        listed = hook.listed if isinstance(hook, _ListingObserve) else None
+        objs = list(listed) if listed is not None else _listing(obs_type, count)
+        if obs_type.order == "shuffled" and int(obs_type.vehicles_count) > 2 and \
+                observation is not None:
+            objs = _unshuffle(objs, obs_type, observation)
+        objs = objs[:count]  # None marks an empty row shuffled into the middle
+        vehicles = {id(v) for v in base.road.vehicles}
+        objects = {id(o) for o in getattr(base.road, "objects", ())}
+        ids = np.full(count, -1, dtype=np.int64)
+        static_xy = np.full((count, 2), np.nan)
+        for k, o in enumerate(objs):
+            # a vehicle the env removed after observing it is no longer on the road: its
+            # row is empty, not a static object
+            if o is not None and id(o) in vehicles:
+                ids[k] = self.adapter.id_of(o)
+            elif o is not None and id(o) in objects:
+                static_xy[k] = o.position
+        return ObservedRows(ids, origin=origin, static_xy=static_xy)
+
+    def _nearest(self, ego: Any, origin: np.ndarray, count: int) -> np.ndarray:
+        """`[count]` ids: the ego, then its `count - 1` nearest vehicles within
+        `PERCEPTION_DISTANCE` (nearest first, -1 padded)."""
+        scene = self._scene if self._scene is not None else self.glk_scene()
+        ego_id = self.adapter.id_of(ego)
+        dist = np.hypot(*(scene.position - origin).T)
+        dist[scene.ids == ego_id] = np.inf
+        dist[~scene.valid] = np.inf
+        near = np.argsort(dist, kind="stable")[: count - 1]
+        near = near[dist[near] < float(self._env.unwrapped.PERCEPTION_DISTANCE)]
+        ids = np.full(count, -1, dtype=np.int64)
+        ids[0] = ego_id
+        ids[1 : 1 + near.size] = scene.ids[near]
+        return ids
+
+    def glk_layout(self) -> ObservationLayout:
+        base = self._env.unwrapped
+        if self._kinematic:
+            return ObservationLayout.from_kinematics(base.observation_type, base.config)
+        duration, step, options = timing_of(base.config)
+        return ObservationLayout(duration_s=duration, step_s=step, options=options)
+
+    def glk_pixel_map(self) -> Callable[[np.ndarray], np.ndarray] | None:
+        surface = getattr(getattr(self._env.unwrapped, "viewer", None), "sim_surface", None)
+        if surface is None:
+            return None
+        from glk_env.render.draw import world_to_pixel
+
+        origin = np.asarray(surface.origin, dtype=np.float64)
+        scaling = float(surface.scaling)
+        return lambda xy: world_to_pixel(xy, origin, scaling)
+
+    def glk_hidden_ids(self, scene: Scene) -> np.ndarray:
+        """Ids of `scene` whose vehicle has crashed or is no longer on the road."""
+        on_road = {id(v) for v in self._env.unwrapped.road.vehicles}
+        hidden = []
+        for agent in scene.ids.tolist():
+            try:
+                vehicle = self.adapter.vehicle_of(agent)
+            except KeyError:
+                hidden.append(agent)
+                continue
+            if bool(getattr(vehicle, "crashed", False)) or id(vehicle) not in on_road:
+                hidden.append(agent)
+        return np.asarray(hidden, dtype=np.int64)
