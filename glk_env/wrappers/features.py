@@ -18,17 +18,19 @@ builds the array; `feature_bounds` gives the Box bounds the features always meet
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from glk_env.predictors.base import Prediction
 from glk_env.scene import Scene
 from glk_env.wrappers.scoring import interpolate_track
-from glk_env.wrappers.source import ObservedRows
+from glk_env.wrappers.source import ObservationLayout, ObservedRows
 
-__all__ = ["Normalisation", "Slots", "feature_bounds", "prediction_features", "rows_of_ids",
-           "slots_of"]
+__all__ = ["DEFAULT_RANGE_M", "Normalisation", "Slots", "feature_bounds", "normalisation_of",
+           "prediction_features", "rows_of_ids", "slots_of"]
 
 
 @dataclass(frozen=True)
@@ -87,6 +89,23 @@ class Normalisation:
         """Inverse of `positions` on unclipped values: `lo + (v + 1) (hi - lo) / 2`."""
         lo, half = self.xy_range[:, 0], 0.5 * (self.xy_range[:, 1] - self.xy_range[:, 0])
         return np.where(self.normalize, lo + (v + 1.0) * half, v)
+
+
+DEFAULT_RANGE_M = 200.0  # m, highway-env's perception distance (5 * its MAX_SPEED)
+
+
+def normalisation_of(built: ObservationLayout, now: ObservationLayout,
+                     user_range: Mapping[str, Sequence[float]] | None = None) -> Normalisation:
+    """The features' frame: the flags of the layout the wrapper was `built` on (they fix its
+    observation space), the ranges of the layout `now` (highway-env fills its defaults at
+    each reset); without ranges of its own, +-`DEFAULT_RANGE_M` or the `user_range` x / y."""
+    xy: Any = now.xy_range
+    if xy is None:
+        d = DEFAULT_RANGE_M
+        fr = {"x": [-d, d], "y": [-d, d], **(user_range or {})}
+        xy = (fr["x"], fr["y"])
+    return Normalisation(relative=built.relative, normalize=np.array(built.normalize),
+                         clip=built.clip, xy_range=np.array(xy, dtype=float))
 
 
 def rows_of_ids(scene_ids: np.ndarray, ids: np.ndarray) -> np.ndarray:

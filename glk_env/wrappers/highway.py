@@ -127,6 +127,33 @@ def _lane_width(lane: Any) -> float | None:
     return width if np.isfinite(width) and width > 0 else None
 
 
+def _successors(graph: dict[Any, Any], indices: list[LaneIndex], lanes: list[Any],
+                polylines: list[np.ndarray], max_gap_m: float,
+                max_heading_change_rad: float) -> list[list[int]]:
+    """Per lane, the indices of its successors by `RoadNetwork.next_lane`'s rule, kept when
+    the joint is at most `max_gap_m` wide and turns at most `max_heading_change_rad`."""
+    index = {li: k for k, li in enumerate(indices)}
+    successors: list[list[int]] = []
+    for (a, b, i), lane, poly in zip(indices, lanes, polylines, strict=True):
+        end = poly[-1]
+        end_heading = float(lane.heading_at(float(lane.length)))
+        nexts: list[int] = []
+        for c, next_lanes in graph.get(b, {}).items():
+            if not next_lanes:
+                continue
+            if len(next_lanes) == len(graph[a][b]):
+                j = i
+            else:
+                j = int(np.argmin([float(nl.distance(end)) for nl in next_lanes]))
+            nxt = next_lanes[j]
+            start = polylines[index[(b, c, j)]][0]
+            turn = abs((float(nxt.heading_at(0.0)) - end_heading + np.pi) % (2 * np.pi) - np.pi)
+            if float(np.hypot(*(start - end))) <= max_gap_m and turn <= max_heading_change_rad:
+                nexts.append(index[(b, c, j)])
+        successors.append(nexts)
+    return successors
+
+
 def lane_map_from_road(
     road_network: Any,
     spacing_m: float = 1.0,
@@ -193,25 +220,8 @@ def lane_map_from_road(
     polylines = [sample_lane(lane, spacing_m, straight_spacing_m) for lane in lanes]
     widths = [_lane_width(lane) for lane in lanes]
 
-    successors: list[list[int]] = []
-    for (a, b, i), lane, poly in zip(indices, lanes, polylines, strict=True):
-        end = poly[-1]
-        end_heading = float(lane.heading_at(float(lane.length)))
-        nexts: list[int] = []
-        for c, next_lanes in graph.get(b, {}).items():
-            if not next_lanes:
-                continue
-            if len(next_lanes) == len(graph[a][b]):
-                j = i
-            else:
-                j = int(np.argmin([float(nl.distance(end)) for nl in next_lanes]))
-            nxt = next_lanes[j]
-            start = polylines[index[(b, c, j)]][0]
-            turn = abs((float(nxt.heading_at(0.0)) - end_heading + np.pi) % (2 * np.pi) - np.pi)
-            if float(np.hypot(*(start - end))) <= max_gap_m and turn <= max_heading_change_rad:
-                nexts.append(index[(b, c, j)])
-        successors.append(nexts)
-
+    successors = _successors(graph, indices, lanes, polylines, max_gap_m,
+                             max_heading_change_rad)
     lane_map = LaneMap.from_polylines(
         polylines,
         ids=[lane_id_of(li) for li in indices],

@@ -1,23 +1,14 @@
 """`PredictionWrapper`: predicted futures of the observed vehicles as observation features,
 and online scoring of several predictors, for any env with a `SceneSource`.
 
-The env is reached through a `glk_env.wrappers.source.SceneSource` only (`resolve_source`:
-the `source` argument, the replay env itself, or highway-env's `HighwaySource`): the scene,
-the agent ids behind the observation's rows, the observation's layout, drawing. Features:
-`glk_env.wrappers.features` (`[K, H, F]`: presence, x, y (+ std_x, std_y), in the
-observation's own frame and normalisation; zeros for empty slots).
-
-Prediction times: every model predicts on its grid `dt, 2 dt, ...` up to the longest horizon
-needed (rounded up to a multiple of `dt`); feature horizons that are not on the grid are
-interpolated linearly. Scoring: `OnlineScorer` (see `glk_env.wrappers.scoring`); the truth is
-seen once per env step (the layout's `step_s`), so a score horizon must span at least one
-step, and a reporting horizon between two steps is scored at the step before it (a warning
-says so at construction).
-
-The observation space and the layout's options (Kinematics options, `duration`,
-`policy_frequency`) are fixed at construction. A reset after the env was reconfigured so that
-they change raises a ValueError: wrap the reconfigured env anew. Put the wrapper outermost
-(outside `TimeLimit` and the like) so that it sees the end of the episode.
+The env is reached through a `glk_env.wrappers.source.SceneSource` only (`resolve_source`):
+the scene, the agent ids behind the observation's rows, the observation's layout, drawing.
+Features: `glk_env.wrappers.features` (`[K, H, F]`). Every model predicts on its grid `dt,
+2 dt, ...` up to the longest horizon needed; the truth is seen once per env step, so a score
+horizon must span at least one step (scoring: `glk_env.wrappers.scoring.OnlineScorer`). The
+observation space and the layout's options are fixed at construction: a reset after the env
+was reconfigured so that they change raises a ValueError (wrap the reconfigured env anew).
+Put the wrapper outermost (outside `TimeLimit` and the like) so that it sees the episode end.
 
 Info (when `score` is not empty):
 - `info["prediction"]`, every step: scored model name -> `OnlineScorer.running()` (`ade`,
@@ -38,30 +29,32 @@ import numpy as np
 from gymnasium import spaces
 
 from glk_env.geometry.map_index import MapIndex
-from glk_env.predictors import Prediction, Predictor, available, make, predict_together
+from glk_env.predictors import Prediction, available, predict_together
 from glk_env.scene import Scene
 from glk_env.wrappers.features import (
-    Normalisation,
     Slots,
     feature_bounds,
+    normalisation_of,
     prediction_features,
     slots_of,
 )
 from glk_env.wrappers.prediction_args import (
     Horizons,
     check_models,
+    check_observation_shape,
     check_ranges,
     check_settings_unchanged,
+    make_models,
     scorer_of,
+    slot_count,
 )
 from glk_env.wrappers.scoring import OnlineScorer
-from glk_env.wrappers.source import ObservationLayout, SceneSource, resolve_source
+from glk_env.wrappers.source import SceneSource, resolve_source
 
 __all__ = ["EPISODE_INFO_KEY", "INFO_KEY", "PredictionWrapper"]
 
 INFO_KEY = "prediction"  # info key of the running online scores, every step
 EPISODE_INFO_KEY = "prediction_episode"  # info key of the episode summary, last step only
-_DEFAULT_RANGE_M = 200.0  # m, highway-env's PERCEPTION_DISTANCE = 5 * MAX_SPEED
 
 
 class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -137,13 +130,9 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._source = resolve_source(env, source, adapter)
         layout = self._source.glk_layout()
         hz = Horizons.check(horizons_s, dt, score_horizon_s, score_every, bool(score), layout)
-        if vehicles is None:
-            vehicles = layout.rows if layout.rows is not None else 5
-        if int(vehicles) != vehicles or vehicles < 1:
-            raise ValueError(f"vehicles must be an integer >= 1, got {vehicles!r}")
-        self.vehicles, self.horizons_s, self.dt = int(vehicles), hz.features, float(dt)
+        self.vehicles, self.horizons_s, self.dt = slot_count(vehicles, layout), hz.features, hz.dt
         self._hz = hz
-        self._models = self._make_models(predictor, score, predictor_params)
+        self._models = make_models(predictor, score, predictor_params)
         self._index: MapIndex | None = None  # of the last scene's lane map (`_update`)
         self.predictor_name, self.score_names = predictor, score
         if include_std is None:
@@ -155,25 +144,13 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                                  score_horizons_s, miss_threshold_m, score_points)
         self._user_range = check_ranges(features_range)
         self._layout = layout  # its flags and options hold for the wrapper's life
-        self._norm = self._normalisation(layout)
+        self._norm = normalisation_of(self._layout, layout, self._user_range)
         self._build_spaces(env.observation_space, bool(dict_obs))
         self._scene: Scene | None = None
         self._prediction: Prediction | None = None
         self._slots: Slots | None = None
         self._features = np.zeros((self.vehicles, hz.features.size, self._n_feat), np.float32)
         self._overlay: Any = None  # a glk_env.render.overlay.PredictionOverlay, at first render
-
-    def _make_models(self, predictor: str, score: tuple[str, ...],
-                     predictor_params: Mapping[str, Mapping[str, Any]] | None
-                     ) -> dict[str, Predictor]:
-        """One shared instance per model name (stateful models observe each scene once)."""
-        params = dict(predictor_params or {})
-        names = available()
-        unknown = sorted(set(params) - set(names))  # params of known, unused models are kept
-        if unknown:                                  # for configs shared by several variants
-            raise ValueError(f"predictor_params: unknown model(s) {unknown}; available: {names}")
-        return {name: make(name, **dict(params.get(name, {}))) for name in
-                dict.fromkeys((predictor, *score))}
 
     def _build_spaces(self, base_space: spaces.Space, dict_obs: bool) -> None:
         norm = self._norm
@@ -194,19 +171,6 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             high=np.concatenate([base_space.high.astype(np.float32).ravel(), high.ravel()]),
             dtype=np.float32,
         )
-
-    def _normalisation(self, layout: ObservationLayout) -> Normalisation:
-        """The features' frame: the construction layout's flags, the ranges of `layout` (read
-        after each reset, as highway-env fills its defaults there), else +-200 m or the
-        user's `features_range`."""
-        built = self._layout
-        xy: Any = layout.xy_range
-        if xy is None:
-            d = _DEFAULT_RANGE_M
-            fr = {"x": [-d, d], "y": [-d, d], **(self._user_range or {})}
-            xy = (fr["x"], fr["y"])
-        return Normalisation(relative=built.relative, normalize=np.array(built.normalize),
-                             clip=built.clip, xy_range=np.array(xy, dtype=float))
 
     @property
     def source(self) -> SceneSource:
@@ -262,7 +226,7 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         """`[K, H, F]` float32 features of the env as it is now, without side effects on the
         scorer or the models' state (for inspection and tests; `base_obs` is only needed
         with highway-env's `order="shuffled"`)."""
-        self._norm = self._normalisation(self._source.glk_layout())
+        self._norm = normalisation_of(self._layout, self._source.glk_layout(), self._user_range)
         scene = self._scene_now()
         model = self._models[self.predictor_name]
         prediction = model.predict(scene, self._hz.feature_grid, self.dt)
@@ -275,16 +239,7 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return None if self._slots is None else self._slots.rows.copy()
 
     def _observation(self, base_obs: Any) -> Any:
-        want = getattr(self._base_space, "shape", None)
-        if isinstance(self._base_space, spaces.Box) and np.shape(base_obs) != want:
-            hint = ""
-            if self._layout.options.get("vehicles_count") == 1:
-                hint = (" (some older highway-env releases list every vehicle when "
-                        "vehicles_count=1; use >= 2 or a newer highway-env)")
-            raise ValueError(
-                f"PredictionWrapper: the env returned an observation of shape "
-                f"{np.shape(base_obs)} for its observation space of shape {want}{hint}"
-            )
+        check_observation_shape(base_obs, self._base_space, self._layout)
         if self.dict_obs:
             return {"observation": base_obs, "predictions": self._features.copy()}
         flat = np.asarray(base_obs, dtype=np.float32).ravel()
@@ -294,7 +249,7 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs, info = self.env.reset(seed=seed, options=options)
         layout = self._source.glk_layout()
         check_settings_unchanged(self._layout, self._base_space, layout, self.env)
-        self._norm = self._normalisation(layout)
+        self._norm = normalisation_of(self._layout, layout, self._user_range)
         info = {**info, INFO_KEY: self._update(obs, first=True)}
         return self._observation(obs), info
 

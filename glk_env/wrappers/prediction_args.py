@@ -15,11 +15,20 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from glk_env.predictors import Predictor
+from glk_env.predictors import Predictor, available, make
 from glk_env.wrappers.scoring import OnlineScorer
 from glk_env.wrappers.source import ObservationLayout
 
-__all__ = ["Horizons", "check_models", "check_ranges", "check_settings_unchanged", "scorer_of"]
+__all__ = [
+    "Horizons",
+    "check_models",
+    "check_observation_shape",
+    "check_ranges",
+    "check_settings_unchanged",
+    "make_models",
+    "scorer_of",
+    "slot_count",
+]
 
 
 def check_models(predictor: str, score: tuple[str, ...], names: list[str]) -> None:
@@ -31,6 +40,20 @@ def check_models(predictor: str, score: tuple[str, ...], names: list[str]) -> No
         raise ValueError(f"score: unknown model(s) {bad}; available: {names}")
     if len(set(score)) != len(score):
         raise ValueError(f"score: duplicated names in {list(score)}")
+
+
+def make_models(predictor: str, score: tuple[str, ...],
+                predictor_params: Mapping[str, Mapping[str, Any]] | None
+                ) -> dict[str, Predictor]:
+    """One shared instance per model name, feature model first (stateful models observe
+    each scene once); `predictor_params` name -> `make` keyword arguments."""
+    params = dict(predictor_params or {})
+    names = available()
+    unknown = sorted(set(params) - set(names))  # params of known, unused models are kept
+    if unknown:                                  # for configs shared by several variants
+        raise ValueError(f"predictor_params: unknown model(s) {unknown}; available: {names}")
+    return {name: make(name, **dict(params.get(name, {}))) for name in
+            dict.fromkeys((predictor, *score))}
 
 
 def _on_grid(h: float, dt: float) -> float:
@@ -143,4 +166,28 @@ def check_settings_unchanged(built: ObservationLayout, built_space: spaces.Space
             f"({', '.join(changed)}{'; ' + detail if detail else ''}); the wrapper's "
             "observation space and checks were made for the old settings - wrap the "
             "reconfigured env in a new PredictionWrapper"
+        )
+
+
+def slot_count(vehicles: int | None, layout: ObservationLayout) -> int:
+    """K slots: `vehicles`, default the observation's rows (5 without)."""
+    if vehicles is None:
+        vehicles = layout.rows if layout.rows is not None else 5
+    if int(vehicles) != vehicles or vehicles < 1:
+        raise ValueError(f"vehicles must be an integer >= 1, got {vehicles!r}")
+    return int(vehicles)
+
+
+def check_observation_shape(observation: Any, space: spaces.Space,
+                            layout: ObservationLayout) -> None:
+    """ValueError when a Box observation breaks its own space's shape."""
+    want = getattr(space, "shape", None)
+    if isinstance(space, spaces.Box) and np.shape(observation) != want:
+        hint = ""
+        if layout.options.get("vehicles_count") == 1:
+            hint = (" (some older highway-env releases list every vehicle when "
+                    "vehicles_count=1; use >= 2 or a newer highway-env)")
+        raise ValueError(
+            f"PredictionWrapper: the env returned an observation of shape "
+            f"{np.shape(observation)} for its observation space of shape {want}{hint}"
         )
