@@ -11,6 +11,12 @@ Two pieces:
   the successor graph from the network graph with highway-env's own rule (`next_lane`).
 - `HighwaySceneAdapter(env)` turns the env's vehicles into a `Scene` each step, with stable
   integer ids and a short history, caching the lane map per road object.
+- `HighwaySource(env)`: the env as a `glk_env.wrappers.source.SceneSource` for
+  `PredictionWrapper` (the vehicles behind the Kinematics rows, the observation's layout,
+  drawing through the viewer).
+
+This is the only module of glk_env outside `envs/` that reads highway-env's live objects
+(observation type, road, vehicles, viewer).
 """
 
 from __future__ import annotations
