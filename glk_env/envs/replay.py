@@ -86,6 +86,7 @@ from glk_env.geometry.map_index import MapIndex
 from glk_env.geometry.projection import project_onto_map
 from glk_env.history import HistoryBuffer
 from glk_env.scene import Scene
+from glk_env.wrappers.source import ObservationLayout, ObservedRows
 
 __all__ = ["CitySimReplayEnv"]
 
@@ -401,6 +402,23 @@ class CitySimReplayEnv(gym.Env):
         with a larger count), -1 padded.
         """
         return self.observation_type.listed_ids(self._current, count)
+
+    # SceneSource (glk_env.wrappers.source): the wrapper reads the env through these four
+    def glk_observed(self, count: int, observation: Any = None) -> ObservedRows:
+        """`glk_observed_ids(count)` (the observation's rows, then the next nearest)."""
+        return ObservedRows(self.glk_observed_ids(count))
+
+    def glk_layout(self) -> ObservationLayout:
+        """The Kinematics observation's options, `duration` and `policy_frequency`."""
+        return ObservationLayout.from_kinematics(self.observation_type, self.config)
+
+    def glk_pixel_map(self) -> Callable[[np.ndarray], np.ndarray] | None:
+        """`world_to_pixel` once a frame was rendered, else None."""
+        return None if self._renderer is None else self.world_to_pixel
+
+    def glk_hidden_ids(self, scene: Scene) -> np.ndarray:
+        """`glk_crashed_ids()`: no predicted future is drawn for a crash."""
+        return self.glk_crashed_ids()
 
     def glk_scene(self) -> Scene:
         """All vehicles present now (ego first) with `history_s` of history at dt = 1 / pf.
