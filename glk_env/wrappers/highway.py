@@ -700,6 +700,7 @@ class HighwaySource:
                 "PredictionWrapper(env, source=...) (see glk_env.wrappers.source)"
             )
         self._env = env
+        self._base = base  # the same object for the env's life; `.unwrapped` walks wrappers
         self.adapter = adapter if adapter is not None else HighwaySceneAdapter(
             env, straight_spacing_m=_STRAIGHT_SPACING_M)
         obs_type: Any = getattr(base, "observation_type", None)
@@ -715,8 +716,7 @@ class HighwaySource:
         self._scene: Scene | None = None  # the last scene built (for `_nearest`)
 
     def glk_scene(self) -> Scene:
-        base = self._env.unwrapped
-        obs_type = base.observation_type
+        obs_type = self._base.observation_type
         # highway-env makes a new observation type at every reset: hook it before its next
         # observation (the reset's own was made from the road as it is now)
         if self._kinematic and not isinstance(obs_type.observe, _ListingObserve):
@@ -725,7 +725,7 @@ class HighwaySource:
         return self._scene
 
     def glk_observed(self, count: int, observation: Any = None) -> ObservedRows:
-        base = self._env.unwrapped
+        base = self._base
         ego = getattr(base, "vehicle", None)
         none = ObservedRows(np.full(count, -1, dtype=np.int64), origin=np.zeros(2))
         if ego is None or not base.road.vehicles:
@@ -746,13 +746,15 @@ class HighwaySource:
         vehicles = {id(v) for v in base.road.vehicles}
         objects = {id(o) for o in getattr(base.road, "objects", ())}
         ids = np.full(count, -1, dtype=np.int64)
-        static_xy = np.full((count, 2), np.nan)
+        static_xy = None
         for k, o in enumerate(objs):
             # a vehicle the env removed after observing it is no longer on the road: its
             # row is empty, not a static object
             if o is not None and id(o) in vehicles:
                 ids[k] = self.adapter.id_of(o)
             elif o is not None and id(o) in objects:
+                if static_xy is None:
+                    static_xy = np.full((count, 2), np.nan)
                 static_xy[k] = o.position
         return ObservedRows(ids, origin=origin, static_xy=static_xy)
 
@@ -765,21 +767,21 @@ class HighwaySource:
         dist[scene.ids == ego_id] = np.inf
         dist[~scene.valid] = np.inf
         near = np.argsort(dist, kind="stable")[: count - 1]
-        near = near[dist[near] < float(self._env.unwrapped.PERCEPTION_DISTANCE)]
+        near = near[dist[near] < float(self._base.PERCEPTION_DISTANCE)]
         ids = np.full(count, -1, dtype=np.int64)
         ids[0] = ego_id
         ids[1 : 1 + near.size] = scene.ids[near]
         return ids
 
     def glk_layout(self) -> ObservationLayout:
-        base = self._env.unwrapped
+        base = self._base
         if self._kinematic:
             return ObservationLayout.from_kinematics(base.observation_type, base.config)
         duration, step, options = timing_of(base.config)
         return ObservationLayout(duration_s=duration, step_s=step, options=options)
 
     def glk_pixel_map(self) -> Callable[[np.ndarray], np.ndarray] | None:
-        surface = getattr(getattr(self._env.unwrapped, "viewer", None), "sim_surface", None)
+        surface = getattr(getattr(self._base, "viewer", None), "sim_surface", None)
         if surface is None:
             return None
         from glk_env.render.draw import world_to_pixel
@@ -790,7 +792,7 @@ class HighwaySource:
 
     def glk_hidden_ids(self, scene: Scene) -> np.ndarray:
         """Ids of `scene` whose vehicle has crashed or is no longer on the road."""
-        on_road = {id(v) for v in self._env.unwrapped.road.vehicles}
+        on_road = {id(v) for v in self._base.road.vehicles}
         hidden = []
         for agent in scene.ids.tolist():
             try:
