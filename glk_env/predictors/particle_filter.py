@@ -228,6 +228,7 @@ class IDMParticleFilter:
         self.max_decel = float(max_decel)
         self._low = np.asarray(self.prior.low, dtype=np.float64)[:, None, None]
         self._high = np.asarray(self.prior.high, dtype=np.float64)[:, None, None]
+        self._prior_mean = self.prior.mean  # [6]
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -251,6 +252,7 @@ class IDMParticleFilter:
         self._a_vlead = np.zeros(0)
         self._a_lead = np.zeros(0, dtype=bool)
         self._order = np.zeros(0, dtype=np.int64)
+        self._sorted_ids = np.zeros(0, dtype=np.int64)  # _ids[:n][_order], kept by _reindex
         self._buf = np.empty((2, 0, p), _HOT)  # scratch [2, n, P] of `_weigh`
 
     @property
@@ -267,13 +269,11 @@ class IDMParticleFilter:
         n = self._n
         if n == 0 or ids.size == 0:
             return np.full(ids.shape, -1, dtype=np.int64)
-        sorted_ids = self._ids[:n][self._order]
-        pos = np.minimum(np.searchsorted(sorted_ids, ids), n - 1)
-        found = sorted_ids[pos] == ids
-        return np.where(found, self._order[pos], -1)
+        return pf_kernels.lookup_rows(self._sorted_ids, self._order, ids)
 
     def _reindex(self) -> None:
         self._order = np.argsort(self._ids[: self._n], kind="stable")
+        self._sorted_ids = self._ids[: self._n][self._order]
 
     def _grow(self, extra: int) -> None:
         cap = self._ids.shape[0]
@@ -338,41 +338,32 @@ class IDMParticleFilter:
             raise ValueError("IDMParticleFilter.update: speed has non-finite values")
         # Work in id order: prior draws, resampling and jitter take their random numbers row by
         # row, so the filter must not depend on the order in which a scene lists its agents
-        # (the replay env lists the ego first, a recording by id).
-        order = np.argsort(ids, kind="stable")
-        ids, speed, gap, lead_speed, has_leader = (
-            a[order] for a in (ids, speed, gap, lead_speed, has_leader)
-        )
-        # A missing leader makes gap/lead_speed meaningless; keep them finite for the arithmetic.
-        lead_ok = has_leader & np.isfinite(gap) & np.isfinite(lead_speed)
-        gap = np.where(lead_ok, gap, 1e3)
-        lead_speed = np.where(lead_ok, lead_speed, 0.0)
+        # (the replay env lists the ego first, a recording by id). A missing leader makes
+        # gap/lead_speed meaningless; they are made finite for the arithmetic.
+        ids, speed, gap, lead_speed, lead_ok = pf_kernels.sorted_observations(
+            ids, speed, gap, lead_speed, has_leader)
 
         rows = self._rows(ids)
         new = rows < 0
-        if np.any(new):
+        if new.any():
             self._add(ids[new], time, speed[new], gap[new], lead_speed[new], lead_ok[new])
             rows = self._rows(ids)
             fresh = new
         else:
-            fresh = np.zeros(n_obs, dtype=bool)
+            fresh = new  # all False
 
-        dt = time - self._a_time[rows]
-        due = ~fresh & (dt > 0) & (dt >= self.update_interval_s * (1.0 - 1e-9))
-        informative = due & self._a_lead[rows] & (dt <= self.forget_after_s)
-        if np.any(informative):
+        dt, due, informative = pf_kernels.due_updates(
+            rows, fresh, time, self._a_time, self._a_lead,
+            self.update_interval_s * (1.0 - 1e-9), self.forget_after_s)
+        if informative.any():
             self._weigh(rows[informative], dt[informative], speed[informative])
         # Re-anchor every row whose interval elapsed (informative or not).
-        r = rows[due]
-        self._a_time[r] = time
-        self._a_v[r] = speed[due]
-        self._a_gap[r] = gap[due]
-        self._a_vlead[r] = lead_speed[due]
-        self._a_lead[r] = lead_ok[due]
-        self._last_seen[rows] = np.maximum(self._last_seen[rows], time)
-
-        stale = time - self._last_seen[: self._n] > self.forget_after_s
-        if np.any(stale):
+        stale_any = pf_kernels.reanchor(
+            rows, due, time, speed, gap, lead_speed, lead_ok, self._a_time, self._a_v,
+            self._a_gap, self._a_vlead, self._a_lead, self._last_seen, self._n,
+            self.forget_after_s)
+        if stale_any:
+            stale = time - self._last_seen[: self._n] > self.forget_after_s
             self._compact(~stale)
             self._reindex()
 
@@ -556,15 +547,14 @@ class IDMParticleFilter:
             raise ValueError(f"method must be 'best' or 'mean', got {method!r}")
         ids = np.asarray(ids, dtype=np.int64).reshape(-1)
         rows = self._rows(ids)
+        if method == "best":
+            return pf_kernels.best_estimate(rows, self._best, self._count, self._prior_mean)
         known = rows >= 0
         r = np.where(known, rows, 0)
         out = np.broadcast_to(self.prior.mean, (ids.shape[0], 6)).copy()
         count = np.zeros(ids.shape[0], dtype=np.int64)
         if self._n and np.any(known):
-            if method == "best":
-                vals = self._best[r]
-            else:
-                vals = np.einsum("kvp,vp->vk", self._theta[:, r], self._w[r])
+            vals = np.einsum("kvp,vp->vk", self._theta[:, r], self._w[r])
             out[known] = vals[known]
             count[known] = self._count[r[known]]
         return out, count

@@ -18,10 +18,21 @@ bit for bit:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
-__all__ = ["likelihood_exponent", "posterior", "resample_rows"]
+__all__ = [
+    "best_estimate",
+    "due_updates",
+    "likelihood_exponent",
+    "lookup_rows",
+    "posterior",
+    "reanchor",
+    "resample_rows",
+    "sorted_observations",
+]
 
 _BLOCK = 128  # numpy's PW_BLOCKSIZE
 
@@ -166,16 +177,19 @@ def posterior(
     for i in range(rows.shape[0]):
         r = rows[i]
         row = w[r] if in_place else lik[i]
-        for p in range(p_count):
-            if in_place:
-                if upd[i]:
+        # separate loops without branches inside, so each one vectorises
+        if in_place:
+            if upd[i]:
+                for p in range(p_count):
                     row[p] = row[p] * (lik[i, p] + floor)
-            else:
+        else:
+            for p in range(p_count):
                 row[p] = (lik[i, p] + floor) * w[r, p]
         total = _pairwise_sum(row, 0, p_count)
-        top, j = -np.inf, 0
         for p in range(p_count):
             row[p] = row[p] / total
+        top, j = -np.inf, 0
+        for p in range(p_count):
             if row[p] > top:
                 top, j = row[p], p
         if upd[i]:
@@ -230,3 +244,106 @@ def resample_rows(
             k[4, r, p] = 0.5 / np.sqrt(max(th[4, p] * th[5, p], 1e-6))
             k[5, r, p] = th[4, p]
             w[row, p] = np.float32(1.0 / p_count)
+
+
+@njit(cache=True)
+def lookup_rows(sorted_ids: np.ndarray, order: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """`[N]` state row of each id (-1 when not tracked): binary search of `ids [N]` in the
+    tracked ids sorted (`sorted_ids [V] = ids_of_rows[order]`)."""
+    n = sorted_ids.shape[0]
+    out = np.full(ids.shape[0], -1, np.int64)
+    if n == 0:
+        return out
+    pos = np.searchsorted(sorted_ids, ids)
+    for i in range(ids.shape[0]):
+        p = min(pos[i], n - 1)
+        if sorted_ids[p] == ids[i]:
+            out[i] = order[p]
+    return out
+
+
+@njit(cache=True)
+def best_estimate(
+    rows: np.ndarray, best: np.ndarray, count: np.ndarray, prior_mean: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """`(theta [N, 6], informative [N])` of `IDMParticleFilter.estimate(method="best")`:
+    the best particle `best [V, 6]` and update count `count [V]` of each state row `rows
+    [N]`, the prior mean `[6]` and 0 where the row is -1 (untracked)."""
+    n = rows.shape[0]
+    out = np.empty((n, 6))
+    informative = np.zeros(n, np.int64)
+    for i in range(n):
+        r = rows[i]
+        for k in range(6):
+            out[i, k] = best[r, k] if r >= 0 else prior_mean[k]
+        if r >= 0:
+            informative[i] = count[r]
+    return out, informative
+
+
+@njit(cache=True)
+def sorted_observations(
+    ids: np.ndarray, speed: np.ndarray, gap: np.ndarray, lead_speed: np.ndarray,
+    has_leader: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`IDMParticleFilter.update`'s observations `[N]` in id order (stable), with
+    `lead_ok = has_leader & finite(gap) & finite(lead_speed)` and, where not `lead_ok`,
+    `gap = 1e3`, `lead_speed = 0`: `(ids, speed, gap, lead_speed, lead_ok)`."""
+    order = np.argsort(ids, kind="mergesort")
+    n = ids.shape[0]
+    ids_s, speed_s = ids[order], speed[order]
+    gap_s, lead_s = np.empty(n), np.empty(n)
+    lead_ok = np.empty(n, np.bool_)
+    for i in range(n):
+        o = order[i]
+        ok = has_leader[o] and math.isfinite(gap[o]) and math.isfinite(lead_speed[o])
+        lead_ok[i] = ok
+        gap_s[i] = gap[o] if ok else 1e3
+        lead_s[i] = lead_speed[o] if ok else 0.0
+    return ids_s, speed_s, gap_s, lead_s, lead_ok
+
+
+@njit(cache=True)
+def due_updates(
+    rows: np.ndarray, fresh: np.ndarray, time: float, a_time: np.ndarray, a_lead: np.ndarray,
+    min_interval: float, forget_after: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`(dt [N] s, due [N], informative [N])` of the observed state rows `rows [N]`:
+    `dt = time - anchor time`, due = not fresh, `dt > 0` and `dt >= min_interval`;
+    informative = due, a leader at the anchor and `dt <= forget_after`."""
+    n = rows.shape[0]
+    dt = np.empty(n)
+    due = np.empty(n, np.bool_)
+    informative = np.empty(n, np.bool_)
+    for i in range(n):
+        r = rows[i]
+        d = time - a_time[r]
+        dt[i] = d
+        du = (not fresh[i]) and d > 0 and d >= min_interval
+        due[i] = du
+        informative[i] = du and a_lead[r] and d <= forget_after
+    return dt, due, informative
+
+
+@njit(cache=True)
+def reanchor(
+    rows: np.ndarray, due: np.ndarray, time: float, speed: np.ndarray, gap: np.ndarray,
+    lead_speed: np.ndarray, lead_ok: np.ndarray, a_time: np.ndarray, a_v: np.ndarray,
+    a_gap: np.ndarray, a_vlead: np.ndarray, a_lead: np.ndarray, last_seen: np.ndarray,
+    tracked: int, forget_after: float,
+) -> bool:
+    """Anchor the due rows at this observation, `last_seen = max(last_seen, time)` of every
+    observed row; True when some of the `tracked` rows went unseen longer than
+    `forget_after` s (the caller drops them)."""
+    for i in range(rows.shape[0]):
+        if due[i]:
+            r = rows[i]
+            a_time[r], a_v[r], a_gap[r] = time, speed[i], gap[i]
+            a_vlead[r], a_lead[r] = lead_speed[i], lead_ok[i]
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        last_seen[r] = max(last_seen[r], time)
+    for r in range(tracked):
+        if time - last_seen[r] > forget_after:
+            return True
+    return False
