@@ -27,13 +27,17 @@ import numpy as np
 __all__ = [
     "DEFAULT_MISS_THRESHOLD_M",
     "ade",
+    "ade_from_errors",
     "best_mode",
     "displacement_errors",
     "fde",
+    "fde_from_errors",
     "is_miss",
     "masked_mean",
+    "masked_min",
     "min_ade",
     "min_fde",
+    "miss_indicator",
     "miss_rate",
     "weighted_ade",
     "weighted_fde",
@@ -118,9 +122,16 @@ def ade(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) ->
 
 
 def _ade(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    err = _errors(pred, truth, valid)
+    return ade_from_errors(_errors(pred, truth, valid), valid)
+
+
+def ade_from_errors(err: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """`[N, M]` m, ADE_{n,m} = sum_t valid e_{n,m,t} / sum_t valid from the displacement
+    errors `err [N, M, T]` (0 where not valid, as `displacement_errors` gives them) and
+    `valid [N, T]`; NaN where no t is valid."""
     count = valid.sum(axis=1)  # [N]
-    total = err.sum(axis=2)  # [N, M]
+    # summed along contiguous rows: a row's sum does not depend on the other rows
+    total = np.ascontiguousarray(err).sum(axis=2)  # [N, M]
     with np.errstate(invalid="ignore", divide="ignore"):
         out = total / count[:, None]
     return np.where(count[:, None] > 0, out, np.nan)
@@ -136,7 +147,12 @@ def fde(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) ->
 
 
 def _fde(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    err = _errors(pred, truth, valid)
+    return fde_from_errors(_errors(pred, truth, valid), valid)
+
+
+def fde_from_errors(err: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """`[N, M]` m, FDE_{n,m} = e_{n,m,t_last} at the last valid instant t_last of each
+    prediction, from `err [N, M, T]` and `valid [N, T]`; NaN where no instant is valid."""
     t = valid.shape[1]
     if t == 0:
         return np.full(err.shape[:2], np.nan)
@@ -147,8 +163,9 @@ def _fde(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.where(any_valid[:, None], out, np.nan)
 
 
-def _masked_min(values: np.ndarray, mode_valid: np.ndarray) -> np.ndarray:
-    """`[N]` min over modes of `[N, M]` values, skipping invalid modes and NaN; NaN if none."""
+def masked_min(values: np.ndarray, mode_valid: np.ndarray) -> np.ndarray:
+    """`[N]` min over modes of `[N, M]` values (e.g. `ade_from_errors`: minADE), skipping
+    invalid modes (`mode_valid [N, M]` False) and NaN; NaN if none is left."""
     usable = mode_valid & np.isfinite(values)
     filled = np.where(usable, values, np.inf)
     out = filled.min(axis=1, initial=np.inf)
@@ -177,7 +194,7 @@ def min_ade(
 ) -> np.ndarray:
     """`[N]` m, minADE_n = min over valid modes of ADE_{n,m}; NaN where undefined."""
     pred, truth, valid, mode_valid = _check(pred, truth, valid, mode_valid)
-    return _masked_min(_ade(pred, truth, valid), mode_valid)
+    return masked_min(_ade(pred, truth, valid), mode_valid)
 
 
 def min_fde(
@@ -188,7 +205,7 @@ def min_fde(
 ) -> np.ndarray:
     """`[N]` m, minFDE_n = min over valid modes of FDE_{n,m}; NaN where undefined."""
     pred, truth, valid, mode_valid = _check(pred, truth, valid, mode_valid)
-    return _masked_min(_fde(pred, truth, valid), mode_valid)
+    return masked_min(_fde(pred, truth, valid), mode_valid)
 
 
 def _weighted(values: np.ndarray, prob: np.ndarray, mode_valid: np.ndarray) -> np.ndarray:
@@ -242,7 +259,14 @@ def is_miss(
     """`[N]` float: 1.0 where minFDE_n > threshold_m, 0.0 where not, NaN where undefined."""
     if not (np.isfinite(threshold_m) and threshold_m >= 0):
         raise ValueError(f"threshold_m must be a finite number >= 0, got {threshold_m!r}")
-    mfde = min_fde(pred, truth, valid, mode_valid)
+    return miss_indicator(min_fde(pred, truth, valid, mode_valid), threshold_m)
+
+
+def miss_indicator(min_fde_m: np.ndarray, threshold_m: float = DEFAULT_MISS_THRESHOLD_M
+                   ) -> np.ndarray:
+    """`[N]` float from minFDE `[N]` m: 1.0 where minFDE > threshold_m (a miss), 0.0 where
+    not, NaN where minFDE is undefined (NaN)."""
+    mfde = np.asarray(min_fde_m, dtype=np.float64)
     return np.where(np.isfinite(mfde), (mfde > threshold_m).astype(np.float64), np.nan)
 
 

@@ -16,7 +16,7 @@ Singular covariances: every covariance is regularised as S' = S + floor I with
 `COV_FLOOR_M2 = 1e-2 m^2` (a 0.1 m std, about the positional accuracy of drone tracks; after
 clipping negative eigenvalues of a slightly indefinite input to 0), so a deterministic
 prediction (Sigma = 0) gives a large but finite NLL. The online scorer
-(`glk_env.wrappers.scoring`) uses the same floor, so bench and online NLL agree. In the
+(`glk_env.metrics.online`) calls these functions too, so bench and online NLL agree. In the
 mixture functions NaN appears only where the quantity is undefined (a prediction with no valid
 instant or no usable mode); as in `glk_env.metrics.displacement`, a non-finite truth at a valid
 instant, or a non-finite mean or covariance of a valid mode there, is a ValueError naming it.
@@ -29,10 +29,12 @@ import numpy as np
 from scipy.special import logsumexp
 
 from glk_env.metrics.displacement import _require_finite
+from glk_env.metrics.kernels import mixture_nll_rows
 
 __all__ = [
     "COV_FLOOR_M2",
     "gaussian_nll",
+    "mean_over_instants",
     "mixture_nll",
     "mixture_nll_per_step",
     "mixture_weights",
@@ -41,6 +43,7 @@ __all__ = [
 
 COV_FLOOR_M2 = 1e-2  # m^2, added to every covariance's diagonal (bench and online scorer)
 _LOG_2PI = float(np.log(2.0 * np.pi))
+_BACKENDS = ("numba", "numpy")
 
 
 def gaussian_nll(
@@ -160,6 +163,7 @@ def mixture_nll_per_step(
     valid: np.ndarray | None = None,
     mode_valid: np.ndarray | None = None,
     floor_m2: float = COV_FLOOR_M2,
+    backend: str = "numba",
 ) -> np.ndarray:
     """`[N, T]` nats, NLL_t = -log sum_m w_m N(truth_t | pred_{m,t}, cov_{m,t}).
 
@@ -172,18 +176,42 @@ def mixture_nll_per_step(
         valid: `[N, T]` bool; invalid instants give NaN.
         mode_valid: `[N, M]` bool; invalid modes are left out.
         floor_m2: covariance floor, m^2.
+        backend: "numba" (default, the compiled `glk_env.metrics.kernels.mixture_nll_rows`)
+            or "numpy" (the reference below; equal to 1e-12, `tests/test_metrics_kernels.py`).
     """
+    if backend not in _BACKENDS:
+        raise ValueError(f"backend must be one of {_BACKENDS}, got {backend!r}")
     pred, cov, truth, prob, valid, mode_valid = _check(pred, cov, truth, prob, valid, mode_valid)
-    comp = gaussian_nll(pred, cov, truth[:, None], floor_m2)  # [N, M, T]
+    if not (np.isfinite(floor_m2) and floor_m2 > 0):
+        raise ValueError(f"floor_m2 must be a finite number > 0, got {floor_m2!r}")
     w = mixture_weights(prob, mode_valid)  # [N, M]
-    # log sum_m w_m exp(-nll_m) = logsumexp_m(log w_m - nll_m)
     with np.errstate(divide="ignore"):
-        logw = np.log(w)
+        logw = np.log(w)  # -inf for the modes left out
+    if backend == "numba":
+        out = np.empty(valid.shape)
+        mixture_nll_rows(np.ascontiguousarray(pred), np.ascontiguousarray(cov),
+                         np.ascontiguousarray(truth), np.ascontiguousarray(logw),
+                         np.ascontiguousarray(valid), float(floor_m2), out)
+        return out
+    comp = gaussian_nll(pred, cov, truth[:, None], floor_m2)  # [N, M, T]
+    # log sum_m w_m exp(-nll_m) = logsumexp_m(log w_m - nll_m)
     terms = np.where(
         (w > 0)[:, :, None] & np.isfinite(comp), logw[:, :, None] - comp, -np.inf
     )  # [N, M, T]
     lse = logsumexp(terms, axis=1)  # [N, T]; -inf where no mode has a term
     return np.where(valid & np.isfinite(lse), -lse, np.nan)
+
+
+def mean_over_instants(nll_t: np.ndarray) -> np.ndarray:
+    """`[N]` nats, a prediction's NLL: the mean of its per-instant NLL `nll_t [N, T]` over the
+    finite (defined) instants; NaN where none is."""
+    nll_t = np.ascontiguousarray(nll_t)  # a row's sum does not depend on the other rows
+    ok = np.isfinite(nll_t)
+    count = ok.sum(axis=1)
+    total = np.where(ok, nll_t, 0.0).sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = total / count
+    return np.where(count > 0, mean, np.nan)
 
 
 def mixture_nll(
@@ -194,16 +222,13 @@ def mixture_nll(
     valid: np.ndarray | None = None,
     mode_valid: np.ndarray | None = None,
     floor_m2: float = COV_FLOOR_M2,
+    backend: str = "numba",
 ) -> np.ndarray:
     """`[N]` nats, the mean of `mixture_nll_per_step` over each prediction's defined instants.
 
     For M = 1 this is the plain Gaussian NLL averaged over time. NaN where no instant is
     defined (no valid instant, or no usable mode). Arguments as `mixture_nll_per_step`.
     """
-    steps = mixture_nll_per_step(pred, cov, truth, prob, valid, mode_valid, floor_m2)
-    ok = np.isfinite(steps)
-    count = ok.sum(axis=1)
-    total = np.where(ok, steps, 0.0).sum(axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = total / count
-    return np.where(count > 0, mean, np.nan)
+    return mean_over_instants(
+        mixture_nll_per_step(pred, cov, truth, prob, valid, mode_valid, floor_m2, backend)
+    )
