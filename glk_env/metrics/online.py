@@ -36,11 +36,13 @@ Conventions (documented choices):
   of the episode so far (issue time, agent id, ADE, FDE, NLL, per-horizon errors), e.g. for
   sorted-error plots; kept until `reset`.
 
-Implementation: pending predictions live in preallocated arrays (`glk_env.metrics.pending`),
-one ring per time grid (normally one: every model predicts on the scorer's dt), so a step
-interpolates, looks up and records every pending prediction of every model with a fixed
-number of numpy calls. Each row (agent, model) is scored on its own, so a model's numbers are
-bit for bit those it gets when scored alone (`tests/test_scoring_speed_equivalence.py`).
+Implementation: pending predictions live in `glk_env.metrics.pending` (one ring per time
+grid, normally one: every model predicts on the scorer's dt). A step looks up and records the
+truth of every pending prediction of every model with a fixed number of numpy calls; a
+prediction is interpolated to its evaluation instants and scored (one compiled call,
+`glk_env.metrics.online_scores`) when its horizon is reached. Each row (agent, model) is
+scored on its own, so a model's numbers are bit for bit those it gets when scored alone
+(`tests/test_scoring_speed_equivalence.py`).
 """
 
 from __future__ import annotations
@@ -211,7 +213,7 @@ class OnlineScorer:
     def reset(self) -> None:
         """Forget stored predictions and totals (a new episode). Predictors are not reset."""
         for ring in self._rings.values():
-            ring.seq[:] = -1
+            ring.clear()
         self._totals = {name: _Totals(self.horizons_s.size) for name in self.predictors}
         self._steps = 0
 
@@ -283,10 +285,9 @@ class OnlineScorer:
             names = tuple(name for name, _, _ in members)
             ring = self._rings.get((times, names))
             if ring is None:
-                ring = self._rings[(times, names)] = PendingRing(np.array((0.0, *times)), names)
-            tracks = [(p.mean[sel, :, :t, :2], p.cov[sel, :, :t, :2, :2], p.prob[sel],
-                       p.valid[sel]) for _, p, t in members]
-            ring.store(self._issued, scene.time, ids, start, tracks)
+                ring = self._rings[(times, names)] = PendingRing(np.array(times), names)
+            tracks = [(p.mean, p.cov, p.prob, p.valid) for _, p, _ in members]
+            ring.store(self._issued, scene.time, ids, start, tracks, sel)
             self._issued += 1
             for name in names:
                 self._totals[name].pending += n
@@ -308,10 +309,9 @@ class OnlineScorer:
             # the horizon reached now, or passed between two steps
             done = (tau > h + EPS_T) | (due & (tau >= h - EPS_T))
             if due.any():
-                slots, tau_d = live[due], tau[due]
-                mean, cov = ring.interpolate(slots, tau_d)
-                truth, found = lookup(ring.arrays["ids"][slots])
-                ring.record(slots, tau_d, mean, cov, truth, found)
+                slots = live[due]
+                truth, found = lookup(ring.ids[slots])
+                ring.record(slots, tau[due], truth, found)
             close += [(int(ring.seq[k]), ring, int(k)) for k in live[done]]
         for _, ring, k in sorted(close, key=lambda c: c[0]):
             self._finalize(ring, k)
@@ -321,8 +321,7 @@ class OnlineScorer:
         """Add the slot's complete agent-predictions to the totals of its models."""
         n, p, g = int(ring.rows[k]), int(ring.points[k]), len(ring.names)
         tots = [self._totals[name] for name in ring.names]
-        a = ring.arrays
-        done = a["alive"][k, :n] if p else np.zeros(n, dtype=bool)
+        done = ring.alive[k, :n] if p else np.zeros(n, dtype=bool)
         nd = int(np.count_nonzero(done))
         for tot in tots:
             tot.pending -= n
@@ -330,21 +329,22 @@ class OnlineScorer:
         if nd == 0:
             return
         rows: np.ndarray | slice = slice(None) if nd == n else done
-        m = ring.dims["M"]
-        # rows (agent, model) of the complete agents, each with the ring's M mode columns
+        mean, cov, prob, valid = ring.tracks_at(k, rows)  # [nd, G, M, P, ...]
+        m = prob.shape[2]
+        # rows (agent, model): agent i, model j is row i G + j, each with M mode columns
         scores = score_rows(
-            pred=a["pts_mean"][k, :n][rows][..., :p, :].reshape(nd * g, m, p, 2),
-            cov=a["pts_cov"][k, :n][rows][..., :p, :, :].reshape(nd * g, m, p, 2, 2),
-            truth=np.repeat(a["pts_truth"][k, :n][rows][:, :p], g, axis=0),
-            prob=a["prob"][k, :n][rows].reshape(nd * g, m),
-            mode_valid=a["mode_valid"][k, :n][rows].reshape(nd * g, m),
-            taus=a["pts_tau"][k, :p],
+            pred=mean.reshape(nd * g, m, p, 2),
+            cov=cov.reshape(nd * g, m, p, 2, 2),
+            truth=np.repeat(ring.pts_truth[k, :p, :n].transpose(1, 0, 2)[rows], g, axis=0),
+            prob=prob.reshape(nd * g, m),
+            mode_valid=valid.reshape(nd * g, m),
+            taus=ring.pts_tau[k, :p],
             horizons_s=self.horizons_s,
             points=self.points,
             floor_m2=self.nll_min_var,
             threshold_m=self.miss_threshold_m,
         )
-        ids = a["ids"][k, :n][rows].copy()  # kept in `parts`; the slot will be reused
+        ids = ring.ids[k, :n][rows].copy()  # kept in `parts`; the slot will be reused
         t_issue = float(ring.t_issue[k])
         for j, tot in enumerate(tots):
             tot.add(t_issue, ids, _model_rows(scores, j, g), self.miss_threshold_m)
@@ -407,7 +407,7 @@ class OnlineScorer:
         `nll` (mean Gaussian NLL of the true positions, nats), `horizon_errors`, `complete`,
         `incomplete`. Values are None when nothing was complete."""
         for ring in self._rings.values():
-            ring.seq[:] = -1
+            ring.clear()
         for tot in self._totals.values():
             tot.incomplete += tot.pending
             tot.pending = 0

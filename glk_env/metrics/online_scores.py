@@ -15,6 +15,11 @@ number is one of `glk_env.metrics`' definitions applied to these arrays:
 With `points="horizons"` ADE and NLL take the points p_h of the reporting horizons (one per
 horizon that has a point at or before it; a point may serve several horizons) instead of
 every point.
+
+`backend="numba"` (default) computes the same numbers in one compiled call
+(`glk_env.metrics.kernels.score_rows_kernel`); the numpy composition above is its reference,
+and `tests/test_metrics_kernels.py` holds the two equal. Bad input (a non-finite truth or
+valid-mode value) is reported by the reference's ValueError.
 """
 
 from __future__ import annotations
@@ -31,8 +36,13 @@ from glk_env.metrics.displacement import (
     masked_min,
     miss_indicator,
 )
+from glk_env.metrics.kernels import score_rows_kernel
 from glk_env.metrics.pending import EPS_T
-from glk_env.metrics.probabilistic import mean_over_instants, mixture_nll_per_step
+from glk_env.metrics.probabilistic import (
+    mean_over_instants,
+    mixture_nll_per_step,
+    mixture_weights,
+)
 
 __all__ = ["RowScores", "score_rows"]
 
@@ -60,6 +70,7 @@ def score_rows(
     points: str,
     floor_m2: float,
     threshold_m: float,
+    backend: str = "numba",
 ) -> RowScores:
     """Scores of R complete predictions (see the module docstring).
 
@@ -72,13 +83,31 @@ def score_rows(
         horizons_s: `[Hr]` s, the reporting horizons (sorted).
         points: "steps" or "horizons" (what ADE and NLL average over).
         floor_m2: covariance floor of the NLL, m^2; threshold_m: miss threshold, m.
+        backend: "numba" (the compiled kernel) or "numpy" (the reference).
     """
-    err = displacement_errors(pred, truth)  # [R, M, P]
-    valid = np.ones(truth.shape[:2], dtype=bool)  # complete rows: every point arrived
-    nll_t = mixture_nll_per_step(pred, cov, truth, prob, None, mode_valid, floor_m2)  # [R, P]
     # p_h: the last point at or before each horizon (-1: none)
     last = np.searchsorted(taus, horizons_s + EPS_T, side="right") - 1  # [Hr]
     has = last >= 0
+    if backend == "numba":
+        at = last[has] if points == "horizons" and has.any() else np.arange(taus.size)
+        with np.errstate(divide="ignore"):
+            logw = np.log(mixture_weights(prob, mode_valid))  # -inf for the modes left out
+        out = np.empty((3, pred.shape[0]))
+        hz = np.empty((pred.shape[0], horizons_s.size))
+        bad = score_rows_kernel(np.ascontiguousarray(pred, dtype=np.float64),
+                                np.ascontiguousarray(cov, dtype=np.float64),
+                                np.ascontiguousarray(truth, dtype=np.float64), logw,
+                                np.ascontiguousarray(mode_valid, dtype=bool), at, last,
+                                float(floor_m2), out, hz)
+        if bad < 0:
+            return RowScores(ade=out[0], fde=out[1], nll=out[2],
+                             miss=miss_indicator(out[1], threshold_m), horizon_errors=hz)
+        # a non-finite value: the reference names it (ValueError)
+    elif backend != "numpy":
+        raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
+    err = displacement_errors(pred, truth)  # [R, M, P]
+    valid = np.ones(truth.shape[:2], dtype=bool)  # complete rows: every point arrived
+    nll_t = mixture_nll_per_step(pred, cov, truth, prob, None, mode_valid, floor_m2)  # [R, P]
     if points == "horizons" and has.any():
         at = last[has]
         ade_modes = ade_from_errors(err[:, :, at], np.ones((err.shape[0], at.size), bool))
