@@ -92,16 +92,21 @@ def _require_finite(
 
 
 def displacement_errors(
-    pred: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None
+    pred: np.ndarray,
+    truth: np.ndarray,
+    valid: np.ndarray | None = None,
+    mode_valid: np.ndarray | None = None,
 ) -> np.ndarray:
-    """`[N, M, T]` m, e_{n,m,t} = ||pred - truth||; 0 where `valid` is False (never NaN).
+    """`[N, M, T]` m, e_{n,m,t} = ||pred - truth||; 0 where `valid` is False.
 
     Args:
         pred: `[N, M, T, 2]` m.
         truth: `[N, T, 2]` m.
         valid: `[N, T]` bool, default all True.
+        mode_valid: `[N, M]` bool, default all True; the predictions of invalid modes may
+            hold anything (their errors are then NaN), those of valid ones must be finite.
     """
-    pred, truth, valid, _ = _check(pred, truth, valid)
+    pred, truth, valid, _ = _check(pred, truth, valid, mode_valid)
     return _errors(pred, truth, valid)
 
 

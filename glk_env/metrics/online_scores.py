@@ -4,7 +4,7 @@ A row is one (agent, model) prediction whose evaluation points have all arrived:
 at offsets `taus [P]` s after issue, the predicted modes there and the true positions. Every
 number is one of `glk_env.metrics`' definitions applied to these arrays:
 
-    e_{r,m,p}   = displacement_errors(pred, truth)                 [R, M, P] m
+    e_{r,m,p}   = displacement_errors(pred, truth)                 [R, M, P] m (valid modes)
     ADE_{r,m}   = ade_from_errors(e)     (mean over the points)     [R, M]
     FDE_{r,m}   = fde_from_errors(e)     (the last point)           [R, M]
     minADE_r    = masked_min(ADE), minFDE_r = masked_min(FDE)       [R]
@@ -105,7 +105,7 @@ def score_rows(
         # a non-finite value: the reference names it (ValueError)
     elif backend != "numpy":
         raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
-    err = displacement_errors(pred, truth)  # [R, M, P]
+    err = displacement_errors(pred, truth, None, mode_valid)  # [R, M, P]
     valid = np.ones(truth.shape[:2], dtype=bool)  # complete rows: every point arrived
     nll_t = mixture_nll_per_step(pred, cov, truth, prob, None, mode_valid, floor_m2)  # [R, P]
     if points == "horizons" and has.any():
