@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from scipy.special import logsumexp
 
+from glk_env.metrics.online import OnlineScorer, interpolate_track
 from glk_env.metrics.probabilistic import COV_FLOOR_M2, gaussian_nll
 from glk_env.predictors.base import Prediction, Predictor, time_grid
 from glk_env.scene import Scene
-from glk_env.wrappers.scoring import OnlineScorer, interpolate_track
 
 _EPS = 1e-6  # s, the scorer's tolerance on instants
 
@@ -108,7 +108,7 @@ def test_models_scored_together_match_scored_alone(kw):
 
 def _reference(model: Predictor, scenes: list[Scene], horizons: np.ndarray, points: str):
     """Per complete agent-prediction `(t_issue, id, ade, fde, nll, [Hr] horizon errors)`,
-    straight from the conventions of `glk_env.wrappers.scoring` (issue at every step)."""
+    straight from the conventions of `glk_env.metrics.online` (issue at every step)."""
     out = []
     for i, scene in enumerate(scenes):
         p = model.predict(scene, 3.0, 0.1)

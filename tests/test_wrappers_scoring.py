@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from conftest import ExactCV
 
+from glk_env.metrics.online import OnlineScorer, interpolate_track
 from glk_env.predictors.base import Prediction
 from glk_env.scene import Scene
-from glk_env.wrappers.scoring import OnlineScorer, interpolate_track
 
 
 class _CV(ExactCV):
@@ -223,3 +223,12 @@ def test_points_horizons_and_prediction_errors_on_an_accelerating_car():
         horizons.prediction_errors("nope")
     with pytest.raises(ValueError, match="points"):
         OnlineScorer({"cv": _CV()}, horizon_s=1.0, points="every")
+
+
+def test_old_import_paths_are_the_same_scorer():
+    import glk_env.wrappers
+    import glk_env.wrappers.scoring
+
+    assert glk_env.wrappers.OnlineScorer is OnlineScorer
+    assert glk_env.wrappers.scoring.OnlineScorer is OnlineScorer
+    assert glk_env.wrappers.scoring.interpolate_track is interpolate_track

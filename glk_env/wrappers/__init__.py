@@ -17,7 +17,7 @@ __all__ = [
 ]
 
 # PredictionWrapper / OnlineScorer (the "highway-env plug-in")
+from glk_env.metrics.online import OnlineScorer
 from glk_env.wrappers.prediction import EPISODE_INFO_KEY, INFO_KEY, PredictionWrapper
-from glk_env.wrappers.scoring import OnlineScorer
 
 __all__ += ["EPISODE_INFO_KEY", "INFO_KEY", "OnlineScorer", "PredictionWrapper"]
