@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from glk_env.data.citysim import FEET_TO_M
 from glk_env.data.io import load_recording
 from glk_env.data.state_estimation import (
+    _endpoint_coeffs,
     causal_median,
     causal_poly_velocity,
     prefix_order,
@@ -57,6 +58,31 @@ def test_causal_fit_matches_the_plain_polyfit_reference(lengths, window, order, 
     got = causal_poly_velocity(xy, starts, DT, window, order)
     want = _reference_velocity(xy, starts, DT, window, order)
     np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(1, 60), q=st.integers(0, 4), dt=st.floats(1e-3, 2.0))
+def test_endpoint_weights_equal_scipys_savgol_coeffs(n, q, dt):
+    from scipy.signal import savgol_coeffs
+
+    got = _endpoint_coeffs(n, q, dt)
+    q = min(q, n - 1)
+    want = (np.zeros(n) if q < 1
+            else savgol_coeffs(n, q, deriv=1, delta=dt, pos=n - 1, use="dot"))
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 / dt)
+
+
+def test_reading_a_recording_does_not_import_scipy_signal():
+    """scipy.signal (with scipy.stats) is ~0.6 s CPU of every bench worker's start-up."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from glk_env.bench.tasks import run_task; "
+            "from glk_env.data.io import load_recording; "
+            "print(sorted(m for m in ('scipy.signal', 'scipy.stats') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]"
 
 
 @settings(max_examples=40, deadline=None)

@@ -77,7 +77,6 @@ import itertools
 import numpy as np
 from numba import njit
 from scipy.cluster.hierarchy import fcluster, linkage
-from scipy.signal import savgol_filter
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 from scipy.spatial.distance import squareform
 
@@ -102,6 +101,8 @@ def _smooth(xy: np.ndarray, window: int, order: int) -> np.ndarray:
     w = _odd_window(window, xy.shape[0], order)
     if w == 0:
         return xy.copy()
+    from scipy.signal import savgol_filter  # here: ~0.6 s to import, only lane estimation needs it
+
     return savgol_filter(xy, w, order, axis=0, mode="interp")
 
 

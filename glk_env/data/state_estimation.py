@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
-from scipy.signal import savgol_coeffs, savgol_filter
 
 __all__ = [
     "DEFAULT_ESTIMATOR",
@@ -101,6 +100,10 @@ def savgol_velocity(
     out = np.zeros((r, 2))
     if r == 0:
         return out
+    # imported here: scipy.signal (with scipy.stats) costs ~0.6 s CPU to import, in every
+    # process that reads a recording, and only this non-default estimator needs it
+    from scipy.signal import savgol_filter
+
     bounds = np.append(run_starts, r)
     lengths = np.diff(bounds)
     window = max(1, int(window)) | 1
@@ -127,12 +130,23 @@ def prefix_order(n: int, polyorder: int) -> int:
 
 def _endpoint_coeffs(n: int, q: int, dt: float) -> np.ndarray:
     """`[n]` weights of the last n samples (oldest first) giving the endpoint derivative of a
-    polynomial fit of order q."""
-    if n < 2:
-        return np.zeros(n)
+    polynomial fit of order q (`scipy.signal.savgol_coeffs(n, q, deriv=1, delta=dt,
+    pos=n - 1, use="dot")`, written out so that reading a recording does not import
+    scipy.signal).
+
+    With u_k = k - (n - 1) (k = 0..n-1, the newest sample at u = 0) and the fit
+    p(t) = sum_j a_j (t / dt)^j, the least-squares coefficients are a = pinv(V) x with
+    V[k, j] = u_k^j, and p'(0) = a_1 / dt; so c = pinv(V)[1] / dt, the minimum-norm solution
+    of V^T c = e_1 / dt.
+    """
     q = min(q, n - 1)
-    # savgol_coeffs(use="dot") gives weights to dot with the window in time order
-    return np.asarray(savgol_coeffs(n, q, deriv=1, delta=dt, pos=n - 1, use="dot"))
+    if q < 1:  # a constant (or a single sample) has no slope
+        return np.zeros(n)
+    u = np.arange(-(n - 1), 1, dtype=float)
+    vt = u[None, :] ** np.arange(q + 1, dtype=float)[:, None]  # V^T [q + 1, n]
+    rhs = np.zeros(q + 1)
+    rhs[1] = 1.0 / dt
+    return np.linalg.lstsq(vt, rhs, rcond=None)[0]
 
 
 def causal_poly_velocity(
