@@ -1,15 +1,30 @@
 """glk-bench scaled out: serial against a 2-process pool and a local Ray instance (2 CPUs).
 
-The same tasks (one per synthetic recording, `glk-synth --count 8` style: seeds 0..7 at
-10 fps, the paper's five models) run three times in this process: serially, on
-`ProcessBackend(2)` (spawned workers; their start-up and imports are inside the wall time, as a
-user pays them), and on `RayBackend(num_cpus=2)` (the instance's start-up reported apart, as
-`startup_s`). The speedups are serial wall time over each. Peak RSS of every worker is compared
-with that of a fresh process that runs one task (a single-recording run).
+The same tasks (one per synthetic recording, `glk-synth --count 16` style: seeds 0..15,
+100 s each at 10 fps, the paper's five models; serial ~45 s on a quiet 2-core machine, a
+workload where the workers' start-up is small beside the work) run serially, on
+`ProcessBackend(2)` and on `RayBackend(num_cpus=2)`, back to back, `REPEATS` times; each
+figure is the median over the repeats of the ratio measured within one repeat.
 
-Run: `python benchmarks/run.py --json OUT.json --only bench_scale [--quick]`, or this file.
-On a machine shared with other jobs the speedups come out low: the 2 workers compete for the
-cores (`load_avg_1min` is recorded beside the figures).
+- serial: in this process, after a warm-up evaluation of a short recording (imports done,
+  numba kernels loaded, or compiled into the cache on a fresh clone), so it is the work alone.
+- workers_2: spawned workers; their start-up (process, imports, numba cache loads) is inside
+  the time, as a user pays it: speedup = serial / (startup_s + wall_s).
+- ray_local: a fresh local instance per repeat; its start-up (ray.init and its worker
+  processes, `startup_s`) and shutdown (`close_s`) are reported apart, as the target asks;
+  glk-env's imports in the Ray workers stay inside wall_s. speedup = serial / wall_s, and
+  `speedup_incl_startup` beside it.
+
+`timeline` says where the parallel time went (from the tasks' own clocks): `first_start_s`,
+s until the last worker started its first task (start-up and imports); `utilisation`, busy
+worker time over workers x wall; `tail_s`, s a worker idled at the end (load imbalance).
+Peak RSS of every worker is compared with that of a fresh process that runs one task (a
+single-recording run).
+
+Run: `python benchmarks/run.py --json OUT.json --only bench_scale [--quick]`, or this file
+(`--quick`: 8 recordings of 30 s, one repeat). On a machine shared with other jobs the
+speedups come out low, since the 2 workers compete for the cores: `load_avg_1min` is recorded
+before and after every repeat.
 """
 
 from __future__ import annotations
@@ -17,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -25,8 +41,9 @@ from typing import Any
 
 __all__ = ["run"]
 
-RECORDINGS = 8
 FPS = 10.0
+FULL = {"recordings": 16, "recording_s": 100.0, "repeats": 3}
+QUICK = {"recordings": 8, "recording_s": 30.0, "repeats": 1}
 
 
 def _records(results: list[Any]) -> list[Any]:
@@ -54,58 +71,87 @@ def _single_task_rss(task: Any) -> int:
     return int(done.stdout.decode().split()[-1])
 
 
-def _timed(tasks: list[Any], backend: Any) -> Any:
-    from glk_env.bench.runner import run_bench
+def _load() -> float | None:
+    return os.getloadavg()[0] if hasattr(os, "getloadavg") else None
 
-    return run_bench(tasks, backend)
+
+def _timeline(run: Any) -> dict[str, Any]:
+    t = run.timeline()
+    return {k: t[k] for k in ("first_start_s", "utilisation", "tail_s")}
+
+
+def _repeat(tasks: list[Any]) -> dict[str, Any]:
+    """One serial / pool / Ray round, back to back."""
+    from glk_env.bench.runner import ProcessBackend, RayBackend, SerialBackend, run_bench
+
+    load_before = _load()
+    serial = run_bench(tasks, SerialBackend())
+    pool = run_bench(tasks, ProcessBackend(2))
+    ray_run = run_bench(tasks, RayBackend(num_cpus=2))
+    same = _records(serial.results) == _records(pool.results) == _records(ray_run.results)
+    return {
+        "load_avg_1min": [load_before, _load()],
+        "identical_results": same,
+        "models": sorted(serial.results[0].record["models"]),
+        "serial_s": serial.wall_s,
+        "workers_2": {"startup_s": pool.startup_s, "wall_s": pool.wall_s,
+                      "close_s": pool.close_s,
+                      "speedup": serial.wall_s / (pool.startup_s + pool.wall_s),
+                      "timeline": _timeline(pool), "rss": pool.peak_rss_bytes},
+        "ray_local": {"startup_s": ray_run.startup_s, "wall_s": ray_run.wall_s,
+                      "close_s": ray_run.close_s, "speedup": serial.wall_s / ray_run.wall_s,
+                      "speedup_incl_startup": serial.wall_s / (
+                          ray_run.startup_s + ray_run.wall_s + ray_run.close_s),
+                      "timeline": _timeline(ray_run), "rss": ray_run.peak_rss_bytes},
+    }
+
+
+def _summary(rounds: list[dict[str, Any]], backend: str, single: int) -> dict[str, Any]:
+    """Medians over the rounds of one backend's figures, with the per-round values."""
+    mb = 2.0**20
+    parts = [r[backend] for r in rounds]
+    keys = [k for k in parts[0] if k not in ("timeline", "rss")]
+    out: dict[str, Any] = {k: statistics.median(p[k] for p in parts) for k in keys}
+    out["per_repeat"] = {k: [p[k] for p in parts] for k in keys}
+    out["timeline_per_repeat"] = [p["timeline"] for p in parts]
+    rss = sorted(v for p in parts for v in p["rss"].values())
+    out["peak_rss_mb_per_worker"] = [v / mb for v in rss]
+    out["peak_rss_ratio"] = max(rss) / single
+    return out
 
 
 def run(quick: bool = False) -> dict[str, Any]:
     """Measure; returns `{"bench_scale": {...}}` (see the module docstring)."""
     from glk_env.bench.protocol import Protocol
-    from glk_env.bench.runner import ProcessBackend, RayBackend, SerialBackend
+    from glk_env.bench.runner import SerialBackend, run_bench
     from glk_env.bench.tasks import plan_tasks
     from glk_env.data.synthetic import generate_default
 
-    duration = 30.0 if quick else 60.0
+    size = QUICK if quick else FULL
     with tempfile.TemporaryDirectory(prefix="glk-bench-scale-") as tmp:
-        paths = [generate_default(tmp, seed=s, duration_s=duration, fps=FPS,
-                                  name=f"intersection_s{s:03d}")[0] for s in range(RECORDINGS)]
+        paths = [generate_default(tmp, seed=s, duration_s=size["recording_s"], fps=FPS,
+                                  name=f"intersection_s{s:03d}")[0]
+                 for s in range(size["recordings"])]
         tasks = plan_tasks([(p, None) for p in paths], None, Protocol(), fps=FPS)
-        serial = _timed(tasks, SerialBackend())
-        pool = _timed(tasks, ProcessBackend(2))
-        ray_run = _timed(tasks, RayBackend(num_cpus=2))
+        warm = generate_default(tmp, seed=999, duration_s=10.0, fps=FPS, name="warmup")[0]
+        run_bench(plan_tasks([(warm, None)], None, Protocol(), fps=FPS), SerialBackend())
+        rounds = [_repeat(tasks) for _ in range(size["repeats"])]
         single = _single_task_rss(tasks[0])
-    same = _records(serial.results) == _records(pool.results) == _records(ray_run.results)
-    worker_rss = sorted(pool.peak_rss_bytes.values())
-    ray_rss = sorted(ray_run.peak_rss_bytes.values())
-    mb = 2.0**20
+    pool = _summary(rounds, "workers_2", single)
+    ray_local = _summary(rounds, "ray_local", single)
     return {"bench_scale": {
-        "recordings": RECORDINGS,
-        "recording_s": duration,
+        "recordings": size["recordings"],
+        "recording_s": size["recording_s"],
         "fps": FPS,
-        "models": sorted(serial.results[0].record["models"]),
-        "load_avg_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
-        "identical_results": same,
-        "serial_s": serial.wall_s,
-        "single_recording_peak_rss_mb": single / mb,
-        "workers_2": {
-            "wall_s": pool.wall_s,
-            "speedup": serial.wall_s / pool.wall_s,
-            "target_speedup": 1.7,
-            "peak_rss_mb_per_worker": [v / mb for v in worker_rss],
-            "peak_rss_ratio": max(worker_rss) / single,
-            "target_peak_rss_ratio": 1.2,
-        },
-        "ray_local": {
-            "num_cpus": 2,
-            "startup_s": ray_run.startup_s,
-            "wall_s": ray_run.wall_s,
-            "speedup": serial.wall_s / ray_run.wall_s,
-            "target_speedup": 1.5,
-            "peak_rss_mb_per_worker": [v / mb for v in ray_rss],
-            "peak_rss_ratio": max(ray_rss) / single,
-        },
+        "repeats": size["repeats"],
+        "models": rounds[0]["models"],
+        "load_avg_1min": [r["load_avg_1min"] for r in rounds],
+        "identical_results": all(r["identical_results"] for r in rounds),
+        "serial_s": statistics.median(r["serial_s"] for r in rounds),
+        "serial_s_per_repeat": [r["serial_s"] for r in rounds],
+        "single_recording_peak_rss_mb": single / 2.0**20,
+        "workers_2": {**pool, "target_speedup": 1.7, "target_peak_rss_ratio": 1.2},
+        "ray_local": {**ray_local, "num_cpus": 2, "target_speedup": 1.5},
     }}
 
 

@@ -140,17 +140,24 @@ def _scale(doc: dict[str, Any] | None) -> list[str]:
     if not doc:
         return []
     w, r = doc.get("workers_2", {}), doc.get("ray_local", {})
-    return ["## glk-bench scale-out", "",
-            f"{doc.get('recordings')} synthetic recordings of {_f(doc.get('recording_s'))} s at "
-            f"{_f(doc.get('fps'))} fps, models {', '.join(doc.get('models', []))}; serial "
-            f"{_f(doc.get('serial_s'))} s; identical results: {doc.get('identical_results')}.",
-            "", "| backend | wall s | speedup | target | peak RSS / single run |",
-            "|---|---:|---:|---:|---:|",
-            f"| --workers 2 | {_f(w.get('wall_s'))} | {_f(w.get('speedup'), 2)} | "
-            f"{_f(w.get('target_speedup'))} | {_f(w.get('peak_rss_ratio'), 2)} |",
-            f"| Ray local, num_cpus={r.get('num_cpus')} (start-up {_f(r.get('startup_s'))} s "
-            f"apart) | {_f(r.get('wall_s'))} | {_f(r.get('speedup'), 2)} | "
-            f"{_f(r.get('target_speedup'))} | {_f(r.get('peak_rss_ratio'), 2)} |", ""]
+    loads = [x for pair in doc.get("load_avg_1min") or [] for x in (pair or []) if x is not None]
+    load = f"{min(loads):.1f}-{max(loads):.1f}" if loads else "not recorded"
+    out = ["## glk-bench scale-out", "",
+           f"{doc.get('recordings')} synthetic recordings of {_f(doc.get('recording_s'))} s at "
+           f"{_f(doc.get('fps'))} fps, models {', '.join(doc.get('models', []))}; serial "
+           f"{_f(doc.get('serial_s'))} s; identical results: {doc.get('identical_results')}; "
+           f"medians of {doc.get('repeats', 1)} back-to-back repeats, load average {load}.",
+           "", "| backend | start-up s | wall s | speedup | target | first task starts s | "
+           "utilisation | tail s | peak RSS / single run |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for label, b in (("--workers 2 (start-up inside the speedup)", w),
+                     (f"Ray local, num_cpus={r.get('num_cpus')} (start-up apart)", r)):
+        tl = (b.get("timeline_per_repeat") or [{}])[0]
+        out.append(f"| {label} | {_f(b.get('startup_s'))} | {_f(b.get('wall_s'))} | "
+                   f"{_f(b.get('speedup'), 2)} | {_f(b.get('target_speedup'))} | "
+                   f"{_f(tl.get('first_start_s'))} | {_f(tl.get('utilisation'), 2)} | "
+                   f"{_f(tl.get('tail_s'))} | {_f(b.get('peak_rss_ratio'), 2)} |")
+    return [*out, ""]
 
 
 def main(argv: list[str] | None = None) -> int:

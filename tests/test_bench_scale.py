@@ -231,6 +231,49 @@ def test_pooled_record_weighs_every_prediction_the_same(synth_dir):
     assert pooled["models"]["cv"]["ade"] == pytest.approx(np.dot(n, ade) / sum(n), rel=1e-12)
 
 
+def test_run_task_reads_the_recording_once_and_equals_evaluate_path(synth_dir, monkeypatch):
+    import glk_env.data.io as io
+    from glk_env.bench import evaluate_path
+
+    path = recording_files(synth_dir)[0]
+    task = plan_tasks([(path, None)], MODELS.split(","), Protocol(duration_s=4.0), fps=10.0)[0]
+    calls = []
+    real = io.load_recording
+    monkeypatch.setattr(io, "load_recording", lambda *a, **k: calls.append(a) or real(*a, **k))
+    outcome = run_task(task)
+    assert outcome.ok and len(calls) == 1
+    assert outcome.started <= outcome.finished
+    want = evaluate_path(path, MODELS.split(","), Protocol(duration_s=4.0), fps=10.0)
+    got = {k: v for k, v in outcome.result.record.items() if k not in ("params", "lanes_path")}
+    assert _without_timing(got) == _without_timing(want.record)
+
+
+def test_timeline_closed_form():
+    """Two workers: one starts at 1 s and is busy 1..4, 4..9; the other 2..5; wall 10 s."""
+    from glk_env.bench.runner import BenchRun
+
+    run = BenchRun([], [], 3, 3, 0, "processes", 2, 0.0, 10.0,
+                   spans=[(7, 1.0, 4.0), (8, 2.0, 5.0), (7, 4.0, 9.0)])
+    t = run.timeline()
+    assert t["per_worker"]["7"] == {"tasks": 2, "first_start_s": 1.0, "busy_s": 8.0,
+                                    "last_end_s": 9.0}
+    assert t["first_start_s"] == 2.0  # the later worker's first start
+    assert t["utilisation"] == pytest.approx(11.0 / 20.0)
+    assert t["tail_s"] == pytest.approx(5.0)  # worker 8 idles from 5 s to the end
+    assert BenchRun([], [], 0, 0, 0, "serial", 1, 0.0, 0.0).timeline()["utilisation"] is None
+
+
+def test_a_serial_run_records_one_span_per_task(synth_dir):
+    tasks = plan_tasks([(p, None) for p in recording_files(synth_dir)], ["cv"],
+                       Protocol(duration_s=2.0), fps=10.0)
+    run = run_bench(tasks, SerialBackend())
+    assert len(run.spans) == run.ran == len(tasks)
+    assert all(0.0 <= a <= b for _, a, b in run.spans)
+    doc = run.to_dict()
+    assert set(doc["timeline"]["per_worker"]) == {str(next(iter(run.peak_rss_bytes)))}
+    assert doc["close_s"] >= 0.0 and doc["timeline"]["per_worker"]
+
+
 # ------------------------------------------------------------------ cache and failures
 
 def test_the_cache_gives_back_the_same_result(tmp_path, synth_dir):

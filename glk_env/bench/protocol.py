@@ -92,6 +92,7 @@ __all__ = [
     "frame_step",
     "has_history",
     "is_stateful",
+    "protocol_for",
     "resolve_models",
     "score_sample_index",
     "show_progress",
@@ -672,71 +673,140 @@ def evaluate_recording(
     for _, p in resolved:
         p.reset()
     stateful = [(n, p) for n, p in resolved if is_stateful(p)]
-    every = _issue_frames(recording, protocol)
-    issue = _shard_frames(recording, protocol, every, shard)
-    frames = issue
-    if stateful:  # the whole run's observation schedule, up to this shard's last instant
-        frames = _observe_frames(recording, protocol, every)
-        frames = frames[frames <= issue[-1]] if issue.size else issue
-    is_issue = np.isin(frames, issue)
-    step = frame_step(recording)
-    t_count = protocol.score_times.shape[0]
-    pred_times = time_grid(protocol.horizon_s, protocol.predict_dt)
-    sample = score_sample_index(protocol)
-
-    parts: dict[str, dict[str, list[np.ndarray]]] = {
-        n: {f: [] for f in _FIELDS} for n, _ in resolved
-    }
-    modes = dict.fromkeys(parts, 1)
-    seconds = dict.fromkeys(parts, 0.0)
-    observe_seconds = dict.fromkeys(parts, 0.0)
-    agents: list[np.ndarray] = []
-    t0s: list[np.ndarray] = []
+    issue, frames = _frame_schedule(recording, protocol, shard, bool(stateful))
+    tally = _Tally.for_models([n for n, _ in resolved])
     bar = tqdm(frames, desc=f"bench {recording.name}", unit="frame",
                disable=not show_progress(progress), leave=False)
     index: MapIndex | None = None  # of the scenes' lane map, kept across frames
-    for frame, issuing in zip(bar, is_issue, strict=True):
-        t = float(frame) / recording.fps
-        scene = recording.scene_at(t, history_s=protocol.history_s,
+    scoring = _Scoring.of(recording, resolved, protocol)
+    for frame, issuing in zip(bar, np.isin(frames, issue), strict=True):
+        scene = recording.scene_at(float(frame) / recording.fps, history_s=protocol.history_s,
                                    history_dt=protocol.history_dt)
+        tally.observe(stateful, scene)
+        if issuing:
+            index = scoring.predict_and_score(int(frame), scene, index, tally)
+    bar.close()
+    results = tally.model_errors(protocol)
+    agent = _concat(tally.agents, np.zeros(0, np.int64))
+    record = _result_record(recording, protocol, results, skipped, int(issue.size),
+                            int(agent.size))
+    return BenchResult(record=record, agent=agent, t0=_concat(tally.t0s, np.zeros(0)),
+                       models=results)
+
+
+def _frame_schedule(
+    recording: Recording, protocol: Protocol, shard: tuple[float, float] | None, stateful: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(issue frames of this shard, the frames visited in order).
+
+    Without stateful models only the issue frames are visited; with them, the whole run's
+    observation schedule up to this shard's last issue instant (so each prediction is the one
+    the whole run makes)."""
+    every = _issue_frames(recording, protocol)
+    issue = _shard_frames(recording, protocol, every, shard)
+    if not stateful:
+        return issue, issue
+    frames = _observe_frames(recording, protocol, every)
+    return issue, (frames[frames <= issue[-1]] if issue.size else issue)
+
+
+def _concat(parts: list[np.ndarray], empty: np.ndarray) -> np.ndarray:
+    return np.concatenate(parts) if parts else empty
+
+
+@dataclass
+class _Tally:
+    """What `evaluate_recording` gathers over the frames, per model: the per-prediction
+    arrays of each issue instant (`parts[name][field]`), the most modes seen, the seconds
+    spent in predict and observe; and the scored agents and issue times."""
+
+    parts: dict[str, dict[str, list[np.ndarray]]]
+    modes: dict[str, int]
+    seconds: dict[str, float]
+    observe_seconds: dict[str, float]
+    agents: list[np.ndarray] = field(default_factory=list)
+    t0s: list[np.ndarray] = field(default_factory=list)
+
+    @classmethod
+    def for_models(cls, names: list[str]) -> _Tally:
+        return cls({n: {f: [] for f in _FIELDS} for n in names}, dict.fromkeys(names, 1),
+                   dict.fromkeys(names, 0.0), dict.fromkeys(names, 0.0))
+
+    def observe(self, stateful: list[tuple[str, Predictor]], scene: Any) -> None:
+        """Every stateful model observes the scene (timed)."""
         for name, p in stateful:
             tic = _time.perf_counter()
             p.observe(scene)
-            observe_seconds[name] += _time.perf_counter() - tic
-        if not issuing:
-            continue
-        idx, truth = _eligible(recording, scene.ids, int(frame), protocol, step)
+            self.observe_seconds[name] += _time.perf_counter() - tic
+
+    def model_errors(self, protocol: Protocol) -> dict[str, ModelErrors]:
+        """Each model's `ModelErrors` (empty arrays of the right shape when nothing scored)."""
+        t_count = protocol.score_times.shape[0]
+        out: dict[str, ModelErrors] = {}
+        for name, fields in self.parts.items():
+            arrays = {f: _concat(v, np.zeros(_empty_shape(f, t_count, protocol)))
+                      for f, v in fields.items()}
+            out[name] = ModelErrors(**arrays, num_modes=self.modes[name],
+                                    predict_s=self.seconds[name],
+                                    observe_s=self.observe_seconds[name])
+        return out
+
+
+@dataclass(frozen=True)
+class _Scoring:
+    """What is fixed while one recording is evaluated: the models, the protocol, the
+    recording's frame step, the predictions' time grid `[P]` and the score points' indices
+    into it `[T]`."""
+
+    recording: Recording
+    resolved: list[tuple[str, Predictor]]
+    protocol: Protocol
+    step: int
+    pred_times: np.ndarray
+    sample: np.ndarray
+
+    @classmethod
+    def of(cls, recording: Recording, resolved: list[tuple[str, Predictor]],
+           protocol: Protocol) -> _Scoring:
+        return cls(recording, resolved, protocol, frame_step(recording),
+                   time_grid(protocol.horizon_s, protocol.predict_dt),
+                   score_sample_index(protocol))
+
+    def predict_and_score(self, frame: int, scene: Any, index: MapIndex | None,
+                          tally: _Tally) -> MapIndex | None:
+        """At an issue frame: every model predicts the scene (together, timed) and is scored
+        on the eligible agents, into `tally`. Returns the lane-map index to reuse."""
+        protocol, recording = self.protocol, self.recording
+        idx, truth = _eligible(recording, scene.ids, frame, protocol, self.step)
         if idx.size == 0:
-            continue
+            return index
         ids = scene.ids[idx]
-        agents.append(ids)
-        t0s.append(np.full(ids.shape, t))
+        tally.agents.append(ids)
+        tally.t0s.append(np.full(ids.shape, float(frame) / recording.fps))
         if scene.lanes is not None:
             index = MapIndex.reuse(index, scene.lanes)
-        preds, spent = predict_together_timed([p for _, p in resolved], scene,
+        preds, spent = predict_together_timed([p for _, p in self.resolved], scene,
                                               protocol.horizon_s, protocol.predict_dt,
                                               index=index)
-        for (name, _), pred, sec in zip(resolved, preds, spent, strict=True):
-            seconds[name] += sec
-            if pred.times.shape != pred_times.shape or not np.allclose(pred.times, pred_times):
+        for (name, _), pred, sec in zip(self.resolved, preds, spent, strict=True):
+            tally.seconds[name] += sec
+            if (pred.times.shape != self.pred_times.shape
+                    or not np.allclose(pred.times, self.pred_times)):
                 raise ValueError(f"model {name!r} returned times {pred.times[:3]}..., expected "
                                  f"time_grid({protocol.horizon_s}, {protocol.predict_dt})")
-            modes[name] = max(modes[name], pred.num_modes)
-            for f, v in _score(pred, ids, truth, sample, protocol).items():
-                parts[name][f].append(v)
-    bar.close()
+            tally.modes[name] = max(tally.modes[name], pred.num_modes)
+            for f, v in _score(pred, ids, truth, self.sample, protocol).items():
+                tally.parts[name][f].append(v)
+        return index
 
-    agent = np.concatenate(agents) if agents else np.zeros(0, np.int64)
-    t0 = np.concatenate(t0s) if t0s else np.zeros(0)
-    results: dict[str, ModelErrors] = {}
-    for name in parts:
-        arrays = {
-            f: (np.concatenate(v) if v else np.zeros(_empty_shape(f, t_count, protocol)))
-            for f, v in parts[name].items()
-        }
-        results[name] = ModelErrors(**arrays, num_modes=modes[name], predict_s=seconds[name],
-                                    observe_s=observe_seconds[name])
-    record: dict[str, Any] = {
+
+def _result_record(
+    recording: Recording, protocol: Protocol, results: dict[str, ModelErrors],
+    skipped: list[str], n_issue_times: int, n_predictions: int,
+) -> dict[str, Any]:
+    """`evaluate_recording`'s record (see its docstring)."""
+    t_count = protocol.score_times.shape[0]
+    return {
         "recording": recording.name,
         # the state estimator is the reader's choice; recorded with the protocol it belongs to
         "protocol": {**protocol.to_dict(),
@@ -744,14 +814,13 @@ def evaluate_recording(
         "provenance": dict(recording.provenance),
         "models": {n: _summary(m, t_count, protocol.to_dict()) for n, m in results.items()},
         "skipped_models": skipped,
-        "n_issue_times": int(issue.size),
-        "n_predictions": int(agent.size),
+        "n_issue_times": n_issue_times,
+        "n_predictions": n_predictions,
         "fps": recording.fps,
         "start_time_s": recording.start_time,
         "end_time_s": recording.end_time,
         "num_agents": int(recording.agent_ids.size),
     }
-    return BenchResult(record=record, agent=agent, t0=t0, models=results)
 
 
 def evaluate_path(
@@ -778,10 +847,19 @@ def evaluate_path(
 
     recording = load_recording(path, fps=fps, lanes=lanes, estimator=estimator,
                                lanes_from=lanes_from, lanes_split=lanes_split)
+    result = evaluate_recording(recording, models, protocol_for(recording, protocol),
+                                progress=progress, shard=shard)
+    result.record["path"] = str(path)
+    return result
+
+
+def protocol_for(recording: Recording, protocol: Protocol | None) -> Protocol:
+    """The protocol a loaded recording is evaluated with (`evaluate_path`'s rule): `protocol`
+    (default `Protocol()`) with the window starting at the lanes split when the recording's
+    lanes were estimated from its first part (`lanes_split`), so nothing scored went into
+    the lanes."""
     protocol = protocol or Protocol()
     split_s = recording.provenance.get("lanes_split_s")
     if split_s is not None:
         protocol = dataclasses.replace(protocol, start_s=float(split_s))
-    result = evaluate_recording(recording, models, protocol, progress=progress, shard=shard)
-    result.record["path"] = str(path)
-    return result
+    return protocol

@@ -76,6 +76,12 @@ def _one_thread_per_worker() -> Iterator[None]:
             os.environ.pop(v, None)
 
 
+def _pause(seconds: float) -> int:
+    """Sleep, then say which process ran this (a Ray worker warm-up)."""
+    time.sleep(seconds)
+    return os.getpid()
+
+
 def _died(task: BenchTask, exc: BaseException) -> TaskOutcome:
     return TaskOutcome(task, None, f"the worker running it died ({type(exc).__name__}: {exc})")
 
@@ -145,6 +151,10 @@ class RayBackend:
             ray.init(address=self.address, **kwargs)
             self._owned = True
         self.workers = int(ray.cluster_resources().get("CPU", 1))
+        # ray.init returns before its worker processes are up; one short task per CPU waits
+        # for them, so start-up is Ray's own (glk-env's imports stay in the tasks' time)
+        pause = ray.remote(num_cpus=1, max_retries=0)(_pause)
+        ray.get([pause.remote(0.2) for _ in range(self.workers)])
 
     def imap(self, tasks: Sequence[BenchTask]) -> Iterator[TaskOutcome]:
         import ray
@@ -191,6 +201,9 @@ class BenchRun:
         startup_s: s to start the backend (pool or Ray instance), apart from wall_s.
         wall_s: s from the first task submitted to the last result.
         peak_rss_bytes: process id -> its peak RSS, bytes, for every process that ran a task.
+        close_s: s to shut the backend down after the last result (apart from wall_s).
+        spans: `(pid, start, end)` per task computed now, s after the first submission
+            (each worker's clock): where the parallel time went (`timeline`).
     """
 
     results: list[BenchResult]
@@ -203,14 +216,44 @@ class BenchRun:
     startup_s: float
     wall_s: float
     peak_rss_bytes: dict[int, int] = field(default_factory=dict)
+    close_s: float = 0.0
+    spans: list[tuple[int, float, float]] = field(default_factory=list)
+
+    def timeline(self) -> dict[str, Any]:
+        """Where the wall time went, from `spans`.
+
+        `{"per_worker": {pid: {"tasks", "first_start_s", "busy_s", "last_end_s"}},
+        "utilisation": sum(busy) / (workers wall), "first_start_s": the latest first start
+        (worker start-up and imports: a task starts after them), "tail_s": wall minus the
+        earliest last end (the time a worker idled at the end: load imbalance)}`.
+        """
+        per: dict[int, dict[str, Any]] = {}
+        for pid, a, b in self.spans:
+            w = per.setdefault(pid, {"tasks": 0, "first_start_s": a, "busy_s": 0.0,
+                                     "last_end_s": b})
+            w["tasks"] += 1
+            w["busy_s"] += b - a
+            w["first_start_s"] = min(w["first_start_s"], a)
+            w["last_end_s"] = max(w["last_end_s"], b)
+        if not per:
+            return {"per_worker": {}, "utilisation": None, "first_start_s": None, "tail_s": None}
+        busy = sum(w["busy_s"] for w in per.values())
+        slots = max(self.workers, len(per))
+        return {
+            "per_worker": {str(k): v for k, v in sorted(per.items())},
+            "utilisation": busy / (slots * self.wall_s) if self.wall_s > 0 else None,
+            "first_start_s": max(w["first_start_s"] for w in per.values()),
+            "tail_s": self.wall_s - min(w["last_end_s"] for w in per.values()),
+        }
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready, without the results."""
         return {
             "backend": self.backend, "workers": self.workers, "tasks": self.tasks,
             "ran": self.ran, "cached": self.cached, "failed": self.failures,
-            "startup_s": self.startup_s, "wall_s": self.wall_s,
+            "startup_s": self.startup_s, "wall_s": self.wall_s, "close_s": self.close_s,
             "peak_rss_mb": {str(k): v / 2**20 for k, v in sorted(self.peak_rss_bytes.items())},
+            "timeline": self.timeline(),
         }
 
 
@@ -231,6 +274,62 @@ def _merge_in_order(tasks: Sequence[BenchTask], done: dict[int, BenchResult]) ->
         if all(i in done for i in idx):
             out.append(merge_shards([done[i] for i in idx]))
     return out
+
+
+def _cached(tasks: Sequence[BenchTask], cache: TaskCache | None) -> dict[int, BenchResult]:
+    """Task position -> its cached result, for the tasks the cache has."""
+    done: dict[int, BenchResult] = {}
+    for i, t in enumerate(tasks):
+        hit = cache.load(t) if cache is not None else None
+        if hit is not None:
+            done[i] = hit
+    return done
+
+
+def _longest_first(tasks: Sequence[BenchTask], skip: Iterable[int]) -> list[BenchTask]:
+    """The tasks not in `skip`, biggest input first (longest processing time first: the last
+    tasks to finish are short ones, so workers idle less at the end; the merge restores the
+    task order)."""
+    position = {t: i for i, t in enumerate(tasks)}
+    skipped = set(skip)
+    return sorted((t for i, t in enumerate(tasks) if i not in skipped),
+                  key=lambda t: (-t.size_bytes, position[t]))
+
+
+@dataclass
+class _Collected:
+    """What the parent gathered from the outcomes as they arrived."""
+
+    done: dict[int, BenchResult]
+    failed: list[tuple[int, dict[str, Any]]] = field(default_factory=list)
+    rss: dict[int, int] = field(default_factory=dict)
+    spans: list[tuple[int, float, float]] = field(default_factory=list)
+
+    def add(self, outcome: TaskOutcome, index: int, cache: TaskCache | None, t0: float,
+            on_failure: Callable[[dict[str, Any]], None] | None) -> None:
+        if outcome.pid:
+            self.rss[outcome.pid] = max(self.rss.get(outcome.pid, 0), outcome.peak_rss_bytes)
+            if outcome.finished:
+                self.spans.append((outcome.pid, outcome.started - t0, outcome.finished - t0))
+        if outcome.result is not None:
+            if cache is not None:
+                cache.save(outcome.task, outcome.result)
+            self.done[index] = outcome.result
+            return
+        self.failed.append((index, _failure(outcome)))
+        if on_failure is not None:
+            on_failure(_failure(outcome))
+
+
+def _start(backend: Backend) -> float:
+    """Start the backend; s it took."""
+    tic = time.perf_counter()
+    try:
+        backend.start()
+    except Exception as exc:  # no pool or cluster: nothing can run
+        raise RuntimeError(f"cannot start the {backend.name} backend "
+                           f"({type(exc).__name__}: {exc})") from exc
+    return time.perf_counter() - tic
 
 
 def run_bench(
@@ -256,53 +355,30 @@ def run_bench(
     position = {t: i for i, t in enumerate(tasks)}
     if len(position) != len(tasks):
         raise ValueError("run_bench got the same task twice")
-    done: dict[int, BenchResult] = {}
-    for i, t in enumerate(tasks):
-        hit = cache.load(t) if cache is not None else None
-        if hit is not None:
-            done[i] = hit
-    # biggest first (longest processing time first): the last tasks to finish are short ones,
-    # so workers idle less at the end; the merge below restores the task order
-    todo = sorted((t for i, t in enumerate(tasks) if i not in done),
-                  key=lambda t: (-t.size_bytes, position[t]))
-    cached = len(done)
-    failed: list[tuple[int, dict[str, Any]]] = []
-    rss: dict[int, int] = {}
+    got = _Collected(_cached(tasks, cache))
+    cached = len(got.done)
+    todo = _longest_first(tasks, got.done)
     from glk_env.bench.protocol import show_progress  # a bar only on a terminal (issue 18)
 
     bar = tqdm(total=len(tasks), initial=cached, desc="glk-bench", unit="task",
                disable=not show_progress(progress, sys.stderr), file=sys.stderr)
-    tic = time.perf_counter()
-    startup = 0.0
+    startup = wall = close = 0.0
     try:
-        if todo:
-            try:
-                backend.start()
-            except Exception as exc:  # no pool or cluster: nothing can run
-                raise RuntimeError(f"cannot start the {backend.name} backend "
-                                   f"({type(exc).__name__}: {exc})") from exc
-            startup = time.perf_counter() - tic
-        tic = time.perf_counter()
-        outcomes: Iterable[TaskOutcome] = backend.imap(todo) if todo else ()
-        for outcome in outcomes:
-            if outcome.pid:
-                rss[outcome.pid] = max(rss.get(outcome.pid, 0), outcome.peak_rss_bytes)
-            if outcome.result is not None:
-                if cache is not None:
-                    cache.save(outcome.task, outcome.result)
-                done[position[outcome.task]] = outcome.result
-            else:
-                failed.append((position[outcome.task], _failure(outcome)))
-                if on_failure is not None:
-                    on_failure(_failure(outcome))
-                bar.set_postfix(failed=len(failed))
+        startup = _start(backend) if todo else 0.0
+        t0, tic = time.time(), time.perf_counter()
+        for outcome in backend.imap(todo) if todo else ():
+            got.add(outcome, position[outcome.task], cache, t0, on_failure)
+            if not outcome.ok:
+                bar.set_postfix(failed=len(got.failed))
             bar.update(1)
+        wall = time.perf_counter() - tic  # to the last result: the shutdown is close_s
     finally:
+        tic = time.perf_counter()
         backend.close()
+        close = time.perf_counter() - tic
         bar.close()
-    wall = time.perf_counter() - tic
     if isinstance(backend, SerialBackend) and todo:
-        rss[os.getpid()] = peak_rss_bytes()
-    failures = [f for _, f in sorted(failed, key=lambda pair: pair[0])]
-    return BenchRun(_merge_in_order(tasks, done), failures, len(tasks), len(todo), cached,
-                    backend.name, backend.workers, startup, wall, rss)
+        got.rss[os.getpid()] = peak_rss_bytes()
+    failures = [f for _, f in sorted(got.failed, key=lambda pair: pair[0])]
+    return BenchRun(_merge_in_order(tasks, got.done), failures, len(tasks), len(todo), cached,
+                    backend.name, backend.workers, startup, wall, got.rss, close, got.spans)

@@ -103,6 +103,9 @@ class TaskOutcome:
         peak_rss_bytes: that process's peak resident set size so far, bytes (0 when the
             platform does not say).
         detail: the traceback of a failure (for a log), else "".
+        started, finished: `time.time()` of the task's start and end in the process that ran
+            it, s since the epoch (the runner's timeline of where the parallel time went;
+            on a cluster they include the clock offsets between machines).
     """
 
     task: BenchTask
@@ -113,6 +116,8 @@ class TaskOutcome:
     pid: int = 0
     peak_rss_bytes: int = 0
     detail: str = field(default="", repr=False)
+    started: float = 0.0
+    finished: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -153,27 +158,26 @@ def task_models(task: BenchTask) -> tuple[list[Any] | None, dict[str, Any] | Non
 
 
 def run_task(task: BenchTask) -> TaskOutcome:
-    """Load and evaluate one task; never raises for a bad file or a failing model."""
-    from glk_env.bench.protocol import evaluate_path
-    from glk_env.data.io import FROM_TRACKS
+    """Load and evaluate one task; never raises for a bad file or a failing model.
 
-    tic = time.perf_counter()
+    The recording is read once (stage "load": a file that cannot be read is the user's to
+    fix), then evaluated as `evaluate_path` would (stage "evaluate")."""
+    from glk_env.bench.protocol import evaluate_recording, protocol_for
+    from glk_env.data.io import FROM_TRACKS, load_recording
+
+    started, tic = time.time(), time.perf_counter()
     stage = "load"
     try:
         lanes: str | Path | None = task.lanes
         if lanes is not None and lanes != FROM_TRACKS:
             lanes = Path(lanes)
-        from glk_env.data.io import load_recording
-
-        # load first on its own: a file that cannot be read is the user's to fix (stage
-        # "load"); evaluate_path then reads it again, which is cheap beside the evaluation
-        load_recording(task.path, fps=task.fps, lanes=lanes, estimator=task.estimator,
-                       lanes_from=task.lanes_from, lanes_split=task.lanes_split)
+        recording = load_recording(task.path, fps=task.fps, lanes=lanes,
+                                   estimator=task.estimator, lanes_from=task.lanes_from,
+                                   lanes_split=task.lanes_split)
         stage = "evaluate"
         models, params_record = task_models(task)
-        result = evaluate_path(task.path, models, task.protocol, lanes=lanes, fps=task.fps,
-                               estimator=task.estimator, lanes_from=task.lanes_from,
-                               lanes_split=task.lanes_split, shard=task.shard)
+        result = evaluate_recording(recording, models, protocol_for(recording, task.protocol),
+                                    shard=task.shard)
         if params_record is not None:
             result.record["skipped_models"] = params_record.pop("skipped")
         result.record["params"] = params_record
@@ -182,9 +186,9 @@ def run_task(task: BenchTask) -> TaskOutcome:
     except Exception as exc:  # every failure is reported by recording, the others go on
         return TaskOutcome(task, None, f"{type(exc).__name__}: {exc}", stage,
                            time.perf_counter() - tic, os.getpid(), peak_rss_bytes(),
-                           traceback.format_exc())
+                           traceback.format_exc(), started, time.time())
     return TaskOutcome(task, result, None, stage, time.perf_counter() - tic, os.getpid(),
-                       peak_rss_bytes())
+                       peak_rss_bytes(), "", started, time.time())
 
 
 def shard_windows(duration_s: float, shard_s: float | None) -> list[tuple[float, float] | None]:
