@@ -80,6 +80,12 @@ def _timeline(run: Any) -> dict[str, Any]:
     return {k: t[k] for k in ("first_start_s", "utilisation", "tail_s")}
 
 
+def _pool_figures(serial: Any, pool: Any) -> dict[str, Any]:
+    return {"startup_s": pool.startup_s, "wall_s": pool.wall_s, "close_s": pool.close_s,
+            "speedup": serial.wall_s / (pool.startup_s + pool.wall_s),
+            "timeline": _timeline(pool), "rss": pool.peak_rss_bytes}
+
+
 def _repeat(tasks: list[Any]) -> dict[str, Any]:
     """One serial / pool / Ray round, back to back."""
     from glk_env.bench.runner import ProcessBackend, RayBackend, SerialBackend, run_bench
@@ -87,17 +93,24 @@ def _repeat(tasks: list[Any]) -> dict[str, Any]:
     load_before = _load()
     serial = run_bench(tasks, SerialBackend())
     pool = run_bench(tasks, ProcessBackend(2))
-    ray_run = run_bench(tasks, RayBackend(num_cpus=2))
-    same = _records(serial.results) == _records(pool.results) == _records(ray_run.results)
+    try:
+        ray_run = run_bench(tasks, RayBackend(num_cpus=2))
+    except RuntimeError as exc:  # e.g. the raylet did not come up in time on a loaded machine
+        ray_run = None
+        ray_error = str(exc)
+    same = _records(serial.results) == _records(pool.results)
+    if ray_run is None:
+        return {"load_avg_1min": [load_before, _load()], "identical_results": same,
+                "models": sorted(serial.results[0].record["models"]),
+                "serial_s": serial.wall_s, "workers_2": _pool_figures(serial, pool),
+                "ray_local": {"error": ray_error}}
+    same = same and _records(serial.results) == _records(ray_run.results)
     return {
         "load_avg_1min": [load_before, _load()],
         "identical_results": same,
         "models": sorted(serial.results[0].record["models"]),
         "serial_s": serial.wall_s,
-        "workers_2": {"startup_s": pool.startup_s, "wall_s": pool.wall_s,
-                      "close_s": pool.close_s,
-                      "speedup": serial.wall_s / (pool.startup_s + pool.wall_s),
-                      "timeline": _timeline(pool), "rss": pool.peak_rss_bytes},
+        "workers_2": _pool_figures(serial, pool),
         "ray_local": {"startup_s": ray_run.startup_s, "wall_s": ray_run.wall_s,
                       "close_s": ray_run.close_s, "speedup": serial.wall_s / ray_run.wall_s,
                       "speedup_incl_startup": serial.wall_s / (
@@ -109,7 +122,9 @@ def _repeat(tasks: list[Any]) -> dict[str, Any]:
 def _summary(rounds: list[dict[str, Any]], backend: str, single: int) -> dict[str, Any]:
     """Medians over the rounds of one backend's figures, with the per-round values."""
     mb = 2.0**20
-    parts = [r[backend] for r in rounds]
+    parts = [r[backend] for r in rounds if "error" not in r[backend]]
+    if not parts:
+        return {"errors": [r[backend]["error"] for r in rounds]}
     keys = [k for k in parts[0] if k not in ("timeline", "rss")]
     out: dict[str, Any] = {k: statistics.median(p[k] for p in parts) for k in keys}
     out["per_repeat"] = {k: [p[k] for p in parts] for k in keys}
