@@ -76,12 +76,6 @@ def _one_thread_per_worker() -> Iterator[None]:
             os.environ.pop(v, None)
 
 
-def _pause(seconds: float) -> int:
-    """Sleep, then say which process ran this (a Ray worker warm-up)."""
-    time.sleep(seconds)
-    return os.getpid()
-
-
 def _died(task: BenchTask, exc: BaseException) -> TaskOutcome:
     return TaskOutcome(task, None, f"the worker running it died ({type(exc).__name__}: {exc})")
 
@@ -152,9 +146,18 @@ class RayBackend:
             self._owned = True
         self.workers = int(ray.cluster_resources().get("CPU", 1))
         # ray.init returns before its worker processes are up; one short task per CPU waits
-        # for them, so start-up is Ray's own (glk-env's imports stay in the tasks' time)
-        pause = ray.remote(num_cpus=1, max_retries=0)(_pause)
-        ray.get([pause.remote(0.2) for _ in range(self.workers)])
+        # for them, so start-up is Ray's own. The task is a local function: Ray ships it by
+        # value, so the workers do not import glk-env for it (those imports stay in the
+        # tasks' time, as in a process pool)
+        def pause(seconds: float) -> int:
+            import os
+            import time
+
+            time.sleep(seconds)
+            return os.getpid()
+
+        remote = ray.remote(num_cpus=1, max_retries=0)(pause)
+        ray.get([remote.remote(0.2) for _ in range(self.workers)])
 
     def imap(self, tasks: Sequence[BenchTask]) -> Iterator[TaskOutcome]:
         import ray
