@@ -87,8 +87,15 @@ def _flag(key: str, value: Any) -> bool:
     return value
 
 
-def prediction_kwargs(observation: Mapping[str, Any]) -> dict[str, Any] | None:
+def prediction_kwargs(observation: Mapping[str, Any],
+                      score_online: bool = True) -> dict[str, Any] | None:
     """`PredictionWrapper` keyword arguments of an `observation` config section, or None.
+
+    Args:
+        observation: the `observation` config section.
+        score_online: score `observation.score` and the feature model online
+            (`info["prediction"]`); False gives `score=()`: the same observations without the
+            scorer's cost, for training envs (online errors are reported by evaluation).
 
     Raises:
         ValueError: on an unknown variant (listing the known ones).
@@ -104,6 +111,8 @@ def prediction_kwargs(observation: Mapping[str, Any]) -> dict[str, Any] | None:
     # the feature model is scored too: its online error is the one the policy lives with
     # (not the oracle's: a second look-ahead per step for a number that says little)
     scored = (*_names("observation.score", observation["score"]), model)
+    if not score_online:
+        scored = ()
     return {
         "predictor": model,
         "horizons_s": _numbers("observation.horizons_s", observation["horizons_s"]),
@@ -139,6 +148,7 @@ def make_env(
     render_mode: str | None = None,
     ego_holdout: float = 0.0,
     role: str = "train",
+    score_online: bool = True,
 ) -> gym.Env:
     """One env: `gym.make(env_id, config=env_config)`, wrapped for the observation variant.
 
@@ -150,6 +160,8 @@ def make_env(
         render_mode: passed to `gym.make`.
         ego_holdout: replay env only: share of egos held out for evaluation (0: no split).
         role: with `ego_holdout`, "train" or "eval" egos (`agents.ego_split`).
+        score_online: score predictors online (`prediction_kwargs`); training envs do not
+            (the scorer cost about half of a wrapped replay step, and training never reads it).
     """
     _register_envs()
     env_config = dict(env_config or {})
@@ -162,7 +174,8 @@ def make_env(
         from agents.ego_split import EgoSplitWrapper
 
         env = EgoSplitWrapper(env, float(ego_holdout), role)
-    pred = prediction_kwargs(observation) if observation is not None else None
+    pred = (prediction_kwargs(observation, score_online) if observation is not None
+            else None)
     if pred is not None:
         from glk_env.wrappers.prediction import PredictionWrapper
 
@@ -213,6 +226,7 @@ def make_vec(
         dict(config["observation"]),
         ego_holdout=float(env_cfg["ego_holdout"]),
         role="train",
+        score_online=False,  # training never reads the online scores; evaluation reports them
     )
     return make_vec_env(
         factory,

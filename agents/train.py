@@ -145,7 +145,8 @@ def train(config: Mapping[str, Any], progress: bool = True) -> Path:
     if progress:
         _announce(config, run_dir)
 
-    probe = make_env(config["env"]["id"], config["env"]["config"], config["observation"])
+    probe = make_env(config["env"]["id"], config["env"]["config"], config["observation"],
+                     score_online=False)
     # One reset in this process: a broken env or predictor fails here with its own traceback
     # instead of as a BrokenPipeError from a subprocess worker.
     probe.reset(seed=int(config["seed"]))

@@ -149,6 +149,33 @@ def test_variants_map_to_wrapper_arguments() -> None:
         prediction_kwargs(dict(obs, variant="+magic"))
 
 
+def test_training_envs_do_not_score_but_see_the_same_observations() -> None:
+    # online scoring cost about half of a wrapped replay step; training never reads it, so
+    # training envs skip it, and evaluation alone reports the online ADE
+    from glk_env.envs import REPLAY_ENV_ID
+    from glk_env.wrappers.prediction import EPISODE_INFO_KEY, INFO_KEY
+
+    obs_cfg = dict(DEFAULTS["observation"], variant="+glk-cv", score=["cv"])
+    assert prediction_kwargs(obs_cfg, score_online=False)["score"] == ()
+    env_config = {"action": {"type": "DiscreteMetaAction"}, "reactive": "idm", "duration": 4,
+                  "policy_frequency": 2}
+    envs = {flag: make_env(REPLAY_ENV_ID, env_config, obs_cfg, score_online=flag)
+            for flag in (True, False)}
+    infos: dict[bool, list[dict[str, Any]]] = {True: [], False: []}
+    obs = {flag: [e.reset(seed=4)[0]] for flag, e in envs.items()}
+    for _ in range(8):
+        for flag, e in envs.items():
+            o, *_, info = e.step(1)
+            obs[flag].append(o)
+            infos[flag].append(info)
+    for a, b in zip(obs[True], obs[False], strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert any(i.get(INFO_KEY) for i in infos[True])  # running scores once a horizon passed
+    assert not any(i.get(INFO_KEY) or EPISODE_INFO_KEY in i for i in infos[False])
+    for e in envs.values():
+        e.close()
+
+
 def test_scalar_observation_values_are_one_item_and_bad_ones_are_named() -> None:
     obs = dict(DEFAULTS["observation"], variant="+cv")
     kw = prediction_kwargs(dict(obs, score="glk-cv", horizons_s=2))
