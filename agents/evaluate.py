@@ -9,8 +9,10 @@ The run's `eval.env_config` entries are added to its `env.config`; with `env.ego
 (replay env) the egos are drawn among the held-out agents (`agents.ego_split`), which
 training never drives. Summary (JSON, default `RUN_DIR/eval.json`):
 
-- per seed: mean return, crash rate, mean speed (m/s), episode length (steps), and the mean
-  of each finite online prediction metric (`prediction/<model>/<metric>`),
+- per seed: mean return, crash rate, mean speed (m/s), episode length (steps), the share of an
+  episode's steps spent on its most frequent action (`top_action_share`: 1.0 for a policy
+  that always does one thing, a collapsed policy), and the mean of each finite online
+  prediction metric (`prediction/<model>/<metric>`),
 - over seeds: the mean of the per-seed means with a 95 % confidence interval from the
   t-distribution with `n_seeds - 1` degrees of freedom (`scipy.stats.t`; NaN for one seed).
 """
@@ -65,15 +67,19 @@ def run_episodes(
     """Run `episodes` episodes of `model` in one (non-vectorised) env, first reset `seed`.
 
     Returns one record per episode: `return`, `length` (steps), `crashed` (0/1),
-    `mean_speed` (m/s) and `prediction/<model>/<metric>` entries when the env reports them.
+    `mean_speed` (m/s), `top_action_share` (share of steps on the most frequent action;
+    NaN for Box actions) and `prediction/<model>/<metric>` entries when the env reports them.
     """
     records: list[dict[str, float]] = []
     for episode in range(episodes):
         obs, info = env.reset(seed=seed if episode == 0 else None)
         total, length, speed = 0.0, 0, 0.0
+        counts: dict[Any, int] = {}
         done = False
         while not done:
             action, _ = model.predict(obs, deterministic=deterministic)
+            key = action.item() if np.ndim(action) == 0 else None  # a Box action: no count
+            counts[key] = counts.get(key, 0) + 1
             obs, reward, terminated, truncated, info = env.step(action)
             total += float(reward)
             length += 1
@@ -85,6 +91,8 @@ def run_episodes(
             "crashed": float(bool(info.get("crashed", False))),
             "mean_speed": speed / max(length, 1),
         }
+        record["top_action_share"] = (float("nan") if None in counts
+                                      else max(counts.values()) / max(length, 1))
         record.update({f"prediction/{k}": v for k, v in episode_prediction_metrics(info).items()})
         records.append(record)
     return records

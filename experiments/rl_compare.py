@@ -80,7 +80,9 @@ DEFAULT_ENVS = ("replay-reactive", "replay-reactive-av2", "intersection", "highw
 # --quick: a smoke run of every variant on the cheapest task, a few minutes on 2 cores
 QUICK = {"envs": ["replay-reactive"], "seeds": [0, 1], "budget": 128, "episodes": 1,
          "eval_seeds": [10000], "set": ["env.n_envs=1", "env.vec_env=dummy"]}
-METRICS = ("return", "crashed", "mean_speed", "length")
+METRICS = ("return", "crashed", "mean_speed", "length", "top_action_share")
+# metrics a reusable evaluation must have
+EVAL_KEYS = METRICS
 
 
 def _env_available(config: Mapping[str, Any]) -> str | None:
@@ -101,17 +103,21 @@ def run_grid(
     envs: Sequence[str],
     variants: Sequence[str],
     seeds: Sequence[int],
-    budget: int,
+    budget: int | Mapping[str, int],
     episodes: int,
     eval_seeds: Sequence[int],
     runs: Path,
     force: bool = False,
     extra: Sequence[str] = (),
+    reuse_only: bool = False,
 ) -> tuple[list[dict[str, Any]], list[str]]:
     """Train and evaluate every (env, variant, seed) under `runs`; returns (rows, notes).
 
-    A run is reused when its `eval.json` exists and was made with the same budget, evaluation
-    seeds and episodes (unless `force`).
+    `budget`: env steps per run, one number or env name -> steps. A run is reused when its
+    `eval.json` exists and was made with the same resolved config and evaluation seeds and
+    episodes (unless `force`); a trained model whose evaluation differs is evaluated again,
+    not retrained. With `reuse_only`, runs without a finished model are left out (a note each)
+    instead of trained: the report of a grid that parallel workers filled.
     """
     rows: list[dict[str, Any]] = []
     notes: list[str] = []
@@ -123,35 +129,36 @@ def run_grid(
             notes.append(f"env {env_name!r} ({base_cfg['env']['id']}) skipped: {why}")
             print(notes[-1], file=sys.stderr)
             continue
+        steps = int(budget if isinstance(budget, int) else budget[env_name])
         for variant in variants:
             for seed in seeds:
                 run_dir = runs / env_name / variant.replace("+", "plus-") / f"seed{seed}"
-                overrides = [
+                config = load_config(CONFIG_DIR / ENVS[env_name], [
+                    *env_extra,
                     f"seed={seed}",
                     f"observation.variant={variant}",
-                    f"algo.total_timesteps={budget}",
+                    f"algo.total_timesteps={steps}",
                     f"train.run_dir={run_dir}",
-                    f"train.checkpoint_freq={max(budget // 2, 1)}",
-                ]
-                config = load_config(CONFIG_DIR / ENVS[env_name], [*env_extra, *overrides])
+                    f"train.checkpoint_freq={max(steps // 2, 1)}",
+                ])
                 t0 = time.time()
                 try:
-                    summary = None if force else _reusable(run_dir, config, episodes,
-                                                           eval_seeds)
-                    if summary is None:
-                        train(config)
-                        summary = evaluate_run(run_dir, episodes, eval_seeds)
+                    summary = _run_one(run_dir, config, episodes, eval_seeds, force, reuse_only)
                 except Exception as exc:  # one broken variant must not sink the grid
                     notes.append(f"{env_name}/{variant}/seed{seed} failed: {exc!r}")
                     print(notes[-1], file=sys.stderr)
+                    continue
+                if summary is None:
+                    notes.append(f"{env_name}/{variant}/seed{seed}: not run ({steps} steps)")
                     continue
                 row: dict[str, Any] = {
                     "env": env_name,
                     "env_id": config["env"]["id"],
                     "variant": variant,
                     "seed": seed,
-                    "budget": budget,
+                    "budget": steps,
                     "seconds": round(time.time() - t0, 1),
+                    "train_seconds": _train_seconds(run_dir),
                     "run_dir": str(run_dir),
                 }
                 row.update({k: v["mean"] for k, v in summary["metrics"].items()})
@@ -159,6 +166,26 @@ def run_grid(
                 print(f"{env_name:>10} {variant:>9} seed{seed}: return {row['return']:.3f} "
                       f"crash {row['crashed']:.2f} ({row['seconds']} s)", flush=True)
     return rows, notes
+
+
+def _run_one(run_dir: Path, config: dict[str, Any], episodes: int, eval_seeds: Sequence[int],
+             force: bool, reuse_only: bool) -> dict[str, Any] | None:
+    """The evaluation summary of one run: reused, re-evaluated, or trained and evaluated;
+    None when `reuse_only` and no model of this config exists."""
+    summary = None if force else _reusable(run_dir, config, episodes, eval_seeds)
+    if summary is not None:
+        return summary
+    if force or not _trained(run_dir, config):
+        if reuse_only:
+            return None
+        train(config)
+    return evaluate_run(run_dir, episodes, eval_seeds)
+
+
+def _train_seconds(run_dir: Path) -> float:
+    """Wall-clock of the run's training (SB3's last `time/time_elapsed`), s; NaN if unlogged."""
+    curve = _logged(run_dir, "time/time_elapsed")
+    return float(curve[1][-1]) if curve is not None else float("nan")
 
 
 def _as_saved(config: dict[str, Any]) -> dict[str, Any]:
@@ -185,8 +212,20 @@ def _reusable(
         saved == _as_saved(config)
         and summary.get("episodes_per_seed") == episodes
         and summary.get("seeds") == [int(s) for s in eval_seeds]
+        # evaluations from before the collapse diagnostic are redone (cheap; no training)
+        and all(k in summary.get("metrics", {}) for k in EVAL_KEYS)
     )
     return summary if same else None
+
+
+def _trained(run_dir: Path, config: dict[str, Any]) -> bool:
+    """True when `run_dir` holds a final model trained from exactly this resolved `config`
+    (then a changed evaluation re-evaluates it instead of training again)."""
+    try:
+        saved = load_config(run_dir / "config.yaml")
+    except (OSError, ValueError):
+        return False
+    return (run_dir / "model.zip").exists() and saved == _as_saved(config)
 
 
 def welch(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
@@ -209,6 +248,7 @@ def summarise(rows: Sequence[Mapping[str, Any]], alpha: float = 0.05) -> list[di
     for env_name in dict.fromkeys(r["env"] for r in rows):
         env_rows = [r for r in rows if r["env"] == env_name]
         base = [r["return"] for r in env_rows if r["variant"] == "base"]
+        base_crash = [float(r["crashed"]) for r in env_rows if r["variant"] == "base"]
         for variant in dict.fromkeys(r["variant"] for r in env_rows):
             vr = [r for r in env_rows if r["variant"] == variant]
             rec: dict[str, Any] = {"env": env_name, "variant": variant, "n_seeds": len(vr)}
@@ -220,7 +260,12 @@ def summarise(rows: Sequence[Mapping[str, Any]], alpha: float = 0.05) -> list[di
                 rec[key] = mean_ci([float(r.get(key, float("nan"))) for r in vr])["mean"]
             returns = [r["return"] for r in vr]
             rec["seed_returns"] = [float(x) for x in returns]
-            rec["effect"], rec["effect_low"], rec["effect_high"] = effect_ci(returns, base)
+            for key, ref in (("return", base), ("crashed", base_crash)):
+                mine = [float(r[key]) for r in vr]
+                rec[f"{key}_effect"], rec[f"{key}_effect_low"], rec[f"{key}_effect_high"] = (
+                    effect_ci(mine, ref))
+            rec["effect"], rec["effect_low"], rec["effect_high"] = (
+                rec["return_effect"], rec["return_effect_low"], rec["return_effect_high"])
             if variant == "base":
                 rec["t"], rec["p"], rec["verdict"] = float("nan"), float("nan"), "reference"
             else:
@@ -301,6 +346,137 @@ def write_csv(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
         writer.writerows(rows)
 
 
+def _header(rows: Sequence[Mapping[str, Any]], args: argparse.Namespace) -> list[str]:
+    """What ran: per env the budget and training seeds, the evaluation, the statistics."""
+    per_env = []
+    for env_name in dict.fromkeys(r["env"] for r in rows):
+        er = [r for r in rows if r["env"] == env_name]
+        budgets = sorted({int(r["budget"]) for r in er})
+        seeds = sorted({int(r["seed"]) for r in er})
+        per_env.append(f"{env_name}: {'/'.join(map(str, budgets))} env steps per run, "
+                       f"training seeds {seeds}")
+    return [
+        "# RL comparison: does a policy gain from its neighbours' predicted futures?",
+        "",
+        "Runs: " + ("; ".join(per_env) if per_env else "none") + ". "
+        f"Evaluation: {args.episodes} episodes on each of the held-out env seeds "
+        f"{list(args.eval_seeds)}, deterministic actions. Mean over training seeds with 95 % "
+        "t confidence half-widths; each variant is compared with `base` by Welch's t-test on "
+        "the per-seed mean evaluation return (alpha = 0.05); the effects on return and crash "
+        "rate come with Welch 95 % confidence intervals. `top action` is the share of an "
+        "evaluation episode's steps on its most frequent action (1.00: a policy that always "
+        "does one thing).",
+    ]
+
+
+def _effect(s: Mapping[str, Any], key: str) -> str:
+    if s["variant"] == "base":
+        return "–"
+    return (f"{_fmt(s[f'{key}_effect'], 2)} [{_fmt(s[f'{key}_effect_low'], 2)}, "
+            f"{_fmt(s[f'{key}_effect_high'], 2)}]")
+
+
+def _main_table(summary: Sequence[Mapping[str, Any]]) -> list[str]:
+    lines = [
+        "",
+        "| env | variant | seeds | return | per-seed returns | effect vs base (95 % CI) |"
+        " crash rate | crash effect vs base (95 % CI) | mean speed (m/s) | length |"
+        " top action | Welch p | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s in summary:
+        per_seed = ", ".join(_fmt(x, 2) for x in s.get("seed_returns", []))
+        lines.append(
+            f"| {s['env']} | {s['variant']} | {s['n_seeds']} | "
+            f"{_fmt(s['return'])} +- {_fmt(s['return_ci'])} | {per_seed} | "
+            f"{_effect(s, 'return')} | "
+            f"{_fmt(s['crashed'], 2)} +- {_fmt(s['crashed_ci'], 2)} | {_effect(s, 'crashed')} | "
+            f"{_fmt(s['mean_speed'], 2)} | {_fmt(s['length'], 1)} | "
+            f"{_fmt(s['top_action_share'], 2)} | {_fmt(s['p'])} | {s['verdict']} |"
+        )
+    return lines
+
+
+def _prediction_table(summary: Sequence[Mapping[str, Any]]) -> list[str]:
+    pred_keys = sorted({k for s in summary for k in s
+                        if k.startswith("prediction/") and k.endswith(("/ade", "/fde"))})
+    if not pred_keys:
+        return []
+    names = [k.removeprefix("prediction/") for k in pred_keys]
+    lines = [
+        "",
+        "Online prediction errors during evaluation (m, mean over seeds; scored by the "
+        "prediction wrapper in the evaluation env only, so `base` runs have none; `+oracle` "
+        "and `+shuffled` report the models of `observation.score`):",
+        "",
+        "| env | variant | " + " | ".join(names) + " |",
+        "|---|---|" + "---|" * len(names),
+    ]
+    for s in summary:
+        if any(k in s for k in pred_keys):
+            vals = " | ".join(_fmt(s.get(k, float("nan")), 2) for k in pred_keys)
+            lines.append(f"| {s['env']} | {s['variant']} | {vals} |")
+    return lines
+
+
+def _power_table(rows: Sequence[Mapping[str, Any]], ns: Sequence[int] = (3, 5, 10, 20)
+                 ) -> list[str]:
+    power = power_rows(rows, ns)
+    if not power:
+        return []
+    lines = [
+        "", "## Power",
+        "",
+        "Across-seed standard deviation pooled over the variants of each env, and the "
+        "smallest true difference from `base` that n training seeds per variant detect with "
+        "a two-sided t-test at alpha 0.05 with power 0.8 (`agents.power`). A pilot's SD "
+        "tells how many seeds the full experiment needs.",
+        "",
+        "| env | return SD | " + " | ".join(f"return MDE n={n}" for n in ns)
+        + " | crash SD | " + " | ".join(f"crash MDE n={n}" for n in ns) + " |",
+        "|---|" + "---|" * (2 * len(ns) + 2),
+    ]
+    for p in power:
+        lines.append(
+            f"| {p['env']} | {_fmt(p['return_sd'], 2)} | "
+            + " | ".join(_fmt(p[f"return_mde_{n}"], 2) for n in ns)
+            + f" | {_fmt(p['crashed_sd'], 2)} | "
+            + " | ".join(_fmt(p[f"crashed_mde_{n}"], 2) for n in ns) + " |")
+    return lines
+
+
+def _result_lines(summary: Sequence[Mapping[str, Any]]) -> list[str]:
+    lines = ["", "## Result", ""]
+    tested = [s for s in summary if s["variant"] != "base"]
+    if not tested:
+        lines.append("No variant was compared with base (nothing ran, or only base).")
+    for s in tested:
+        lines.append(f"- {s['env']}, `{s['variant']}`: {s['verdict']}; return effect "
+                     f"{_effect(s, 'return')}, crash-rate effect {_effect(s, 'crashed')}.")
+    if tested and all(not (math.isfinite(s["p"]) and s["p"] < 0.05) for s in tested):
+        lines += ["", "In plain words: at this budget and number of seeds, no prediction "
+                  "variant changed the evaluation return significantly compared with the base "
+                  "observation."]
+    return lines
+
+
+def reproduce_command(args: argparse.Namespace) -> str:
+    """The command line that rebuilds this report from the same runs (training what is
+    missing; add `--reuse-only` to report finished runs only)."""
+    parts = ["python experiments/rl_compare.py", "--envs", *args.envs, "--variants",
+             *args.variants, "--seeds", *map(str, args.seeds), "--budget", str(args.budget)]
+    if args.env_budget:
+        parts += ["--env-budget", *args.env_budget]
+    runs = Path(args.runs_dir) if args.runs_dir else Path(args.out) / "runs"
+    if runs.is_absolute() and runs.is_relative_to(_ROOT):
+        runs = runs.relative_to(_ROOT)  # the repository's own runs/ reads the same anywhere
+    parts += ["--episodes", str(args.episodes), "--eval-seeds", *map(str, args.eval_seeds),
+              "--runs-dir", str(runs)]
+    if args.set:
+        parts += ["--set", *args.set]
+    return " ".join(parts)
+
+
 def write_markdown(
     summary: Sequence[Mapping[str, Any]],
     rows: Sequence[Mapping[str, Any]],
@@ -308,103 +484,48 @@ def write_markdown(
     args: argparse.Namespace,
     path: Path,
 ) -> None:
-    lines = [
-        "# RL comparison: does a policy gain from its neighbours' predicted futures?",
-        "",
-        f"Budget {args.budget} env steps per run; training seeds {list(args.seeds)}; "
-        f"evaluation: {args.episodes} episodes on each of the held-out env seeds "
-        f"{list(args.eval_seeds)}, deterministic actions. Mean over training seeds with 95 % "
-        "t confidence half-widths; each variant is compared with `base` by Welch's t-test on "
-        "the per-seed mean evaluation return (alpha = 0.05).",
-        "",
-        "| env | variant | seeds | return | per-seed returns | effect vs base (95 % CI) |"
-        " crash rate | mean speed (m/s) | length | Welch p | verdict |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for s in summary:
-        per_seed = ", ".join(_fmt(x, 2) for x in s.get("seed_returns", []))
-        effect = ("–" if s["variant"] == "base" else
-                  f"{_fmt(s['effect'], 2)} [{_fmt(s['effect_low'], 2)}, "
-                  f"{_fmt(s['effect_high'], 2)}]")
-        lines.append(
-            f"| {s['env']} | {s['variant']} | {s['n_seeds']} | "
-            f"{_fmt(s['return'])} +- {_fmt(s['return_ci'])} | {per_seed} | {effect} | "
-            f"{_fmt(s['crashed'], 2)} +- {_fmt(s['crashed_ci'], 2)} | "
-            f"{_fmt(s['mean_speed'], 2)} | {_fmt(s['length'], 1)} | {_fmt(s['p'])} | "
-            f"{s['verdict']} |"
-        )
-    pred_keys = sorted({k for s in summary for k in s
-                        if k.startswith("prediction/") and k.endswith(("/ade", "/fde"))})
-    if pred_keys:
-        names = [k.removeprefix("prediction/") for k in pred_keys]
-        lines += [
-            "",
-            "Online prediction errors during evaluation (m, mean over seeds; scored by the "
-            "prediction wrapper, so `base` runs have none):",
-            "",
-            "| env | variant | " + " | ".join(names) + " |",
-            "|---|---|" + "---|" * len(names),
-        ]
-        for s in summary:
-            if any(k in s for k in pred_keys):
-                vals = " | ".join(_fmt(s.get(k, float("nan")), 2) for k in pred_keys)
-                lines.append(f"| {s['env']} | {s['variant']} | {vals} |")
-    power = power_rows(rows)
-    if power:
-        ns = (3, 5, 10, 20)
-        lines += [
-            "", "## Power",
-            "",
-            "Across-seed standard deviation pooled over the variants of each env, and the "
-            "smallest true difference from `base` that n training seeds per variant detect with "
-            "a two-sided t-test at alpha 0.05 with power 0.8 (`agents.power`). A pilot's SD "
-            "tells how many seeds the full experiment needs.",
-            "",
-            "| env | return SD | " + " | ".join(f"return MDE n={n}" for n in ns)
-            + " | crash SD | " + " | ".join(f"crash MDE n={n}" for n in ns) + " |",
-            "|---|" + "---|" * (2 * len(ns) + 2),
-        ]
-        for p in power:
-            lines.append(
-                f"| {p['env']} | {_fmt(p['return_sd'], 2)} | "
-                + " | ".join(_fmt(p[f"return_mde_{n}"], 2) for n in ns)
-                + f" | {_fmt(p['crashed_sd'], 2)} | "
-                + " | ".join(_fmt(p[f"crashed_mde_{n}"], 2) for n in ns) + " |")
-    lines += ["", "## Result", ""]
-    tested = [s for s in summary if s["variant"] != "base"]
-    if not tested:
-        lines.append("No variant was compared with base (nothing ran, or only base).")
-    for s in tested:
-        lines.append(f"- {s['env']}, `{s['variant']}`: {s['verdict']}.")
-    if tested and all(not (math.isfinite(s["p"]) and s["p"] < 0.05) for s in tested):
-        lines += ["", "In plain words: at this budget and number of seeds, no prediction "
-                  "variant changed the evaluation return significantly compared with the base "
-                  "observation."]
+    lines = [*_header(rows, args), *_main_table(summary), *_prediction_table(summary),
+             *_power_table(rows), *_result_lines(summary)]
     lines += [
         "",
         "Caveats: a few seeds and a small budget give low power; a non-significant result "
         "is not evidence of no effect. Learning curves: `rl_compare_curves.png`; final "
         "metrics: `rl_compare_final.png`; per-run numbers: `rl_compare.csv`.",
+        "",
+        "## Reproduce",
+        "",
+        "Each run's resolved config is `<runs-dir>/<env>/<variant>/seed<k>/config.yaml`, its "
+        "model `model.zip` beside it (with checkpoints and logs). This report:",
+        "",
+        "```",
+        reproduce_command(args),
+        "```",
     ]
     if notes:
         lines += ["", "## Notes", "", *[f"- {n}" for n in notes]]
     path.write_text("\n".join(lines) + "\n")
 
 
-def _curve(run_dir: str) -> tuple[np.ndarray, np.ndarray] | None:
+def _logged(run_dir: str | Path, key: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """(env steps, `key`) over the rows of the run's `logs/progress.csv` that log `key`."""
     path = Path(run_dir) / "logs" / "progress.csv"
     if not path.exists():
         return None
-    steps, returns = [], []
+    steps, values = [], []
     with path.open() as fh:
         for rec in csv.DictReader(fh):
-            r, s = rec.get("episode/return", ""), rec.get("time/total_timesteps", "")
-            if r and s:
+            v, s = rec.get(key, ""), rec.get("time/total_timesteps", "")
+            if v and s:
                 steps.append(float(s))
-                returns.append(float(r))
+                values.append(float(v))
     if not steps:
         return None
-    return np.asarray(steps), np.asarray(returns)
+    return np.asarray(steps), np.asarray(values)
+
+
+def _curve(run_dir: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """The learning curve of a run: training episode return against env steps."""
+    return _logged(run_dir, "episode/return")
 
 
 def plot(rows: Sequence[Mapping[str, Any]], summary: Sequence[Mapping[str, Any]],
@@ -473,13 +594,27 @@ def compare(args: argparse.Namespace) -> list[dict[str, Any]]:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     runs = Path(args.runs_dir) if args.runs_dir else out / "runs"
-    rows, notes = run_grid(args.envs, args.variants, args.seeds, args.budget, args.episodes,
-                           args.eval_seeds, runs, args.force, args.set)
+    budgets = {env_name: args.budget for env_name in args.envs}
+    budgets.update(_env_budgets(args.env_budget))
+    rows, notes = run_grid(args.envs, args.variants, args.seeds, budgets, args.episodes,
+                           args.eval_seeds, runs, args.force, args.set, args.reuse_only)
     summary = summarise(rows)
     write_csv(rows, out / "rl_compare.csv")
     write_markdown(summary, rows, notes, args, out / "rl_compare.md")
-    plot(rows, summary, out, args.budget)
+    plot(rows, summary, out, max(budgets.values()))
     return summary
+
+
+def _env_budgets(items: Sequence[str]) -> dict[str, int]:
+    """`["highway=10000", ...]` -> `{"highway": 10000}`; ValueError naming a bad item."""
+    out: dict[str, int] = {}
+    for item in items:
+        name, sep, steps = item.partition("=")
+        if not sep or name not in ENVS or not steps.isdigit() or int(steps) < 1:
+            raise ValueError(f"--env-budget {item!r} must look like ENV=STEPS with ENV one of "
+                             f"{sorted(ENVS)} and STEPS >= 1")
+        out[name] = int(steps)
+    return out
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -489,6 +624,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--budget", type=int, default=6000, help="env steps per run")
+    parser.add_argument("--env-budget", nargs="*", default=[], metavar="ENV=STEPS",
+                        help="per-env budget overriding --budget, e.g. highway=10000")
+    parser.add_argument("--reuse-only", action="store_true",
+                        help="train nothing: report the finished runs of the grid only")
     parser.add_argument("--episodes", type=int, default=3, help="eval episodes per eval seed")
     parser.add_argument("--eval-seeds", nargs="+", type=int, default=[10000, 10001, 10002])
     parser.add_argument("--out", default=str(_ROOT / "experiments" / "results"))
@@ -508,6 +647,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         parser.error("--budget must be >= 1")
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
+    try:
+        _env_budgets(args.env_budget)
+    except ValueError as exc:
+        parser.error(str(exc))
     try:  # a bad override is a usage error now, not a traceback after the first run
         for env_name in args.envs:
             load_config(CONFIG_DIR / ENVS[env_name], list(args.set))

@@ -625,13 +625,15 @@ def test_compare_writes_table_and_plots(tmp_path: Path) -> None:
                 "time/total_timesteps,episode/return\n10,0.5\n20,1.5\n"
             )
             row = {"env": "highway", "variant": variant, "seed": seed, "return": ret + seed,
-                   "crashed": 0.0, "mean_speed": 20.0, "length": 20.0,
-                   "run_dir": str(run_dir)}
+                   "crashed": 0.5 * seed, "mean_speed": 20.0, "length": 20.0,
+                   "top_action_share": 1.0, "budget": 20, "run_dir": str(run_dir)}
             if variant != "base":
                 row["prediction/cv/ade"] = 0.75
             rows.append(row)
     summary = summarise(rows)
-    args = argparse.Namespace(budget=20, seeds=[0, 1], episodes=1, eval_seeds=[5])
+    args = argparse.Namespace(envs=["highway"], variants=["base", "+glk-cv"], budget=20,
+                              env_budget=[], seeds=[0, 1], episodes=1, eval_seeds=[5],
+                              runs_dir=str(tmp_path), out=str(tmp_path), set=[])
     write_csv(rows, tmp_path / "rl_compare.csv")
     write_markdown(summary, rows, ["a note"], args, tmp_path / "rl_compare.md")
     plot(rows, summary, tmp_path, 20)
@@ -639,6 +641,12 @@ def test_compare_writes_table_and_plots(tmp_path: Path) -> None:
     assert "| highway | +glk-cv | 2 |" in text
     assert "no significant difference" in text  # Welch p = 0.29 with two seeds each
     assert "| highway | +glk-cv | 0.75 |" in text
+    # Welch 95 % CIs by hand: each group's SD is 1/sqrt(2) (return) and 1/sqrt(8) (crash),
+    # SE = sqrt(s^2/2 + s^2/2) = s, df = 2, t_0.975,2 = 4.303: return 1 +- 3.04, crash 0 +- 1.52
+    assert "| 1.00 [-2.04, 4.04] |" in text and "| 0.00 [-1.52, 1.52] |" in text
+    assert "| 20.0 | 1.00 |" in text  # the top-action share after the episode length
+    assert "highway: 20 env steps per run, training seeds [0, 1]" in text
+    assert f"--budget 20 --episodes 1 --eval-seeds 5 --runs-dir {tmp_path}" in text
     assert "a note" in text
     for name in ("rl_compare.csv", "rl_compare_curves.png", "rl_compare_final.png"):
         assert (tmp_path / name).stat().st_size > 0
@@ -655,20 +663,29 @@ def test_rl_compare_refuses_bad_arguments_before_training(capsys) -> None:
 
 
 def test_rl_compare_reuses_a_run_only_with_the_same_resolved_config(tmp_path: Path) -> None:
-    from experiments.rl_compare import _reusable
+    from experiments.rl_compare import EVAL_KEYS, _reusable, _trained
 
     cfg = load_config(_ROOT / "agents" / "configs" / "highway_fast_ppo.yaml",
                       ["env.config.duration=5"])
     run = tmp_path / "run"
     run.mkdir()
     save_config(cfg, run / "config.yaml")
+    metrics = {k: {"mean": 0.0} for k in EVAL_KEYS}
     (run / "eval.json").write_text(json.dumps({"episodes_per_seed": 1, "seeds": [7],
-                                               "metrics": {}}))
+                                               "metrics": metrics}))
     assert _reusable(run, cfg, 1, [7]) is not None
     changed = load_config(_ROOT / "agents" / "configs" / "highway_fast_ppo.yaml",
                           ["env.config.duration=8"])
     assert _reusable(run, changed, 1, [7]) is None  # a --set override differs: train again
     assert _reusable(run, cfg, 2, [7]) is None
+    # an evaluation without a metric the report needs is redone; the model is kept
+    del metrics["top_action_share"]
+    (run / "eval.json").write_text(json.dumps({"episodes_per_seed": 1, "seeds": [7],
+                                               "metrics": metrics}))
+    assert _reusable(run, cfg, 1, [7]) is None
+    assert not _trained(run, cfg)  # no model.zip yet
+    (run / "model.zip").write_bytes(b"")
+    assert _trained(run, cfg) and not _trained(run, changed)
 
 
 @pytest.mark.parametrize(
