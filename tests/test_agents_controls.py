@@ -134,3 +134,27 @@ def test_variants_see_different_predictions_on_the_same_seed(a, b):
     assert np.abs(pa - pb).max() > 1e-3
     for e in envs.values():
         e.close()
+
+
+def test_cv_and_glk_cv_observations_differ_on_highway_fast():
+    # issue 17: on highway-fast-v0 the RL table once gave +cv and +glk-cv the very same
+    # returns. Their inputs differ on the same seed and actions: the predicted positions
+    # wherever a vehicle is not centred and aligned in its lane (lane changes), and +glk-cv
+    # carries std features that +cv has not, so identical returns mean identical action
+    # sequences (collapsed policies: see the `top action` column), not identical inputs.
+    envs = {v: _variant_env(v, "highway-fast-v0", dict_obs=True) for v in ("+cv", "+glk-cv")}
+    flat = {v: _variant_env(v, "highway-fast-v0") for v in ("+cv", "+glk-cv")}
+    assert flat["+glk-cv"].observation_space.shape != flat["+cv"].observation_space.shape
+    actions = np.random.default_rng(0).integers(0, 5, size=12)  # lane changes among them
+    obs = {v: [e.reset(seed=10000)[0]] for v, e in envs.items()}
+    for a in actions:
+        for v, e in envs.items():
+            obs[v].append(e.step(int(a))[0])
+    for x, y in zip(obs["+cv"], obs["+glk-cv"], strict=True):
+        np.testing.assert_array_equal(x["observation"], y["observation"])  # same episode
+    xy_cv = np.stack([o["predictions"][..., 1:3] for o in obs["+cv"]])
+    xy_glk = np.stack([o["predictions"][..., 1:3] for o in obs["+glk-cv"]])
+    assert np.abs(xy_cv - xy_glk).max() > 1e-2
+    assert obs["+glk-cv"][0]["predictions"].shape[-1] == obs["+cv"][0]["predictions"].shape[-1] + 2
+    for e in (*envs.values(), *flat.values()):
+        e.close()
