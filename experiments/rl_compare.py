@@ -188,6 +188,15 @@ def _train_seconds(run_dir: Path) -> float:
     return float(curve[1][-1]) if curve is not None else float("nan")
 
 
+def _same_config(saved: dict[str, Any], config: dict[str, Any]) -> bool:
+    """`saved` (a run's `config.yaml`) is `config` resolved, but for `train.run_dir`: the run
+    is found in that directory already, whether it was named relative or absolute."""
+    ours = _as_saved(config)
+    for cfg in (saved, ours):
+        cfg["train"] = {k: v for k, v in cfg["train"].items() if k != "run_dir"}
+    return saved == ours
+
+
 def _as_saved(config: dict[str, Any]) -> dict[str, Any]:
     """`config` as `load_config` reads it back from the run's `config.yaml`."""
     import tempfile
@@ -209,7 +218,7 @@ def _reusable(
     except (OSError, ValueError):
         return None
     same = (
-        saved == _as_saved(config)
+        _same_config(saved, config)
         and summary.get("episodes_per_seed") == episodes
         and summary.get("seeds") == [int(s) for s in eval_seeds]
         # evaluations from before the collapse diagnostic are redone (cheap; no training)
@@ -225,7 +234,7 @@ def _trained(run_dir: Path, config: dict[str, Any]) -> bool:
         saved = load_config(run_dir / "config.yaml")
     except (OSError, ValueError):
         return False
-    return (run_dir / "model.zip").exists() and saved == _as_saved(config)
+    return (run_dir / "model.zip").exists() and _same_config(saved, config)
 
 
 def welch(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:

@@ -674,6 +674,9 @@ def test_rl_compare_reuses_a_run_only_with_the_same_resolved_config(tmp_path: Pa
     (run / "eval.json").write_text(json.dumps({"episodes_per_seed": 1, "seeds": [7],
                                                "metrics": metrics}))
     assert _reusable(run, cfg, 1, [7]) is not None
+    moved = load_config(_ROOT / "agents" / "configs" / "highway_fast_ppo.yaml",
+                        ["env.config.duration=5", f"train.run_dir={run.resolve()}"])
+    assert _reusable(run, moved, 1, [7]) is not None  # the same run named absolute
     changed = load_config(_ROOT / "agents" / "configs" / "highway_fast_ppo.yaml",
                           ["env.config.duration=8"])
     assert _reusable(run, changed, 1, [7]) is None  # a --set override differs: train again
