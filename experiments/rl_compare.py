@@ -13,7 +13,8 @@ replication) on the mean evaluation return, with 95 % t confidence intervals.
 Writes to `--out` (default `experiments/results`): `rl_compare.csv` (one row per run),
 `rl_compare.md` (table and plain-words verdicts), `rl_compare_curves.png` (learning curves:
 training episode return against env steps, mean over seeds with min-max band) and
-`rl_compare_final.png` (evaluation return and crash rate with 95 % CIs). Runs (models,
+`rl_compare_final.png` (evaluation return and crash rate with 95 % CIs), and
+`rl_compare_configs/<env>/<variant>/seed<k>.yaml` (each run's resolved config). Runs (models,
 checkpoints, TensorBoard logs) live in `--runs-dir` (default `runs/rl_compare`, git-ignored)
 as `<env>/<variant>/seed<k>`; a finished run with the same budget and evaluation settings is
 reused unless `--force`.
@@ -26,10 +27,17 @@ across-seed SD pooled over variants and the smallest difference n seeds detect (
 power 0.8). Run the defaults as a pilot, then choose `--seeds` and `--budget` of the full
 experiment from its power table.
 
-The defaults (6000 env steps, seeds 0-2, four tasks, six variants: 72 runs) are the pilot.
-Measured earlier on this 2-core machine: 0.2-1.1 min per replay run, about 2.5 min per
-highway-fast-v0 run; intersection-v2 runs at about 29 env steps/s, so its runs take longest.
-`--quick` is a smoke run of every variant on the reactive replay env (a few minutes).
+The defaults (6000 env steps, seeds 0-2, four tasks, six variants: 72 runs) are a pilot.
+Training envs do not score predictors online (`agents.envs.make_vec`); evaluation does, and
+reports the online ADE/FDE. Measured on this 2-core machine (shared, 2026-12-18), one PPO run
+with 2 SubprocVecEnv workers, two runs side by side: about 200 env steps/s for `base`,
+`+glk-cv` and `+shuffled` on the reactive replay env, about 70 for `+oracle` (a look-ahead
+copy of the env per step); highway-fast-v0 about 55, intersection-v2 about 29.
+
+Several workers can fill one grid (each a single `--envs E --variants V --seeds S` call into
+the same `--runs-dir`); `--reuse-only` then writes the report of the whole grid from the
+finished runs and lists the missing ones, and `--env-budget ENV=STEPS` gives an env its own
+budget. `--quick` is a smoke run of every variant on the reactive replay env (a few minutes).
 """
 
 from __future__ import annotations
@@ -608,10 +616,24 @@ def compare(args: argparse.Namespace) -> list[dict[str, Any]]:
     rows, notes = run_grid(args.envs, args.variants, args.seeds, budgets, args.episodes,
                            args.eval_seeds, runs, args.force, args.set, args.reuse_only)
     summary = summarise(rows)
+    save_configs(rows, out / "rl_compare_configs")
     write_csv(rows, out / "rl_compare.csv")
     write_markdown(summary, rows, notes, args, out / "rl_compare.md")
     plot(rows, summary, out, max(budgets.values()))
     return summary
+
+
+def save_configs(rows: Sequence[Mapping[str, Any]], dest: Path) -> None:
+    """Copy each run's resolved `config.yaml` to `dest/<env>/<variant>/seed<k>.yaml` (the
+    models stay in the git-ignored runs directory; the configs go with the report)."""
+    import shutil
+
+    for r in rows:
+        src = Path(r["run_dir"]) / "config.yaml"
+        if src.exists():
+            target = dest / str(r["env"]) / str(r["variant"]).replace("+", "plus-")
+            target.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src, target / f"seed{r['seed']}.yaml")
 
 
 def _env_budgets(items: Sequence[str]) -> dict[str, int]:

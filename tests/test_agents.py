@@ -737,6 +737,10 @@ def test_rl_compare_quick_runs_every_variant(tmp_path: Path) -> None:
     for variant in VARIANTS:
         assert f"| replay-reactive | {variant} | 2 |" in text, variant
     assert "## Power" in text and "| replay-reactive |" in text.split("## Power")[1]
+    assert "## Reproduce" in text and "--budget 128" in text
+    saved = load_config(tmp_path / "rl_compare_configs" / "replay-reactive" / "plus-oracle"
+                        / "seed1.yaml")
+    assert saved["observation"]["variant"] == "+oracle" and saved["seed"] == 1
     with (tmp_path / "rl_compare.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 2 * len(VARIANTS)
