@@ -545,6 +545,18 @@ def _curve(run_dir: str) -> tuple[np.ndarray, np.ndarray] | None:
     return _logged(run_dir, "episode/return")
 
 
+SMOOTH = 9  # log rows (PPO rollouts) per point of a learning curve
+
+
+def _smooth(y: np.ndarray, window: int = SMOOTH) -> np.ndarray:
+    """Trailing mean of `y` over up to `window` rows (fewer at the start): one rollout's
+    episodes are few, so the raw curve is mostly noise."""
+    c = np.cumsum(np.concatenate([[0.0], y]))
+    i = np.arange(1, y.size + 1)
+    lo = np.maximum(i - window, 0)
+    return (c[i] - c[lo]) / (i - lo)
+
+
 def plot(rows: Sequence[Mapping[str, Any]], summary: Sequence[Mapping[str, Any]],
          out: Path, budget: int) -> None:
     import matplotlib
@@ -570,7 +582,7 @@ def plot(rows: Sequence[Mapping[str, Any]], summary: Sequence[Mapping[str, Any]]
                       if (c := _curve(r["run_dir"])) is not None]
             if not curves:
                 continue
-            ys = np.stack([np.interp(grid, s, y, left=np.nan) for s, y in curves])
+            ys = np.stack([np.interp(grid, s, _smooth(y), left=np.nan) for s, y in curves])
             with warnings.catch_warnings():  # all-NaN columns before the first episode
                 warnings.simplefilter("ignore", RuntimeWarning)
                 mean = np.nanmean(ys, axis=0)
@@ -579,7 +591,7 @@ def plot(rows: Sequence[Mapping[str, Any]], summary: Sequence[Mapping[str, Any]]
             ax.fill_between(grid, lo, hi, alpha=0.2, color=style(variant)["color"])
         ax.set_title(env_name)
         ax.set_xlabel("env steps (all training envs)")
-        ax.set_ylabel("training episode return (reward units)")
+        ax.set_ylabel(f"training episode return, reward units\n(mean of {SMOOTH} log rows)")
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "rl_compare_curves.png", dpi=120)

@@ -14,6 +14,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 _ROOT = Path(__file__).resolve().parents[1]
 if str(_ROOT) not in sys.path:  # `agents` is not part of an older editable install
@@ -745,3 +747,13 @@ def test_rl_compare_quick_runs_every_variant(tmp_path: Path) -> None:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 2 * len(VARIANTS)
     assert all(math.isfinite(float(r["return"])) for r in rows)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-1e3, 1e3), min_size=1, max_size=40), st.integers(1, 12))
+def test_learning_curve_smoothing_is_the_trailing_mean(values: list[float], window: int) -> None:
+    from experiments.rl_compare import _smooth
+
+    y = np.asarray(values)
+    ref = [np.mean(y[max(0, k - window + 1): k + 1]) for k in range(y.size)]
+    np.testing.assert_allclose(_smooth(y, window), ref, rtol=1e-9, atol=1e-9)
