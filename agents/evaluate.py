@@ -120,7 +120,8 @@ def evaluate_run(
         run_dir: a directory written by `agents.train`.
         episodes: episodes per seed; default the run's `eval.episodes`.
         seeds: held-out env seeds; default the run's `eval.seeds`.
-        deterministic: greedy actions (True) or sampled ones.
+        deterministic: greedy actions (True) or sampled ones (the sampling seeded with each
+            evaluation seed, `BaseAlgorithm.set_random_seed`, so a re-run gives the same).
         out: JSON path; default `RUN_DIR/eval.json`.
     """
     run_dir = Path(run_dir)
@@ -134,9 +135,11 @@ def evaluate_run(
     env = make_env(config["env"]["id"], env_config, config["observation"],
                    ego_holdout=float(config["env"]["ego_holdout"]), role="eval")
     try:
-        per_seed = {
-            str(s): _mean_of(run_episodes(model, env, s, episodes, deterministic)) for s in seeds
-        }
+        per_seed = {}
+        for s in seeds:
+            if not deterministic:  # sampled actions, reproducible per evaluation seed
+                model.set_random_seed(s)
+            per_seed[str(s)] = _mean_of(run_episodes(model, env, s, episodes, deterministic))
     finally:
         env.close()
     keys = sorted({k for v in per_seed.values() for k in v})

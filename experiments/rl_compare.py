@@ -91,6 +91,12 @@ QUICK = {"envs": ["replay-reactive"], "seeds": [0, 1], "budget": 128, "episodes"
 METRICS = ("return", "crashed", "mean_speed", "length", "top_action_share")
 # metrics a reusable evaluation must have
 EVAL_KEYS = METRICS
+# evaluation mode -> its file in the run directory. Greedy actions are the headline; a policy
+# that learned little is near-uniform, and its argmax is one action whatever it observes
+# (a collapse), so the sampled policy is evaluated too.
+EVAL_FILES = {"greedy": "eval.json", "sampled": "eval_sampled.json"}
+SAMPLED_KEYS = ("return", "crashed")
+SAMPLED_METRICS = tuple(f"sampled_{k}" for k in SAMPLED_KEYS)  # their names in a row
 
 
 def _env_available(config: Mapping[str, Any]) -> str | None:
@@ -169,7 +175,9 @@ def run_grid(
                     "train_seconds": _train_seconds(run_dir),
                     "run_dir": str(run_dir),
                 }
-                row.update({k: v["mean"] for k, v in summary["metrics"].items()})
+                row.update({k: v["mean"] for k, v in summary["greedy"]["metrics"].items()})
+                row.update({f"sampled_{k}": summary["sampled"]["metrics"][k]["mean"]
+                            for k in SAMPLED_KEYS})
                 rows.append(row)
                 print(f"{env_name:>10} {variant:>9} seed{seed}: return {row['return']:.3f} "
                       f"crash {row['crashed']:.2f} ({row['seconds']} s)", flush=True)
@@ -177,17 +185,27 @@ def run_grid(
 
 
 def _run_one(run_dir: Path, config: dict[str, Any], episodes: int, eval_seeds: Sequence[int],
-             force: bool, reuse_only: bool) -> dict[str, Any] | None:
-    """The evaluation summary of one run: reused, re-evaluated, or trained and evaluated;
-    None when `reuse_only` and no model of this config exists."""
-    summary = None if force else _reusable(run_dir, config, episodes, eval_seeds)
-    if summary is not None:
-        return summary
+             force: bool, reuse_only: bool) -> dict[str, dict[str, Any]] | None:
+    """The evaluation summaries of one run, greedy (`eval.json`) and with sampled actions
+    (`eval_sampled.json`): reused, re-evaluated, or trained and evaluated; None when
+    `reuse_only` and no model of this config exists."""
+    out: dict[str, dict[str, Any]] = {}
+    for mode, name in EVAL_FILES.items():
+        found = None if force else _reusable(run_dir, config, episodes, eval_seeds, name,
+                                             deterministic=mode == "greedy")
+        if found is not None:
+            out[mode] = found
+    if len(out) == len(EVAL_FILES):
+        return out
     if force or not _trained(run_dir, config):
         if reuse_only:
             return None
         train(config)
-    return evaluate_run(run_dir, episodes, eval_seeds)
+    for mode, name in EVAL_FILES.items():
+        if mode not in out:
+            out[mode] = evaluate_run(run_dir, episodes, eval_seeds, mode == "greedy",
+                                     run_dir / name)
+    return out
 
 
 def _train_seconds(run_dir: Path) -> float:
@@ -216,12 +234,13 @@ def _as_saved(config: dict[str, Any]) -> dict[str, Any]:
 
 
 def _reusable(
-    run_dir: Path, config: dict[str, Any], episodes: int, eval_seeds: Sequence[int]
+    run_dir: Path, config: dict[str, Any], episodes: int, eval_seeds: Sequence[int],
+    name: str = "eval.json", deterministic: bool = True,
 ) -> dict[str, Any] | None:
-    """The saved evaluation of a finished run of exactly this resolved `config` (every
+    """The saved evaluation `name` of a finished run of exactly this resolved `config` (every
     `--set` override included) and evaluation, else None."""
     try:
-        summary = json.loads((run_dir / "eval.json").read_text())
+        summary = json.loads((run_dir / name).read_text())
         saved = load_config(run_dir / "config.yaml")
     except (OSError, ValueError):
         return None
@@ -229,6 +248,7 @@ def _reusable(
         _same_config(saved, config)
         and summary.get("episodes_per_seed") == episodes
         and summary.get("seeds") == [int(s) for s in eval_seeds]
+        and bool(summary.get("deterministic", True)) == deterministic
         # evaluations from before the collapse diagnostic are redone (cheap; no training)
         and all(k in summary.get("metrics", {}) for k in EVAL_KEYS)
     )
@@ -265,11 +285,10 @@ def summarise(rows: Sequence[Mapping[str, Any]], alpha: float = 0.05) -> list[di
     for env_name in dict.fromkeys(r["env"] for r in rows):
         env_rows = [r for r in rows if r["env"] == env_name]
         base = [r["return"] for r in env_rows if r["variant"] == "base"]
-        base_crash = [float(r["crashed"]) for r in env_rows if r["variant"] == "base"]
         for variant in dict.fromkeys(r["variant"] for r in env_rows):
             vr = [r for r in env_rows if r["variant"] == variant]
             rec: dict[str, Any] = {"env": env_name, "variant": variant, "n_seeds": len(vr)}
-            for key in METRICS:
+            for key in (*METRICS, *SAMPLED_METRICS):
                 ci = mean_ci([float(r.get(key, float("nan"))) for r in vr])
                 rec[key] = ci["mean"]
                 rec[f"{key}_ci"] = ci["half_width"]
@@ -277,8 +296,10 @@ def summarise(rows: Sequence[Mapping[str, Any]], alpha: float = 0.05) -> list[di
                 rec[key] = mean_ci([float(r.get(key, float("nan"))) for r in vr])["mean"]
             returns = [r["return"] for r in vr]
             rec["seed_returns"] = [float(x) for x in returns]
-            for key, ref in (("return", base), ("crashed", base_crash)):
-                mine = [float(r[key]) for r in vr]
+            for key in ("return", "crashed", *SAMPLED_METRICS):
+                mine = [float(r.get(key, float("nan"))) for r in vr]
+                ref = [float(r.get(key, float("nan"))) for r in env_rows
+                       if r["variant"] == "base"]
                 rec[f"{key}_effect"], rec[f"{key}_effect_low"], rec[f"{key}_effect_high"] = (
                     effect_ci(mine, ref))
             rec["effect"], rec["effect_low"], rec["effect_high"] = (
@@ -414,6 +435,27 @@ def _main_table(summary: Sequence[Mapping[str, Any]]) -> list[str]:
     return lines
 
 
+def _sampled_table(summary: Sequence[Mapping[str, Any]]) -> list[str]:
+    if not any(math.isfinite(s.get("sampled_return", float("nan"))) for s in summary):
+        return []
+    lines = [
+        "",
+        "The same runs evaluated with sampled actions (the policy's own distribution; same "
+        "episodes and seeds; sampling seeded per evaluation seed):",
+        "",
+        "| env | variant | seeds | return | effect vs base (95 % CI) | crash rate |"
+        " crash effect vs base (95 % CI) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for s in summary:
+        lines.append(
+            f"| {s['env']} | {s['variant']} | {s['n_seeds']} | "
+            f"{_fmt(s['sampled_return'])} +- {_fmt(s['sampled_return_ci'])} | "
+            f"{_effect(s, 'sampled_return')} | {_fmt(s['sampled_crashed'], 2)} +- "
+            f"{_fmt(s['sampled_crashed_ci'], 2)} | {_effect(s, 'sampled_crashed')} |")
+    return lines
+
+
 def _prediction_table(summary: Sequence[Mapping[str, Any]]) -> list[str]:
     pred_keys = sorted({k for s in summary for k in s
                         if k.startswith("prediction/") and k.endswith(("/ade", "/fde"))})
@@ -501,7 +543,8 @@ def write_markdown(
     args: argparse.Namespace,
     path: Path,
 ) -> None:
-    lines = [*_header(rows, args), *_main_table(summary), *_prediction_table(summary),
+    lines = [*_header(rows, args), *_main_table(summary), *_sampled_table(summary),
+             *_prediction_table(summary),
              *_power_table(rows), *_result_lines(summary)]
     lines += [
         "",

@@ -486,6 +486,12 @@ def test_train_and_evaluate_each_variant(variant: str, tmp_path: Path, capsys) -
     assert 0.0 <= summary["metrics"]["crashed"]["mean"] <= 1.0
     if variant != "base":
         assert any(k.startswith("prediction/cv/") for k in summary["metrics"])
+    share = summary["metrics"]["top_action_share"]["mean"]
+    assert 1.0 / 5.0 <= share <= 1.0  # five meta-actions
+    if variant == "base":  # sampled actions: reproducible per evaluation seed
+        a, b = (evaluate_run(run_dir, 2, [123, 124], False, tmp_path / f"s{i}.json")
+                for i in range(2))
+        assert a["per_seed"] == b["per_seed"] and a["deterministic"] is False
 
 
 @pytest.mark.parametrize("dict_obs", [False, True], ids=["box", "dict"])
@@ -628,7 +634,8 @@ def test_compare_writes_table_and_plots(tmp_path: Path) -> None:
             )
             row = {"env": "highway", "variant": variant, "seed": seed, "return": ret + seed,
                    "crashed": 0.5 * seed, "mean_speed": 20.0, "length": 20.0,
-                   "top_action_share": 1.0, "budget": 20, "run_dir": str(run_dir)}
+                   "top_action_share": 1.0, "budget": 20, "run_dir": str(run_dir),
+                   "sampled_return": ret + seed, "sampled_crashed": 0.0}
             if variant != "base":
                 row["prediction/cv/ade"] = 0.75
             rows.append(row)
@@ -647,6 +654,9 @@ def test_compare_writes_table_and_plots(tmp_path: Path) -> None:
     # SE = sqrt(s^2/2 + s^2/2) = s, df = 2, t_0.975,2 = 4.303: return 1 +- 3.04, crash 0 +- 1.52
     assert "| 1.00 [-2.04, 4.04] |" in text and "| 0.00 [-1.52, 1.52] |" in text
     assert "| 20.0 | 1.00 |" in text  # the top-action share after the episode length
+    sampled = text.split("with sampled actions")[1]
+    assert ("| highway | +glk-cv | 2 | 2.500 +- 6.353 | 1.00 [-2.04, 4.04] | 0.00 +- 0.00 |"
+            in sampled)
     assert "highway: 20 env steps per run, training seeds [0, 1]" in text
     assert f"--budget 20 --episodes 1 --eval-seeds 5 --runs-dir {tmp_path}" in text
     assert "a note" in text
