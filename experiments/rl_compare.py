@@ -30,9 +30,10 @@ experiment from its power table.
 The defaults (6000 env steps, seeds 0-2, four tasks, six variants: 72 runs) are a pilot.
 Training envs do not score predictors online (`agents.envs.make_vec`); evaluation does, and
 reports the online ADE/FDE. Measured on this 2-core machine (shared, 2026-12-18), one PPO run
-with 2 SubprocVecEnv workers, two runs side by side: about 200 env steps/s for `base`,
-`+glk-cv` and `+shuffled` on the reactive replay env, about 70 for `+oracle` (a look-ahead
-copy of the env per step); highway-fast-v0 about 55, intersection-v2 about 29.
+with 2 SubprocVecEnv workers, two runs side by side (issue 17's runs): about 260 env steps/s
+for `base`, 160-175 for `+glk-cv` and `+shuffled` on the reactive replay env, about 65 for
+`+oracle` (a look-ahead copy of the env per step); highway-fast-v0 about 55, intersection-v2
+about 29 (issue 17's figures).
 
 Several workers can fill one grid (each a single `--envs E --variants V --seeds S` call into
 the same `--runs-dir`); `--reuse-only` then writes the report of the whole grid from the
@@ -617,9 +618,11 @@ def plot(rows: Sequence[Mapping[str, Any]], summary: Sequence[Mapping[str, Any]]
     envs = list(dict.fromkeys(r["env"] for r in rows))
     if not envs:
         return
-    grid = np.linspace(0.0, float(budget), 25)
     fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 3.6), squeeze=False)
     for ax, env_name in zip(axes[0], envs, strict=True):
+        # each env on its own budget (`budget` when a row does not say)
+        top = max(float(r.get("budget", budget)) for r in rows if r["env"] == env_name)
+        grid = np.linspace(0.0, top, 25)
         for variant in dict.fromkeys(r["variant"] for r in rows if r["env"] == env_name):
             curves = [c for r in rows if r["env"] == env_name and r["variant"] == variant
                       if (c := _curve(r["run_dir"])) is not None]
