@@ -2,12 +2,16 @@
 
     python experiments/calibration_cross.py [--out experiments/results] [--duration 100]
         [--max-evals 80] [--max-evals-pos-vel 200] [--components scalar pos-vel]
+        [--objectives nll ade-scale]
 
 `glk-fit` (`glk_env.bench.fit`) on the embedded synthetic recording and on the shipped
 Argoverse 2 scenario, with one variance per model (scalar, the paper's) and with positions and
-velocities apart (pos-vel); then every parameter set, the package defaults and the former
-hand-set values are scored on both recordings under the paper's protocol (Table 1). The -mm
-model takes glk-cv's fit.
+velocities apart (pos-vel), under each fit objective (`nll`: every variance by maximum
+likelihood; `ade-scale`: the GLK gain by ADE, then a common scale of the variances by maximum
+likelihood, `glk_env.bench.fit_gain_scale`); then every parameter set, the package defaults and
+the former hand-set values are scored on both recordings under the paper's protocol (Table 1).
+The -mm model takes glk-cv's fit. Everything is computed from the code it runs with (no cached
+numbers), so after a change to the models the whole table is one command again.
 
 Targets (issue 15, part 4), on the recording a set was *not* fitted on: the 95 % coverage of
 glk-cv at 3 s within 90-98 %, and glk-cv ADE no worse than ls-cv. Writes
@@ -20,15 +24,31 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from itertools import product
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from glk_env.bench import Protocol, evaluate_recording
-from glk_env.bench.fit import COMPONENTS, fit_recording
+from glk_env.bench.fit import (
+    COMPONENTS,
+    OBJECTIVES,
+    StackedInstants,
+    fit_instants,
+    fit_recording,
+    stack_instants,
+)
+from glk_env.bench.fit_gain_scale import AlignedPrediction, ml_scale, scaled_variances
+from glk_env.bench.protocol import aligned_prediction, score_sample_index
 from glk_env.bench.report import json_ready
 from glk_env.data.io import load_recording
 from glk_env.data.recording import Recording
 from glk_env.data.synthetic import default_recording_paths
+from glk_env.metrics.calibration import coverage, ellipse_level
+from glk_env.metrics.displacement import masked_mean
+from glk_env.metrics.probabilistic import mixture_nll
+from glk_env.predictors.base import make
 from glk_env.predictors.param_file import ParamFile, make_with_params, write_params
 
 REPO = Path(__file__).resolve().parents[1]
@@ -43,12 +63,12 @@ HAND_SET = ParamFile(models={  # the hand-set values every model had before glk-
 }, predict_dt=0.1)
 
 
-def _params(fits: dict[str, Any], protocol: Protocol, name: str) -> ParamFile:
+def _params(fits: dict[str, Any], protocol: Protocol, name: str, objective: str) -> ParamFile:
     models = {m: f.params for m, f in fits.items()}
     models["glk-cv-mm"] = dict(models["glk-cv"])  # the multimodal GLK takes glk-cv's fit
     return ParamFile(models=models, predict_dt=protocol.predict_dt,
                      fit={"recording": name, "protocol": protocol.to_dict(),
-                          "objective": "glk-bench nll (nats)",
+                          "objective": objective, "objective_text": OBJECTIVES[objective],
                           "models": {m: f.to_json() for m, f in fits.items()}})
 
 
@@ -67,11 +87,80 @@ def _score(rec: Recording, params: ParamFile | None, protocol: Protocol) -> dict
     return out
 
 
+def _glk_rows(
+    stacked: StackedInstants, params: ParamFile | None, protocol: Protocol,
+    scale: float = 1.0,
+) -> tuple[AlignedPrediction, np.ndarray]:
+    """glk-cv (the set's variances times `scale`) on the stacked instants, and `[R]` bool: the
+    rows on its CV fallback (no usable lane)."""
+    kw = dict(params.models.get("glk-cv", {})) if params is not None else {}
+    glk = make("glk-cv", **scaled_variances(kw, scale)) if kw else make("glk-cv")
+    pred = glk.predict(stacked.scene, protocol.horizon_s, protocol.predict_dt)
+    aligned = aligned_prediction(pred, stacked.scene.ids, score_sample_index(protocol))
+    return aligned, pred.lane[:, 0] < 0
+
+
+def _coverage_3s(aligned: AlignedPrediction, truth: np.ndarray, protocol: Protocol,
+                 rows: np.ndarray) -> float | None:
+    """95 % coverage at 3 s of the most probable (only) mode on `rows`."""
+    if not rows.any():
+        return None
+    j = int(np.argmin(np.abs(protocol.score_times - 3.0)))
+    xy, cov = aligned[0][rows, 0, j], aligned[1][rows, 0, j]
+    return coverage(ellipse_level(xy, cov, truth[rows, j]), 0.95)
+
+
+def _with_cv_fallback(
+    aligned: AlignedPrediction, fallback: np.ndarray, stacked: StackedInstants,
+    params: ParamFile | None, protocol: Protocol,
+) -> AlignedPrediction:
+    """The fallback rows' covariances replaced by the `cv` model's (the set's cv variance)."""
+    cv = make_with_params("cv", params).predict(stacked.scene, protocol.horizon_s,
+                                                protocol.predict_dt)
+    cv_cov = aligned_prediction(cv, stacked.scene.ids, score_sample_index(protocol))[1]
+    cov = np.where(fallback[:, None, None, None, None], cv_cov, aligned[1])
+    return aligned[0], cov, aligned[2], aligned[3]
+
+
+def _fallback_diagnostic(
+    stacked: dict[str, StackedInstants], fitted_on: str | None, params: ParamFile | None,
+    protocol: Protocol,
+) -> dict[str, Any]:
+    """Per scored recording: glk-cv's 95 % coverage at 3 s on its lane rows and on its CV
+    fallback rows, and, for a fitted set, the what-if "the fallback takes the cv model's own
+    fitted variance, the common scale c is refitted on the lane rows of the fit recording"
+    (not a model of the package: Theorem 1's fallback shares sigma_cv2 with the blend)."""
+    out: dict[str, Any] = {}
+    scale = None
+    if fitted_on is not None:
+        own = stacked[fitted_on]
+        aligned, fallback = _glk_rows(own, params, protocol)
+        lane = ~fallback
+        sub = tuple(a[lane] for a in aligned)
+        scale = ml_scale(sub, own.truth[lane])[0] if lane.any() else 1.0  # type: ignore[arg-type]
+    for name, st in stacked.items():
+        aligned, fallback = _glk_rows(st, params, protocol)
+        row: dict[str, Any] = {
+            "fallback_share": float(fallback.mean()),
+            "lane_95_3s": _coverage_3s(aligned, st.truth, protocol, ~fallback),
+            "fallback_95_3s": _coverage_3s(aligned, st.truth, protocol, fallback)}
+        if scale is not None:
+            what, fb = _glk_rows(st, params, protocol, scale)
+            what = _with_cv_fallback(what, fb, st, params, protocol)
+            row["what_if"] = {
+                "lane_scale": scale,
+                "nll": masked_mean(mixture_nll(*what[:2], st.truth, what[2], None, what[3]))[0],
+                "mode_95_3s": _coverage_3s(what, st.truth, protocol, np.ones(fb.size, bool))}
+        out[name] = row
+    return out
+
+
 def _verdict(scores: dict[str, Any]) -> dict[str, Any]:
     glk, ls = scores["glk-cv"], scores["ls-cv"]
     lo, hi = TARGET_COVERAGE
     return {"coverage_95_3s_in_90_98": lo <= glk["mode_95_3s"] <= hi,
-            "glk_ade_le_ls_ade": glk["ade"] <= ls["ade"]}
+            "glk_ade_le_ls_ade": glk["ade"] <= ls["ade"],
+            "glk_minus_ls_ade": glk["ade"] - ls["ade"]}
 
 
 def _fmt(v: Any, digits: int = 3) -> str:
@@ -82,29 +171,33 @@ def _markdown(doc: dict[str, Any]) -> str:
     lines = ["# Fit on one recording, score on the other", "",
              "Command: `python experiments/calibration_cross.py` "
              f"(duration {doc['protocol']['duration_s']} s, paper protocol). Parameter sets: the "
-             "package defaults, and the maximum-likelihood fits (`glk-fit`) on each recording "
-             "with scalar or pos-vel variances; *hand-set* is what every model had before the "
-             "fit existed (0.2 per step, glk-cv sigma_ls2 1.8), *defaults* the package "
+             "package defaults, and the fits (`glk-fit`) on each recording with scalar or "
+             "pos-vel variances, named fit-<recording>-<components>-<objective> (`nll`: every "
+             "variance by maximum likelihood; `ade-scale`: the GLK gain by ADE, then one common "
+             "scale of the variances by maximum likelihood); *hand-set* is what every model "
+             "had before the fit existed (0.2 per step, glk-cv sigma_ls2 1.8), *defaults* the "
+             "package "
              "defaults of this run. *held out* marks a set scored on the recording "
              "it was not fitted on.", "",
-             "| set | scored on | held out | ls-cv ADE | glk-cv ADE | glk-cv NLL | "
+             "| set | scored on | held out | ls-cv ADE | glk-cv ADE | glk - ls ADE | glk-cv NLL | "
              "glk-cv 68 % @ 3 s | glk-cv 95 % @ 3 s | glk-cv-mm mixture 95 % @ 3 s | "
              "cv NLL | ls-cv NLL | coverage target | ADE target |",
-             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|"]
+             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|"]
     for row in doc["rows"]:
         s, v = row["scores"], row["verdict"]
         lines.append(
             f"| {row['set']} | {row['scored_on']} | {'yes' if row['held_out'] else ''} | "
             f"{_fmt(s['ls-cv']['ade'])} | {_fmt(s['glk-cv']['ade'])} | "
-            f"{_fmt(s['glk-cv']['nll'])} | {_fmt(s['glk-cv']['mode_68_3s'])} | "
+            f"{v['glk_minus_ls_ade']:+.4f} | {_fmt(s['glk-cv']['nll'])} | "
+            f"{_fmt(s['glk-cv']['mode_68_3s'])} | "
             f"{_fmt(s['glk-cv']['mode_95_3s'])} | {_fmt(s['glk-cv-mm'].get('mixture_95_3s'))} | "
             f"{_fmt(s['cv']['nll'])} | {_fmt(s['ls-cv']['nll'])} | "
             f"{'met' if v['coverage_95_3s_in_90_98'] else 'NOT met'} | "
             f"{'met' if v['glk_ade_le_ls_ade'] else 'NOT met'} |")
     lines += ["", "Fitted values (per 0.1 s step; K and Sigma of Theorem 1 for glk-cv):", "",
               "| set | cv sigma_cv2 | ls-cv sigma_cv2 / sigma_ls2 | glk-cv sigma_cv2 | "
-              "glk-cv sigma_ls2 | glk-cv K | glk-cv Sigma | NLL start -> fit (glk-cv) |",
-              "|---|---|---|---|---|---|---|---|"]
+              "glk-cv sigma_ls2 | glk-cv K | glk-cv Sigma | scale c | NLL start -> fit (glk-cv) |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for name, p in doc["fits"].items():
         m, f = p["models"], p["fit"]["models"]["glk-cv"]
 
@@ -115,7 +208,25 @@ def _markdown(doc: dict[str, Any]) -> str:
             f"| {name} | {r(m['cv']['sigma_cv2'])} | {r(m['ls-cv']['sigma_cv2'])} / "
             f"{r(m['ls-cv']['sigma_ls2'])} | {r(m['glk-cv']['sigma_cv2'])} | "
             f"{r(m['glk-cv']['sigma_ls2'])} | {r(f['gain'])} | {r(f['noise'])} | "
+            f"{_fmt(f.get('scale'), 4)} | "
             f"{f['nll_start']:.3f} -> {f['nll']:.3f} |")
+    lines += ["", "glk-cv's CV fallback (agents without a usable lane take CV with glk-cv's own "
+              "sigma_cv2 = Sigma / (1 - K)): its share of the predictions and the 95 % "
+              "coverage at 3 s on lane and fallback rows. *What-if* (not a model of the "
+              "package): the fallback rows take the cv model's covariance with the set's cv "
+              "variance, and the common scale c of glk-cv is refitted on the lane rows of the "
+              "fit recording.", "",
+              "| set | scored on | held out | fallback share | lane rows 95 % @ 3 s | "
+              "fallback rows 95 % @ 3 s | what-if 95 % @ 3 s | what-if NLL |",
+              "|---|---|---|---:|---:|---:|---:|---:|"]
+    for row in doc["rows"]:
+        f = row["fallback"]
+        w = f.get("what_if", {})
+        lines.append(
+            f"| {row['set']} | {row['scored_on']} | {'yes' if row['held_out'] else ''} | "
+            f"{f['fallback_share']:.2f} | {_fmt(f['lane_95_3s'])} | "
+            f"{_fmt(f['fallback_95_3s'])} | {_fmt(w.get('mode_95_3s'))} | "
+            f"{_fmt(w.get('nll'))} |")
     lines.append("")
     return "\n".join(lines)
 
@@ -129,6 +240,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="per model, pos-vel fits")
     parser.add_argument("--components", nargs="+", choices=COMPONENTS, default=list(COMPONENTS),
                         help="variance forms to fit (default: both)")
+    parser.add_argument("--objectives", nargs="+", choices=list(OBJECTIVES),
+                        default=list(OBJECTIVES), help="fit objectives (default: all)")
     args = parser.parse_args(argv)
     if not args.duration > 0:
         parser.error(f"--duration must be > 0 s, got {args.duration}")
@@ -142,23 +255,27 @@ def main(argv: list[str] | None = None) -> int:
         "hand-set": (None, HAND_SET), "defaults": (None, None)}
     fits_doc: dict[str, Any] = {}
     for rec_name, rec in recordings.items():
-        for components in args.components:
+        for components, objective in product(args.components, args.objectives):
             evals = args.max_evals if components == "scalar" else args.max_evals_pos_vel
-            name = f"fit-{rec_name}-{components}"
+            name = f"fit-{rec_name}-{components}-{objective}"
             print(f"fitting {name}", file=sys.stderr)
-            fits = fit_recording(rec, FITTED, protocol, components=components, max_evals=evals)
-            params = _params(fits, protocol, rec.name)
+            fits = fit_recording(rec, FITTED, protocol, components=components, max_evals=evals,
+                                 objective=objective)
+            params = _params(fits, protocol, rec.name, objective)
             write_params(args.out / f"params_{name}.json", params)
             sets[name] = (rec_name, params)
             fits_doc[name] = params.to_json()
     rows = []
+    stacked = {n: stack_instants(fit_instants(r, protocol)) for n, r in recordings.items()}
     for set_name, (fitted_on, params) in sets.items():
+        diagnostic = _fallback_diagnostic(stacked, fitted_on, params, protocol)
         for rec_name, rec in recordings.items():
             print(f"scoring {set_name} on {rec_name}", file=sys.stderr)
             scores = _score(rec, params, protocol)
             rows.append({"set": set_name, "scored_on": rec_name,
                          "held_out": fitted_on is not None and fitted_on != rec_name,
-                         "scores": scores, "verdict": _verdict(scores)})
+                         "scores": scores, "verdict": _verdict(scores),
+                         "fallback": diagnostic[rec_name]})
     doc = json_ready({"protocol": protocol.to_dict(), "target_coverage_95_3s": TARGET_COVERAGE,
                       "fits": fits_doc, "rows": rows})
     (args.out / "calibration_cross.json").write_text(json.dumps(doc, indent=2) + "\n")
