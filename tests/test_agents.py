@@ -14,6 +14,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 _ROOT = Path(__file__).resolve().parents[1]
 if str(_ROOT) not in sys.path:  # `agents` is not part of an older editable install
@@ -147,6 +149,33 @@ def test_variants_map_to_wrapper_arguments() -> None:
     assert prediction_kwargs(dict(obs, variant="base")) is None
     with pytest.raises(ValueError, match="unknown variant"):
         prediction_kwargs(dict(obs, variant="+magic"))
+
+
+def test_training_envs_do_not_score_but_see_the_same_observations() -> None:
+    # online scoring cost about half of a wrapped replay step; training never reads it, so
+    # training envs skip it, and evaluation alone reports the online ADE
+    from glk_env.envs import REPLAY_ENV_ID
+    from glk_env.wrappers.prediction import EPISODE_INFO_KEY, INFO_KEY
+
+    obs_cfg = dict(DEFAULTS["observation"], variant="+glk-cv", score=["cv"])
+    assert prediction_kwargs(obs_cfg, score_online=False)["score"] == ()
+    env_config = {"action": {"type": "DiscreteMetaAction"}, "reactive": "idm", "duration": 4,
+                  "policy_frequency": 2}
+    envs = {flag: make_env(REPLAY_ENV_ID, env_config, obs_cfg, score_online=flag)
+            for flag in (True, False)}
+    infos: dict[bool, list[dict[str, Any]]] = {True: [], False: []}
+    obs = {flag: [e.reset(seed=4)[0]] for flag, e in envs.items()}
+    for _ in range(8):
+        for flag, e in envs.items():
+            o, *_, info = e.step(1)
+            obs[flag].append(o)
+            infos[flag].append(info)
+    for a, b in zip(obs[True], obs[False], strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert any(i.get(INFO_KEY) for i in infos[True])  # running scores once a horizon passed
+    assert not any(i.get(INFO_KEY) or EPISODE_INFO_KEY in i for i in infos[False])
+    for e in envs.values():
+        e.close()
 
 
 def test_scalar_observation_values_are_one_item_and_bad_ones_are_named() -> None:
@@ -457,6 +486,12 @@ def test_train_and_evaluate_each_variant(variant: str, tmp_path: Path, capsys) -
     assert 0.0 <= summary["metrics"]["crashed"]["mean"] <= 1.0
     if variant != "base":
         assert any(k.startswith("prediction/cv/") for k in summary["metrics"])
+    share = summary["metrics"]["top_action_share"]["mean"]
+    assert 1.0 / 5.0 <= share <= 1.0  # five meta-actions
+    if variant == "base":  # sampled actions: reproducible per evaluation seed
+        a, b = (evaluate_run(run_dir, 2, [123, 124], False, tmp_path / f"s{i}.json")
+                for i in range(2))
+        assert a["per_seed"] == b["per_seed"] and a["deterministic"] is False
 
 
 @pytest.mark.parametrize("dict_obs", [False, True], ids=["box", "dict"])
@@ -598,13 +633,16 @@ def test_compare_writes_table_and_plots(tmp_path: Path) -> None:
                 "time/total_timesteps,episode/return\n10,0.5\n20,1.5\n"
             )
             row = {"env": "highway", "variant": variant, "seed": seed, "return": ret + seed,
-                   "crashed": 0.0, "mean_speed": 20.0, "length": 20.0,
-                   "run_dir": str(run_dir)}
+                   "crashed": 0.5 * seed, "mean_speed": 20.0, "length": 20.0,
+                   "top_action_share": 1.0, "budget": 20, "run_dir": str(run_dir),
+                   "sampled_return": ret + seed, "sampled_crashed": 0.0}
             if variant != "base":
                 row["prediction/cv/ade"] = 0.75
             rows.append(row)
     summary = summarise(rows)
-    args = argparse.Namespace(budget=20, seeds=[0, 1], episodes=1, eval_seeds=[5])
+    args = argparse.Namespace(envs=["highway"], variants=["base", "+glk-cv"], budget=20,
+                              env_budget=[], seeds=[0, 1], episodes=1, eval_seeds=[5],
+                              runs_dir=str(tmp_path), out=str(tmp_path), set=[])
     write_csv(rows, tmp_path / "rl_compare.csv")
     write_markdown(summary, rows, ["a note"], args, tmp_path / "rl_compare.md")
     plot(rows, summary, tmp_path, 20)
@@ -612,6 +650,15 @@ def test_compare_writes_table_and_plots(tmp_path: Path) -> None:
     assert "| highway | +glk-cv | 2 |" in text
     assert "no significant difference" in text  # Welch p = 0.29 with two seeds each
     assert "| highway | +glk-cv | 0.75 |" in text
+    # Welch 95 % CIs by hand: each group's SD is 1/sqrt(2) (return) and 1/sqrt(8) (crash),
+    # SE = sqrt(s^2/2 + s^2/2) = s, df = 2, t_0.975,2 = 4.303: return 1 +- 3.04, crash 0 +- 1.52
+    assert "| 1.00 [-2.04, 4.04] |" in text and "| 0.00 [-1.52, 1.52] |" in text
+    assert "| 20.0 | 1.00 |" in text  # the top-action share after the episode length
+    sampled = text.split("with sampled actions")[1]
+    assert ("| highway | +glk-cv | 2 | 2.500 +- 6.353 | 1.00 [-2.04, 4.04] | 0.00 +- 0.00 |"
+            in sampled)
+    assert "highway: 20 env steps per run, training seeds [0, 1]" in text
+    assert f"--budget 20 --episodes 1 --eval-seeds 5 --runs-dir {tmp_path}" in text
     assert "a note" in text
     for name in ("rl_compare.csv", "rl_compare_curves.png", "rl_compare_final.png"):
         assert (tmp_path / name).stat().st_size > 0
@@ -628,20 +675,32 @@ def test_rl_compare_refuses_bad_arguments_before_training(capsys) -> None:
 
 
 def test_rl_compare_reuses_a_run_only_with_the_same_resolved_config(tmp_path: Path) -> None:
-    from experiments.rl_compare import _reusable
+    from experiments.rl_compare import EVAL_KEYS, _reusable, _trained
 
     cfg = load_config(_ROOT / "agents" / "configs" / "highway_fast_ppo.yaml",
                       ["env.config.duration=5"])
     run = tmp_path / "run"
     run.mkdir()
     save_config(cfg, run / "config.yaml")
+    metrics = {k: {"mean": 0.0} for k in EVAL_KEYS}
     (run / "eval.json").write_text(json.dumps({"episodes_per_seed": 1, "seeds": [7],
-                                               "metrics": {}}))
+                                               "metrics": metrics}))
     assert _reusable(run, cfg, 1, [7]) is not None
+    moved = load_config(_ROOT / "agents" / "configs" / "highway_fast_ppo.yaml",
+                        ["env.config.duration=5", f"train.run_dir={run.resolve()}"])
+    assert _reusable(run, moved, 1, [7]) is not None  # the same run named absolute
     changed = load_config(_ROOT / "agents" / "configs" / "highway_fast_ppo.yaml",
                           ["env.config.duration=8"])
     assert _reusable(run, changed, 1, [7]) is None  # a --set override differs: train again
     assert _reusable(run, cfg, 2, [7]) is None
+    # an evaluation without a metric the report needs is redone; the model is kept
+    del metrics["top_action_share"]
+    (run / "eval.json").write_text(json.dumps({"episodes_per_seed": 1, "seeds": [7],
+                                               "metrics": metrics}))
+    assert _reusable(run, cfg, 1, [7]) is None
+    assert not _trained(run, cfg)  # no model.zip yet
+    (run / "model.zip").write_bytes(b"")
+    assert _trained(run, cfg) and not _trained(run, changed)
 
 
 @pytest.mark.parametrize(
@@ -690,7 +749,21 @@ def test_rl_compare_quick_runs_every_variant(tmp_path: Path) -> None:
     for variant in VARIANTS:
         assert f"| replay-reactive | {variant} | 2 |" in text, variant
     assert "## Power" in text and "| replay-reactive |" in text.split("## Power")[1]
+    assert "## Reproduce" in text and "--budget 128" in text
+    saved = load_config(tmp_path / "rl_compare_configs" / "replay-reactive" / "plus-oracle"
+                        / "seed1.yaml")
+    assert saved["observation"]["variant"] == "+oracle" and saved["seed"] == 1
     with (tmp_path / "rl_compare.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 2 * len(VARIANTS)
     assert all(math.isfinite(float(r["return"])) for r in rows)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-1e3, 1e3), min_size=1, max_size=40), st.integers(1, 12))
+def test_learning_curve_smoothing_is_the_trailing_mean(values: list[float], window: int) -> None:
+    from experiments.rl_compare import _smooth
+
+    y = np.asarray(values)
+    ref = [np.mean(y[max(0, k - window + 1): k + 1]) for k in range(y.size)]
+    np.testing.assert_allclose(_smooth(y, window), ref, rtol=1e-9, atol=1e-9)
