@@ -21,6 +21,7 @@ from pathlib import Path
 
 from glk_env.bench import Protocol, drop_first_seconds, evaluate_recording
 from glk_env.bench.report import console_summary, results_markdown, write_results
+from glk_env.data.recording import Recording
 
 REPO = Path(__file__).resolve().parents[1]
 AV2_DIRS = (REPO / "data" / "av2",)
@@ -53,6 +54,20 @@ def find_av2(explicit: Path | None) -> Path | None:
             return found[0]
     return None
 
+
+
+def shipped_recordings() -> dict[str, Recording]:
+    """The recordings that ship with the repository, loaded: `{"synthetic": ..., "AV2": ...}`
+    (AV2 only when its scenario is found)."""
+    from glk_env.data.io import load_recording
+    from glk_env.data.synthetic import default_recording_paths
+
+    csv_path, lanes_path = default_recording_paths()
+    recordings = {"synthetic": load_recording(csv_path, lanes=lanes_path)}
+    av2 = find_av2(None)
+    if av2 is not None:
+        recordings["AV2"] = load_recording(av2)
+    return recordings
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -25,7 +25,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "experiments"))
 
-from paper_tables import find_av2  # noqa: E402
+from paper_tables import shipped_recordings  # noqa: E402
 
 from glk_env.bench import Protocol, evaluate_recording  # noqa: E402
 from glk_env.predictors import make  # noqa: E402
@@ -90,14 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.duration > 0:
         p.error(f"--duration must be > 0 s, got {args.duration}")
 
-    from glk_env.data.io import load_recording
-    from glk_env.data.synthetic import default_recording_paths
-
-    csv_path, lanes_path = default_recording_paths()
-    recordings = {"synthetic": load_recording(csv_path, lanes=lanes_path)}
-    av2 = find_av2(None)
-    if av2 is not None:
-        recordings["AV2"] = load_recording(av2)
+    recordings = shipped_recordings()
     tic = time.perf_counter()
     protocol = Protocol(duration_s=args.duration)
     per_rec = {}
