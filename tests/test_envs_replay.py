@@ -334,6 +334,45 @@ def test_offroad_terminates(straight: Recording) -> None:
     assert env.glk_scene().position[0, 1] < -LANE_W + 1e-9  # beyond one lane width
 
 
+def _meta_action_drive(rec: Recording, ego: int, actions: list[int],
+                       simulation_frequency: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """(heading change per policy step `[T]` rad, ego position `[T, 2]` m) of a
+    DiscreteMetaAction ego at 2 Hz driving `actions`."""
+    env = CitySimReplayEnv({"recording": rec, "ego": ego, "start": "first", "duration": 6.0,
+                            "policy_frequency": 2, "simulation_frequency": simulation_frequency,
+                            "action": {"type": "DiscreteMetaAction"}})
+    env.reset(seed=0)
+    headings, positions = [env.glk_scene().heading[0]], []
+    for a in actions:
+        _, _, term, trunc, _ = env.step(a)
+        sc = env.glk_scene()
+        headings.append(sc.heading[0])
+        positions.append(sc.position[0])
+        if term or trunc:
+            break
+    return np.abs(np.angle(np.exp(1j * np.diff(headings)))), np.array(positions)
+
+
+def test_lane_follower_needs_sub_steps_at_a_low_policy_frequency() -> None:
+    """highway-env's lane-keeping controller (tuned for 15 Hz) is unstable when integrated
+    once per 0.5 s policy step: the ego weaves; 5 sub-steps (10 Hz, the RL configs) keep it on
+    its lane. Why `agents/configs/*replay_reactive*` set `simulation_frequency: 10`."""
+    curve = curve_recording()  # 50 m radius, IDLE all along
+    dh2, p2 = _meta_action_drive(curve, 0, [1] * 12, None)
+    dh10, p10 = _meta_action_drive(curve, 0, [1] * 12, 10)
+    off2 = np.abs(np.hypot(p2[:, 0], p2[:, 1]) - 50.0)
+    off10 = np.abs(np.hypot(p10[:, 0], p10[:, 1]) - 50.0)
+    assert dh2.max() > 1.0 and off2.max() > 1.0  # weaving: > 57 deg in one step, > 1 m off
+    # on the circle the heading turns by v dt / R = 8 * 0.5 / 50 = 0.08 rad per step
+    assert dh10.max() < 0.15 and off10.max() < 0.2
+    # a lane change (LANE_LEFT, then IDLE) to the lane at y = 3.5 m
+    rec = straight_recording()
+    _, q2 = _meta_action_drive(rec, 1, [0] + [1] * 11, None)
+    _, q10 = _meta_action_drive(rec, 1, [0] + [1] * 11, 10)
+    assert q2[:, 1].max() > 2 * LANE_W - 1.0  # overshoots past the next lane
+    assert q10[:, 1].max() < LANE_W + 0.1 and abs(q10[-1, 1] - LANE_W) < 0.1
+
+
 def test_reactive_idm_stops_behind_stopped_car() -> None:
     rec = _stopped_car_recording()
     env = CitySimReplayEnv({"recording": rec, "ego": 2, "start": "first", "duration": 9.5,

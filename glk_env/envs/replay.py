@@ -9,7 +9,10 @@ Time. One env step is `1 / policy_frequency` s and advances the recording by
 15 Hz; 10 fps AV2 with 5 or 10 Hz): replayed vehicles sit exactly on logged rows, no
 interpolation. The ego (Continuous / DiscreteMetaAction) and reactive agents are integrated
 at `simulation_frequency` (default: `policy_frequency`, an integer multiple of it); replayed
-vehicles, collisions and rewards are evaluated at policy steps.
+vehicles, collisions and rewards are evaluated at policy steps. The DiscreteMetaAction lane
+follower is highway-env's controller, tuned for its 15 Hz simulation: below 10 Hz set
+`simulation_frequency` to 10 or more, or the ego weaves (at 2 Hz unstepped: heading changes of
+1.3 rad per step, IDM followers losing it as their leader; docs/rl.md).
 
 Episode. `reset(seed=...)` draws an ego among the agents with at least `min_ego_track_s` of
 track (or takes `config["ego"]`) and a start frame: with `start="random"` a random logged
