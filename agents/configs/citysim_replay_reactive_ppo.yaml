@@ -6,11 +6,32 @@ seed: 0
 env:
   id: glk_env/CitySimReplay-v0
   config:
+    # Speed set points only (SLOWER / IDLE / FASTER), 0-12 m/s in 3 m/s steps: the reward
+    # pays nothing above 12 m/s (reward_speed_range), lane changes in recorded junction
+    # traffic are mostly no-ops (three of the five meta-actions then do the same thing, and a
+    # near-uniform policy's argmax was one of them), and set points of 15-30 m/s made
+    # exploration a string of crashes (docs/rl.md).
     action:
       type: DiscreteMetaAction
+      lateral: false
+      target_speeds: [0, 3, 6, 9, 12]
     reactive: "idm"
     duration: 15
     policy_frequency: 2
+    # The ego's lane follower and the IDM traffic integrated at 10 Hz (5 sub-steps per policy
+    # step; highway-env sub-steps at 15 Hz). At the default, the policy's 2 Hz, highway-env's
+    # lane-keeping controller is unstable: the ego weaved (heading change per step p95 1.3 rad,
+    # lateral offset p95 1.0 m; at 10 Hz 0.04 rad and 0.1 m), IDM followers lost it as their
+    # leader and ran into it, and always-SLOWER crashed in 30 % (training egos) / 40 %
+    # (held-out egos) of episodes (at 10 Hz 7 % / 17 %): a crash penalty the policy could not
+    # learn to avoid (docs/rl.md).
+    simulation_frequency: 10
+    # Kinematics in the recording's world frame: highway-env's default ranges (x +-200 m,
+    # vx +-80 m/s) put urban neighbours and speeds at |feature| < 0.2, and its y range
+    # (+-4 m per lane) clips most of them; +-50 m and +-20 m/s give O(1) features.
+    observation:
+      type: Kinematics
+      features_range: {x: [-50, 50], y: [-50, 50], vx: [-20, 20], vy: [-20, 20]}
   n_envs: 2
   vec_env: subproc
   ego_holdout: 0.2
@@ -30,9 +51,11 @@ algo:
   total_timesteps: 20000
   net_arch: [64, 64]
   kwargs:
-    n_steps: 128
+    # 10 epochs over 512-step rollouts: with 5 epochs over 256 the updates moved the policy
+    # by a KL of about 0.003 and it was still near-uniform after 15000 steps (docs/rl.md)
+    n_steps: 256
     batch_size: 64
-    n_epochs: 5
+    n_epochs: 10
     learning_rate: 0.0005
     gamma: 0.9
 train:
