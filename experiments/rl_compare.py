@@ -513,10 +513,16 @@ def _result_lines(summary: Sequence[Mapping[str, Any]]) -> list[str]:
     for s in tested:
         lines.append(f"- {s['env']}, `{s['variant']}`: {s['verdict']}; return effect "
                      f"{_effect(s, 'return')}, crash-rate effect {_effect(s, 'crashed')}.")
-    if tested and all(not (math.isfinite(s["p"]) and s["p"] < 0.05) for s in tested):
+    significant = [s for s in tested if math.isfinite(s["p"]) and s["p"] < 0.05]
+    if tested and not significant:
         lines += ["", "In plain words: at this budget and number of seeds, no prediction "
                   "variant changed the evaluation return significantly compared with the base "
                   "observation."]
+    elif significant:
+        named = ", ".join(f"{s['env']} `{s['variant']}` ({_effect(s, 'return')}, "
+                          f"p = {s['p']:.3f})" for s in significant)
+        lines += ["", f"In plain words: the evaluation return differed significantly from the "
+                  f"base observation's for {named}; every other variant did not."]
     return lines
 
 
@@ -551,7 +557,9 @@ def write_markdown(
         "",
         "Caveats: a few seeds and a small budget give low power; a non-significant result "
         "is not evidence of no effect. Learning curves: `rl_compare_curves.png`; final "
-        "metrics: `rl_compare_final.png`; per-run numbers: `rl_compare.csv`.",
+        "metrics: `rl_compare_final.png`; per-run numbers: `rl_compare.csv`. Why earlier "
+        "runs collapsed, the fix in the run configs and the pilot behind the seed count: "
+        "`docs/rl.md`.",
         "",
         "## Reproduce",
         "",

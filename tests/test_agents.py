@@ -767,3 +767,23 @@ def test_learning_curve_smoothing_is_the_trailing_mean(values: list[float], wind
     y = np.asarray(values)
     ref = [np.mean(y[max(0, k - window + 1): k + 1]) for k in range(y.size)]
     np.testing.assert_allclose(_smooth(y, window), ref, rtol=1e-9, atol=1e-9)
+
+
+def test_rl_compare_result_lines_say_which_variant_differs() -> None:
+    from experiments.rl_compare import _result_lines
+
+    def rec(variant: str, p: float, effect: float) -> dict[str, Any]:
+        out: dict[str, Any] = {"env": "replay-reactive", "variant": variant, "p": p,
+                               "verdict": "v"}
+        for key in ("return", "crashed"):
+            out.update({f"{key}_effect": effect, f"{key}_effect_low": effect - 0.1,
+                        f"{key}_effect_high": effect + 0.1})
+        return out
+
+    base = rec("base", float("nan"), float("nan"))
+    none = "\n".join(_result_lines([base, rec("+cv", 0.40, 0.2), rec("+oracle", 0.07, 0.5)]))
+    assert "no prediction variant changed" in none and "differed significantly" not in none
+    some = "\n".join(_result_lines([base, rec("+cv", 0.40, 0.2), rec("+oracle", 0.01, 0.5)]))
+    assert "no prediction variant changed" not in some
+    assert "replay-reactive `+oracle` (0.50 [0.40, 0.60], p = 0.010)" in some
+    assert "`+cv` (" not in some
