@@ -50,8 +50,6 @@ from __future__ import annotations
 import gzip
 import io
 import json
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -60,6 +58,7 @@ import numpy as np
 import pandas as pd
 
 from glk_env.geometry.lane_map import LaneMap
+from glk_env.sim.highway_env import IntersectionRoad, intersection_road
 
 __all__ = [
     "CITYSIM_COLUMNS",
@@ -134,166 +133,46 @@ def _check_positive(name: str, value: float, allow_zero: bool = False) -> float:
     return value
 
 
-_IDM_CLASS_SETTINGS = ("DISTANCE_WANTED", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN")
-"""IDMVehicle class attributes that highway-env's intersection-v0 overwrites on reset."""
-
-
-def _intersection_idm(dt: float, stuck_after_s: float) -> type:
-    """The IDM vehicle class of the simulation (intersection-v0's settings on a subclass;
-    leaders kept only ahead, a yield order between two cars ahead of each other, and a
-    gridlock breaker), for simulation step `dt` s."""
-    from highway_env.vehicle.behavior import IDMVehicle
-
-    class _IntersectionIDM(IDMVehicle):
-        # intersection-v0's settings, set on a subclass: highway-env sets them on IDMVehicle
-        # itself, and this module must neither depend on nor change that global state.
-        DISTANCE_WANTED = 7.0
-        COMFORT_ACC_MAX = 6.0
-        COMFORT_ACC_MIN = -3.0
-
-        synth_id = 0
-        stuck_s = 0.0
-
-        def _junction(self) -> bool:
-            a, b = str(self.lane_index[0]), str(self.lane_index[1])
-            return a.startswith("ir") and b.startswith("il")
-
-        def acceleration(self, ego_vehicle, front_vehicle=None, rear_vehicle=None):  # type: ignore[override]
-            # highway-env takes as "front" any car geometrically on the ego's lane, which
-            # inside the junction includes crossing cars and cars behind: two cars can each
-            # be the other's leader and stop for good. Keep a leader only if it is ahead of
-            # the ego; when each is ahead of the other, the one on the lower-priority lane
-            # (then the younger car) waits. A car stuck inside the junction for
-            # `stuck_after_s` ignores its leader (it creeps through a gridlock cycle).
-            if ego_vehicle is self and front_vehicle is not None:
-                rel = front_vehicle.position - self.position
-                if float(rel @ self.direction) <= 0.0:
-                    front_vehicle = None
-                elif float(-rel @ front_vehicle.direction) > 0.0:
-                    mine = (self.lane.priority, -self.synth_id)
-                    theirs = (front_vehicle.lane.priority, -getattr(front_vehicle, "synth_id", 0))
-                    if mine > theirs:
-                        front_vehicle = None
-                if front_vehicle is not None and self.stuck_s > stuck_after_s and self._junction():
-                    front_vehicle = None
-            return super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)
-
-        def act(self, action=None):  # type: ignore[override]
-            if self.stuck_s > stuck_after_s and self._junction():
-                self.target_speed = self.lane.speed_limit  # overrides a standing yield order
-            super().act(action)
-
-        def clip_actions(self) -> None:
-            super().clip_actions()
-            # IDM brakes hard enough to reverse a stopped car; cars here stop at 0 m/s.
-            self.action["acceleration"] = max(self.action["acceleration"], -self.speed / dt)
-
-        def step(self, dt: float) -> None:
-            super().step(dt)
-            self.stuck_s = self.stuck_s + dt if self.speed < 0.5 else 0.0
-
-    return _IntersectionIDM
-
-
-@contextmanager
-def _isolated_highway_env(seed: int) -> Iterator[None]:
-    """numpy's global generator seeded with `seed` inside, and it and highway-env's
-    IDMVehicle class settings restored afterwards (whatever happens inside)."""
-    from highway_env.vehicle.behavior import IDMVehicle
-
-    saved_state = np.random.get_state()
-    # intersection-v0's reset writes its IDM settings onto highway-env's IDMVehicle class
-    # itself; put them back afterwards, or every later highway-env run in this process (say
-    # highway-fast-v0) drives with the intersection's gaps and accelerations
-    saved_idm = {a: IDMVehicle.__dict__[a] for a in _IDM_CLASS_SETTINGS if a in IDMVehicle.__dict__}
-    np.random.seed(seed % 2**32)
-    try:
-        yield
-    finally:
-        np.random.set_state(saved_state)
-        for attr in _IDM_CLASS_SETTINGS:
-            if attr in saved_idm:
-                setattr(IDMVehicle, attr, saved_idm[attr])
-            elif attr in IDMVehicle.__dict__:
-                delattr(IDMVehicle, attr)
-
-
 _SPAWN_S = 5.0  # m along the approach lane where cars enter
 _SPAWN_CLEAR_M = 15.0  # a due car waits while another car is this close to its spawn point
 
 
 class _Traffic:
-    """One simulation's cars and rows (local to one `simulate_intersection` call)."""
+    """One simulation's arrivals and rows (local to one `simulate_intersection` call)."""
 
-    def __init__(self, road: Any, rng: np.random.Generator, vehicle_class: type,
-                 lane_index: dict[Any, int], mean_headway_s: float, min_headway_s: float,
-                 remove_margin_m: float) -> None:
-        self.road, self.rng, self.vehicle_class = road, rng, vehicle_class
-        self.lane_index = lane_index
+    def __init__(self, road: IntersectionRoad, rng: np.random.Generator,
+                 lane_index: dict[Any, int], mean_headway_s: float,
+                 min_headway_s: float) -> None:
+        self.road, self.rng, self.lane_index = road, rng, lane_index
         self.mean_headway_s, self.min_headway_s = mean_headway_s, min_headway_s
-        self.remove_margin_m = remove_margin_m
-        entries = [road.network.get_lane((f"o{k}", f"ir{k}", 0)) for k in range(4)]
-        self.spawn_points = np.array([lane.position(_SPAWN_S, 0.0) for lane in entries])
+        self.spawn_points = road.entry_points(_SPAWN_S)  # [4, 2] m
         self.next_arrival = rng.exponential(mean_headway_s, size=4)
-        self.car_of: dict[int, int] = {}
-        self.keep_alive: list[Any] = []
         self.crashed: set[int] = set()
         self.rows: dict[str, list[np.ndarray]] = {"frame": [], "car": [], "state": [],
                                                   "lane": []}
 
     def arrivals(self, t: float) -> None:
         """Cars due at time `t` s enter (a due car waits while its entry is occupied)."""
-        road, rng = self.road, self.rng
+        rng = self.rng
         for k in np.flatnonzero(self.next_arrival <= t):
-            if road.vehicles:
-                pos = np.array([v.position for v in road.vehicles])
-                d = np.hypot(*(pos - self.spawn_points[k]).T)
-                if d.min() < _SPAWN_CLEAR_M:
-                    continue
-            destination = (k + rng.integers(1, 4)) % 4
-            vehicle = self.vehicle_class.make_on_lane(  # type: ignore[attr-defined]
-                road, (f"o{k}", f"ir{k}", 0), longitudinal=_SPAWN_S,
-                speed=float(rng.uniform(7.0, 9.0)),
-            )
-            vehicle.plan_route_to(f"o{destination}")
-            vehicle.randomize_behavior()
-            # highway-env's priority rules do not prevent every conflict, and a crashed
-            # car stops for good and jams the junction: cars here never crash (they may
-            # rarely overlap for a moment instead; `overlaps` counts such frames).
-            vehicle.collidable = False
-            road.vehicles.append(vehicle)
-            self.car_of[id(vehicle)] = len(self.keep_alive) + 1
-            vehicle.synth_id = len(self.keep_alive) + 1
-            self.keep_alive.append(vehicle)
+            pos = self.road.positions()
+            if len(pos) and np.hypot(*(pos - self.spawn_points[k]).T).min() < _SPAWN_CLEAR_M:
+                continue
+            destination = (k + rng.integers(1, 4)) % 4  # left, straight or right
+            self.road.spawn(int(k), int(destination), _SPAWN_S, float(rng.uniform(7.0, 9.0)))
             self.next_arrival[k] = t + max(self.min_headway_s,
                                            rng.exponential(self.mean_headway_s))
 
     def record(self, frame: int) -> None:
         """One row per car on the road at `frame`."""
-        vs = self.road.vehicles
-        if not vs:
+        car, state, lane, crashed = self.road.snapshot(self.lane_index)
+        if car.size == 0:
             return
-        self.rows["frame"].append(np.full(len(vs), frame, dtype=np.int64))
-        self.rows["car"].append(np.array([self.car_of[id(v)] for v in vs], dtype=np.int64))
-        self.rows["state"].append(np.array(
-            [(*v.position, v.heading, v.speed, v.LENGTH, v.WIDTH) for v in vs],
-            dtype=np.float64))
-        self.rows["lane"].append(
-            np.array([self.lane_index.get(tuple(v.lane_index), -1) for v in vs]))
-        self.crashed.update(id(v) for v in vs if v.crashed)
-
-    def departures(self) -> None:
-        """Cars near the end of an exit lane ("il*" -> "o*") leave."""
-        self.road.vehicles = [
-            v
-            for v in self.road.vehicles
-            if not (
-                str(v.lane_index[0]).startswith("il")
-                and str(v.lane_index[1]).startswith("o")
-                and v.lane.local_coordinates(v.position)[0]
-                >= v.lane.length - self.remove_margin_m
-            )
-        ]
+        self.rows["frame"].append(np.full(car.size, frame, dtype=np.int64))
+        self.rows["car"].append(car)
+        self.rows["state"].append(state)
+        self.rows["lane"].append(lane)
+        self.crashed.update(car[crashed].tolist())
 
     def tracks(self, fps: float, lanes: LaneMap, names: tuple[str, ...]) -> SyntheticTracks:
         """The recorded rows as `SyntheticTracks`, sorted by (frame, car)."""
@@ -340,8 +219,6 @@ def simulate_intersection(
     Raises:
         ValueError: naming the parameter, on non-positive durations/rates.
     """
-    from highway_env.envs.intersection_env import IntersectionEnv
-
     from glk_env.wrappers.highway import lane_map_from_road
 
     duration_s = _check_positive("duration_s", duration_s)
@@ -354,27 +231,18 @@ def simulate_intersection(
     remove_margin_m = _check_positive("remove_margin_m", remove_margin_m, allow_zero=True)
     stuck_after_s = _check_positive("stuck_after_s", stuck_after_s)
     dt = 1.0 / fps
-    vehicle_class = _intersection_idm(dt, stuck_after_s)
-    with _isolated_highway_env(seed):
-        env = IntersectionEnv(config={"initial_vehicle_count": 1, "controlled_vehicles": 1})
-        env.reset(seed=int(seed))
-        road = env.road
-        rng = np.random.default_rng([int(seed), 20240611])
-        road.np_random = rng
-        road.vehicles = []  # no ego, no pre-placed traffic
-        env.controlled_vehicles = []
+    # one generator for every draw: arrivals, destinations, speeds, driver parameters
+    rng = np.random.default_rng([int(seed), 20240611])
+    with intersection_road(seed, dt, stuck_after_s, rng) as road:
         lanes, lane_index = lane_map_from_road(road.network)
-        traffic = _Traffic(road, rng, vehicle_class, lane_index, mean_headway_s,
-                           min_headway_s, remove_margin_m)
+        traffic = _Traffic(road, rng, lane_index, mean_headway_s, min_headway_s)
         warmup_steps = round(warmup_s * fps)
         for step in range(warmup_steps + round(duration_s * fps)):
             traffic.arrivals(step * dt)
             if step >= warmup_steps:
                 traffic.record(step - warmup_steps)
-            road.act()
             road.step(dt)
-            traffic.departures()
-        env.close()
+            road.depart(remove_margin_m)
     return traffic.tracks(fps, lanes, tuple(lanes.ids))
 
 
