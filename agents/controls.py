@@ -24,6 +24,7 @@ import numpy as np
 
 from glk_env.predictors.base import Prediction, Predictor, available, register, time_grid
 from glk_env.scene import Scene
+from glk_env.sim import highway_env as hw
 
 __all__ = ["ORACLE", "FutureOracle", "ShuffledPredictions", "hold_action"]
 
@@ -34,11 +35,9 @@ ORACLE = "oracle"
 def hold_action(env: gym.Env) -> Any:
     """The action the ego holds while the oracle looks ahead: IDLE for highway-env's
     `DiscreteMetaAction`, the middle of a Discrete space otherwise, zeros for a Box."""
-    base: Any = env.unwrapped
-    action_type = getattr(base, "action_type", None)
-    idle = getattr(action_type, "actions_indexes", {}).get("IDLE")
+    idle = hw.idle_action(env)
     if idle is not None:
-        return int(idle)
+        return idle
     space = env.action_space
     if isinstance(space, gym.spaces.Discrete):
         return int(space.start + space.n // 2)
@@ -55,10 +54,8 @@ def _shared_memo(base: Any) -> dict[int, Any]:
         value = getattr(base, name, None)
         if value is not None:
             memo[id(value)] = value
-    road = getattr(base, "road", None)
-    network = getattr(road, "network", None)
-    if network is not None:
-        memo[id(network)] = network
+    for part in hw.static_parts(base):  # highway-env's road network
+        memo[id(part)] = part
     return memo
 
 
@@ -131,7 +128,8 @@ def _locator(base: Any, sim: Any, memo: dict[int, Any], scene: Scene) -> Any:
             return found, xy
         return by_id
     # highway-env: the scene's positions are its vehicles' positions, exactly
-    at = {tuple(np.asarray(v.position, dtype=np.float64)): v for v in base.road.vehicles}
+    vehicles = hw.road_vehicles(base)
+    at = {(x, y): v for (x, y), v in zip(hw.positions(vehicles).tolist(), vehicles, strict=True)}
     copies = []
     for i, p in enumerate(scene.position):
         vehicle = at.get((float(p[0]), float(p[1])))
@@ -141,9 +139,9 @@ def _locator(base: Any, sim: Any, memo: dict[int, Any], scene: Scene) -> Any:
         copies.append(memo[id(vehicle)])
 
     def by_object() -> tuple[np.ndarray, np.ndarray]:
-        on_road = {id(v) for v in sim.road.vehicles}
+        on_road = hw.road_vehicle_ids(sim)
         found = np.array([id(v) in on_road for v in copies], dtype=bool)
-        xy = np.array([np.asarray(v.position, dtype=np.float64) for v in copies]).reshape(-1, 2)
+        xy = hw.positions(copies)
         return found, xy
     return by_object
 

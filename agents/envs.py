@@ -28,6 +28,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from agents.controls import ORACLE, ShuffledPredictions
 from agents.features import ObsLayout, numel
+from glk_env.sim import highway_env as hw
 
 __all__ = [
     "SHUFFLED",
@@ -264,7 +265,7 @@ def obs_layout(env: gym.Env) -> ObsLayout:
         k, p = 0, 0
     shape: tuple[int, ...] = base_space.shape or ()
     v, f0 = (int(shape[0]), int(np.prod(shape[1:]))) if len(shape) > 1 else (1, numel(base_space))
-    features = getattr(getattr(env.unwrapped, "observation_type", None), "features", None)
+    features = hw.observation_features(env)
     presence = features.index("presence") if features and "presence" in features else None
     return ObsLayout(
         vehicles=v,

@@ -54,6 +54,7 @@ from glk_env.predictors.blend import PARALLEL_MIN_ROW_STEPS, blend_rollout
 from glk_env.predictors.cv import DEFAULT_SIGMA_CV2, output_rows
 from glk_env.predictors.glk import DEFAULT_SIGMA_LS2, LaneFollowingPredictor
 from glk_env.scene import Scene
+from glk_env.sim import highway_env as hw
 
 __all__ = ["curved_map", "curved_scene", "reference_glk_loop", "run"]
 
@@ -263,27 +264,13 @@ def _reference_rate(scene: Scene, budget_s: float) -> tuple[float, int]:
 
 def _highway_env_rate(scene: Scene, budget_s: float) -> tuple[float, int] | None:
     try:
-        from highway_env.road.lane import CircularLane
-        from highway_env.road.road import Road, RoadNetwork
-        from highway_env.vehicle.kinematics import Vehicle
+        vehicles = hw.circle_road_vehicles(RADII, scene.position, scene.heading, scene.speed)
     except ImportError:  # pragma: no cover - highway-env is a dependency
         return None
-    net = RoadNetwork()
-    for k, r in enumerate(RADII):
-        net.add_lane(f"a{k}", f"b{k}", CircularLane([0.0, 0.0], r, 0.0, np.pi, clockwise=False))
-        net.add_lane(
-            f"b{k}", f"a{k}", CircularLane([0.0, 0.0], r, np.pi, 2 * np.pi, clockwise=False)
-        )
-    road = Road(network=net, np_random=np.random.default_rng(0), record_history=False)
-    vehicles = [
-        Vehicle(road, scene.position[i], float(scene.heading[i]), float(scene.speed[i]))
-        for i in range(scene.num_agents)
-    ]
-    road.vehicles.extend(vehicles)
     times = DT * np.arange(1, STEPS + 1)
     done, t0 = 0, time.perf_counter()
     while done < len(vehicles) and (done == 0 or time.perf_counter() - t0 < budget_s):
-        vehicles[done].predict_trajectory_constant_speed(times)
+        hw.predict_constant_speed(vehicles[done], times)
         done += 1
     return done * STEPS / (time.perf_counter() - t0), done
 

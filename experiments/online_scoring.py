@@ -51,6 +51,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from glk_env.sim import highway_env as hw
+
 REPO = Path(__file__).resolve().parents[1]
 MODELS: tuple[str, ...] = ("cv", "cv-turn", "ls-cv", "glk-cv", "ls-idm", "glk-idm")
 ENVS: tuple[str, ...] = ("highway-v0", "intersection-v0")
@@ -78,16 +80,7 @@ class IDMEgo(gym.Wrapper):
 
     def reset(self, **kwargs: Any):
         obs, info = self.env.reset(**kwargs)
-        from highway_env.vehicle.behavior import IDMVehicle
-
-        base = self.env.unwrapped
-        old = base.vehicle
-        new = IDMVehicle.create_from(old)
-        new.enable_lane_change = self.lane_change
-        road = base.road
-        road.vehicles[road.vehicles.index(old)] = new
-        base.controlled_vehicles[0] = new
-        base.action_type.controlled_vehicle = new
+        hw.replace_ego_by_idm(self.env, lane_change=self.lane_change)
         # same position, heading and speed: the observation computed at reset stays right
         return obs, info
 
@@ -114,7 +107,10 @@ def make_env(env_id: str, ego: str, score: Sequence[str]) -> gym.Env:
 def _action(env: gym.Env, ego: str) -> Any:
     if ego == "random":
         return env.action_space.sample()
-    return int(env.unwrapped.action_type.actions_indexes["IDLE"])
+    idle = hw.idle_action(env)
+    if idle is None:
+        raise ValueError(f"ego={ego!r} holds IDLE, but {env.spec} has no IDLE meta-action")
+    return idle
 
 
 def run_episodes(
@@ -156,7 +152,7 @@ def run_episodes(
                 parts[m][key].append(per[key])
         out.append({"seed": seed + k, "steps": steps, "sim_s": steps / FREQUENCY_HZ,
                     "wall_s": time.perf_counter() - tic, "end": end,
-                    "crashed": bool(env.unwrapped.vehicle.crashed), "summary": summary})
+                    "crashed": hw.is_crashed(hw.ego_of(env)), "summary": summary})
     env.close()
     errors = {m: {key: np.concatenate(v) if v else np.zeros(0) for key, v in d.items()}
               for m, d in parts.items()}

@@ -16,7 +16,9 @@ Simulation
     1 / fps (30 Hz by default); `warmup_s` of traffic are simulated before frame 0 so the
     recording starts with cars on the road. Everything is drawn from one seeded generator
     (highway-env's road generator is replaced by it, and numpy's global state is seeded and
-    restored), so the same arguments give byte-identical files.
+    restored), so the same arguments give byte-identical files. The road and its cars are
+    driven through `glk_env.sim.highway_env.intersection_road` (the one place that touches
+    highway-env's insides); this module owns the arrivals and the recording.
 
 Files
     `<name>.csv` (or `<name>.csv.gz` when larger than `gzip_above_bytes`; gzip with mtime 0,
@@ -140,12 +142,12 @@ _SPAWN_CLEAR_M = 15.0  # a due car waits while another car is this close to its 
 class _Traffic:
     """One simulation's arrivals and rows (local to one `simulate_intersection` call)."""
 
-    def __init__(self, road: IntersectionRoad, rng: np.random.Generator,
+    def __init__(self, sim: IntersectionRoad, rng: np.random.Generator,
                  lane_index: dict[Any, int], mean_headway_s: float,
                  min_headway_s: float) -> None:
-        self.road, self.rng, self.lane_index = road, rng, lane_index
+        self.sim, self.rng, self.lane_index = sim, rng, lane_index
         self.mean_headway_s, self.min_headway_s = mean_headway_s, min_headway_s
-        self.spawn_points = road.entry_points(_SPAWN_S)  # [4, 2] m
+        self.spawn_points = sim.entry_points(_SPAWN_S)  # [4, 2] m
         self.next_arrival = rng.exponential(mean_headway_s, size=4)
         self.crashed: set[int] = set()
         self.rows: dict[str, list[np.ndarray]] = {"frame": [], "car": [], "state": [],
@@ -155,17 +157,17 @@ class _Traffic:
         """Cars due at time `t` s enter (a due car waits while its entry is occupied)."""
         rng = self.rng
         for k in np.flatnonzero(self.next_arrival <= t):
-            pos = self.road.positions()
+            pos = self.sim.positions()
             if len(pos) and np.hypot(*(pos - self.spawn_points[k]).T).min() < _SPAWN_CLEAR_M:
                 continue
             destination = (k + rng.integers(1, 4)) % 4  # left, straight or right
-            self.road.spawn(int(k), int(destination), _SPAWN_S, float(rng.uniform(7.0, 9.0)))
+            self.sim.spawn(int(k), int(destination), _SPAWN_S, float(rng.uniform(7.0, 9.0)))
             self.next_arrival[k] = t + max(self.min_headway_s,
                                            rng.exponential(self.mean_headway_s))
 
     def record(self, frame: int) -> None:
         """One row per car on the road at `frame`."""
-        car, state, lane, crashed = self.road.snapshot(self.lane_index)
+        car, state, lane, crashed = self.sim.snapshot(self.lane_index)
         if car.size == 0:
             return
         self.rows["frame"].append(np.full(car.size, frame, dtype=np.int64))
@@ -233,16 +235,16 @@ def simulate_intersection(
     dt = 1.0 / fps
     # one generator for every draw: arrivals, destinations, speeds, driver parameters
     rng = np.random.default_rng([int(seed), 20240611])
-    with intersection_road(seed, dt, stuck_after_s, rng) as road:
-        lanes, lane_index = lane_map_from_road(road.network)
-        traffic = _Traffic(road, rng, lane_index, mean_headway_s, min_headway_s)
+    with intersection_road(seed, dt, stuck_after_s, rng) as sim:
+        lanes, lane_index = lane_map_from_road(sim.network)
+        traffic = _Traffic(sim, rng, lane_index, mean_headway_s, min_headway_s)
         warmup_steps = round(warmup_s * fps)
         for step in range(warmup_steps + round(duration_s * fps)):
             traffic.arrivals(step * dt)
             if step >= warmup_steps:
                 traffic.record(step - warmup_steps)
-            road.step(dt)
-            road.depart(remove_margin_m)
+            sim.step(dt)
+            sim.depart(remove_margin_m)
     return traffic.tracks(fps, lanes, tuple(lanes.ids))
 
 

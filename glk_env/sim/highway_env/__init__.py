@@ -14,7 +14,7 @@ One file per job (import them from here):
   successor rule), for `glk_env.wrappers.highway_scene.lane_map_from_road`;
 - `vehicles`: the env, its road and vehicles (`road_of`, `scene_vehicles`, `vehicle_states`,
   ...), and small pieces for agents/, experiments/ and benchmarks/ (`idle_action`,
-  `static_parts`, `replace_ego_by_idm`, `circle_road_vehicles`);
+  `static_parts`, `replace_ego_by_idm`, `circle_road_vehicles`, `predict_constant_speed`);
 - `observation`: the Kinematics observation and the viewer (`kinematics_options`,
   `hook_listing`, `listed_objects`, `viewer_transform`), for `HighwaySource`;
 - `intersection`: the IDM intersection of `glk_env.data.synthetic` (`intersection_road`).
@@ -40,6 +40,7 @@ from glk_env.sim.highway_env.vehicles import (
     object_motion,
     perception_distance,
     positions,
+    predict_constant_speed,
     replace_ego_by_idm,
     road_object_ids,
     road_of,
@@ -70,6 +71,7 @@ __all__ = [
     "observation_features",
     "perception_distance",
     "positions",
+    "predict_constant_speed",
     "replace_ego_by_idm",
     "road_lanes",
     "road_object_ids",

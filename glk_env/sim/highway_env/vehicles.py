@@ -20,6 +20,7 @@ __all__ = [
     "object_motion",
     "perception_distance",
     "positions",
+    "predict_constant_speed",
     "replace_ego_by_idm",
     "road_object_ids",
     "road_of",
@@ -204,3 +205,9 @@ def circle_road_vehicles(radii: Sequence[float], position: np.ndarray, heading: 
                 for i in range(len(position))]
     road.vehicles.extend(vehicles)
     return vehicles
+
+
+def predict_constant_speed(vehicle: Any, times: np.ndarray) -> Any:
+    """highway-env's own constant-speed prediction of one vehicle at `times [T]` s ahead
+    (`Vehicle.predict_trajectory_constant_speed`: positions and headings along its lane)."""
+    return vehicle.predict_trajectory_constant_speed(times)
