@@ -12,9 +12,9 @@ A source answers five questions (see `docs/scene_source.md`):
 
 The last three have defaults: a class that subclasses `SceneSource` and writes `glk_scene` and
 `glk_observed` is a complete source (relative positions normalised to +-200 m, nothing drawn).
-Two sources ship: `glk_env.wrappers.highway.HighwaySource` (the only module that reads
-highway-env's insides) and the replay env itself (`CitySimReplayEnv`). `resolve_source`
-picks the source of an env.
+Two sources ship: `glk_env.wrappers.highway.HighwaySource` (which reads highway-env's insides
+through `glk_env.sim.highway_env`, the only place that touches them) and the replay env itself
+(`CitySimReplayEnv`). `resolve_source` picks the source of an env.
 """
 
 from __future__ import annotations
