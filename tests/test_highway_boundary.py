@@ -179,3 +179,8 @@ def test_each_internal_access_is_flagged(snippet: str, what: str) -> None:
 )
 def test_the_public_face_is_allowed(snippet: str) -> None:
     assert internal_access(snippet) == []
+
+
+if __name__ == "__main__":  # `python tests/test_highway_boundary.py`: what the scan sees
+    for module, accesses in scan().items():
+        print(f"{module}: {len(accesses)} highway-env internal accesses")
