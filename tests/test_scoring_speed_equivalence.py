@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.special import logsumexp
 
 from glk_env.metrics.online import OnlineScorer, interpolate_track
@@ -171,3 +173,58 @@ def test_prediction_errors_match_brute_force_reference(points):
                                        err_msg=f"{name} {key}")
         assert summary[name]["ade"] == pytest.approx(np.mean(got["ade"]), rel=1e-12)
         assert summary[name]["nll"] == pytest.approx(np.mean(got["nll"]), rel=1e-12)
+
+
+def _close(a, b) -> bool:
+    """Equal reports: same keys, ints and Nones exact, floats to rounding (1e-12 relative)."""
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
+    if isinstance(a, (tuple, list)):
+        return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float) and isinstance(b, float):
+        return bool(np.isclose(a, b, rtol=1e-12, atol=1e-12, equal_nan=True))
+    return a == b
+
+
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 2**16), kw=st.sampled_from([
+    {"horizons_s": (0.5, 1.0, 2.0, 3.0)},
+    {"horizons_s": (1.0, 3.0), "every": 2, "points": "horizons"},
+    {"horizons_s": (0.25, 3.0), "every": 3},
+]))
+def test_compiled_scorer_equals_numpy_reference(seed, kw):
+    """The compiled steps (`advance_ring`, `score_slot`) against the readable numpy path, on
+    scenes with vanishing and invalid agents, off-grid instants, varying modes, two grids."""
+    scenes = _scenes(seed, steps=25)
+    fast = _run(_models(), scenes, backend="numba", **kw)
+    ref = _run(_models(), scenes, backend="numpy", **kw)
+    assert ref[1]["tri"]["complete"] > 0
+    assert _close(fast[0], ref[0]) and _close(fast[1], ref[1])
+    for name in ref[2]:
+        for key, value in ref[2][name].items():
+            np.testing.assert_allclose(fast[2][name][key], value, rtol=1e-12, atol=1e-12,
+                                       err_msg=f"{name} {key}")
+
+
+class _BrokenMode(_RandomModes):
+    """A valid mode with a NaN position from t = 1 s on (a broken model)."""
+
+    def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
+        p = _RandomModes.predict(self, scene, horizon_s, dt)
+        mean = p.mean.copy()
+        mean[:, 0, 10:, 0] = np.nan
+        return Prediction(p.ids, p.times, mean, p.cov, p.prob, p.valid, p.lane)
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_a_non_finite_prediction_is_named_by_either_backend(backend):
+    scorer = OnlineScorer({"broken": _BrokenMode(0)}, horizon_s=3.0, dt=0.1, observe=False,
+                          backend=backend)
+    with pytest.raises(ValueError, match="finite"):
+        for scene in _scenes(2):
+            scorer.step(scene)
+
+
+def test_unknown_backend_is_refused():
+    with pytest.raises(ValueError, match="backend"):
+        OnlineScorer({"uni": _RandomModes(1)}, horizon_s=3.0, backend="cuda")

@@ -54,8 +54,10 @@ from typing import Any
 import numpy as np
 
 from glk_env.geometry.map_index import MapIndex
-from glk_env.metrics.online_scores import RowScores, score_rows
+from glk_env.metrics.displacement import miss_indicator
+from glk_env.metrics.online_scores import RowScores, score_points, score_rows
 from glk_env.metrics.pending import EPS_T, PendingRing
+from glk_env.metrics.pending_kernels import advance_ring, score_slot
 from glk_env.metrics.probabilistic import COV_FLOOR_M2
 from glk_env.predictors.base import Prediction, Predictor
 from glk_env.predictors.joint import predict_together
@@ -65,6 +67,7 @@ __all__ = ["OnlineScorer", "interpolate_track"]
 
 _PER_PREDICTION = ("t_issue", "ids", "ade", "fde", "nll", "horizon_errors")
 _POINTS = ("steps", "horizons")
+_BACKENDS = ("numba", "numpy")
 
 
 def interpolate_track(
@@ -148,6 +151,10 @@ class OnlineScorer:
         points: "steps" (default): ADE and NLL average over every evaluation point;
             "horizons": over the reporting horizons `horizons_s` only (glk-bench's ADE with a
             `step_s` grid of horizons; see the module docstring).
+        backend: "numba" (default): each step records and scores in two compiled calls
+            (`glk_env.metrics.pending_kernels`); "numpy": the readable reference
+            (`PendingRing.record`, `tracks_at`, `score_rows(backend="numpy")`), for
+            debugging. The two agree to rounding (`tests/test_scoring_backends.py`).
 
     Raises:
         ValueError: naming the bad argument.
@@ -164,6 +171,7 @@ class OnlineScorer:
         nll_min_var: float = COV_FLOOR_M2,
         observe: bool = True,
         points: str = "steps",
+        backend: str = "numba",
     ) -> None:
         self.predictors: dict[str, Predictor] = _models(predictors)
         if not (np.isfinite(horizon_s) and horizon_s > 0):
@@ -185,6 +193,9 @@ class OnlineScorer:
             raise ValueError(f"nll_min_var must be > 0, got {nll_min_var!r}")
         if points not in _POINTS:
             raise ValueError(f"points must be one of {_POINTS}, got {points!r}")
+        if backend not in _BACKENDS:
+            raise ValueError(f"backend must be one of {_BACKENDS}, got {backend!r}")
+        self.backend = backend
         self.horizon_s = float(horizon_s)
         self.dt = float(dt)
         self.horizons_s = hz
@@ -296,9 +307,28 @@ class OnlineScorer:
         """Add an evaluation point (the instant of `scene`) to every stored prediction whose
         horizon has not passed, and finalise those whose horizon is reached (or passed), in
         issue order."""
+        close: list[tuple[int, PendingRing, int]] = []  # (issue number, ring, slot)
+        if self.backend == "numba":
+            order = np.argsort(scene.ids, kind="stable")
+            sorted_ids = np.ascontiguousarray(scene.ids[order], dtype=np.int64)
+            for ring in self._rings.values():
+                ring.room_for_a_point()
+                done = advance_ring(
+                    ring.seq, ring.t_issue, ring.rows, ring.horizon, float(scene.time), EPS_T,
+                    ring.ids, ring.alive, ring.pts_truth, ring.pts_tau, ring.points,
+                    sorted_ids, order, scene.valid, scene.position)
+                close += [(int(ring.seq[k]), ring, int(k)) for k in done]
+        else:
+            close = self._advance_reference(scene)
+        for _, ring, k in sorted(close, key=lambda c: c[0]):
+            self._finalize(ring, k)
+            ring.free(k)
+
+    def _advance_reference(self, scene: Scene) -> list[tuple[int, PendingRing, int]]:
+        """`advance_ring`'s reference: record the truth of the due slots, list the done ones."""
         now = scene.time
         lookup = _IdLookup(scene)
-        close: list[tuple[int, PendingRing, int]] = []  # (issue number, ring, slot)
+        close: list[tuple[int, PendingRing, int]] = []
         for ring in self._rings.values():
             live = np.flatnonzero(ring.seq >= 0)
             if live.size == 0:
@@ -313,13 +343,11 @@ class OnlineScorer:
                 truth, found = lookup(ring.ids[slots])
                 ring.record(slots, tau[due], truth, found)
             close += [(int(ring.seq[k]), ring, int(k)) for k in live[done]]
-        for _, ring, k in sorted(close, key=lambda c: c[0]):
-            self._finalize(ring, k)
-            ring.free(k)
+        return close
 
     def _finalize(self, ring: PendingRing, k: int) -> None:
         """Add the slot's complete agent-predictions to the totals of its models."""
-        n, p, g = int(ring.rows[k]), int(ring.points[k]), len(ring.names)
+        n, p = int(ring.rows[k]), int(ring.points[k])
         tots = [self._totals[name] for name in ring.names]
         done = ring.alive[k, :n] if p else np.zeros(n, dtype=bool)
         nd = int(np.count_nonzero(done))
@@ -329,13 +357,50 @@ class OnlineScorer:
         if nd == 0:
             return
         rows: np.ndarray | slice = slice(None) if nd == n else done
+        per_model = self._scores_compiled(ring, k, done) if self.backend == "numba" else None
+        if per_model is None:  # the reference (and its ValueError naming a bad value)
+            scores = self._scores_reference(ring, k, rows, nd)
+            g = len(ring.names)
+            per_model = [_model_rows(scores, j, g) for j in range(g)]
+        ids = ring.ids[k, :n][rows].copy()  # kept in `parts`; the slot will be reused
+        t_issue = float(ring.t_issue[k])
+        for tot, s in zip(tots, per_model, strict=True):
+            tot.add(t_issue, ids, s, self.miss_threshold_m)
+
+    def _scores_compiled(self, ring: PendingRing, k: int, done: np.ndarray
+                         ) -> list[RowScores] | None:
+        """Each model's scores of slot k's complete agents `done [N]` (`score_slot`), or None
+        when a value is not finite (the reference then names it)."""
+        slot = ring.slots[k]
+        assert slot is not None
+        cols = np.flatnonzero(done)
+        src = cols if isinstance(slot.sel, slice) else slot.sel[cols]
+        taus = ring.pts_tau[k, :int(ring.points[k])]
+        at, last = score_points(taus, self.horizons_s, self.points)
+        out: list[RowScores] = []
+        for mu, sig, pr, ok in slot.tracks:
+            res, hz = np.empty((3, cols.size)), np.empty((cols.size, self.horizons_s.size))
+            bad = score_slot(mu, sig, pr, ok, src, cols, slot.start, ring.pts_truth[k],
+                             ring.times, taus, EPS_T, at, last, self.nll_min_var, res, hz)
+            if bad >= 0:
+                return None
+            out.append(RowScores(ade=res[0], fde=res[1], nll=res[2],
+                                 miss=miss_indicator(res[1], self.miss_threshold_m),
+                                 horizon_errors=hz))
+        return out
+
+    def _scores_reference(self, ring: PendingRing, k: int, rows: np.ndarray | slice,
+                          nd: int) -> RowScores:
+        """The scores of slot k's agents `rows` for every model of the ring, rows agent-major
+        (agent i, model j is row i G + j), from `tracks_at` and `score_rows`."""
+        p, g = int(ring.points[k]), len(ring.names)
         mean, cov, prob, valid = ring.tracks_at(k, rows)  # [nd, G, M, P, ...]
         m = prob.shape[2]
-        # rows (agent, model): agent i, model j is row i G + j, each with M mode columns
-        scores = score_rows(
+        return score_rows(
             pred=mean.reshape(nd * g, m, p, 2),
             cov=cov.reshape(nd * g, m, p, 2, 2),
-            truth=np.repeat(ring.pts_truth[k, :p, :n].transpose(1, 0, 2)[rows], g, axis=0),
+            truth=np.repeat(ring.pts_truth[k, :p, :int(ring.rows[k])].transpose(1, 0, 2)[rows],
+                            g, axis=0),
             prob=prob.reshape(nd * g, m),
             mode_valid=valid.reshape(nd * g, m),
             taus=ring.pts_tau[k, :p],
@@ -343,11 +408,8 @@ class OnlineScorer:
             points=self.points,
             floor_m2=self.nll_min_var,
             threshold_m=self.miss_threshold_m,
+            backend="numpy" if self.backend == "numpy" else "numba",
         )
-        ids = ring.ids[k, :n][rows].copy()  # kept in `parts`; the slot will be reused
-        t_issue = float(ring.t_issue[k])
-        for j, tot in enumerate(tots):
-            tot.add(t_issue, ids, _model_rows(scores, j, g), self.miss_threshold_m)
 
     # --------------------------------------------------------------------------------------
     def running(self) -> dict[str, dict[str, Any]]:

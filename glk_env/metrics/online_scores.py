@@ -44,7 +44,7 @@ from glk_env.metrics.probabilistic import (
     mixture_weights,
 )
 
-__all__ = ["RowScores", "score_rows"]
+__all__ = ["RowScores", "score_points", "score_rows"]
 
 
 @dataclass(frozen=True)
@@ -57,6 +57,17 @@ class RowScores:
     nll: np.ndarray
     miss: np.ndarray
     horizon_errors: np.ndarray
+
+
+def score_points(taus: np.ndarray, horizons_s: np.ndarray, points: str
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """`(at [A], last [Hr])`: the points ADE and NLL average over (`points`, see the module
+    docstring), and p_h, the last point at or before each reporting horizon (-1: none);
+    `taus [P]` s increasing, `horizons_s [Hr]` s sorted."""
+    last = np.searchsorted(taus, horizons_s + EPS_T, side="right") - 1
+    has = last >= 0
+    at = last[has] if points == "horizons" and has.any() else np.arange(taus.size)
+    return at, last
 
 
 def score_rows(
@@ -85,11 +96,9 @@ def score_rows(
         floor_m2: covariance floor of the NLL, m^2; threshold_m: miss threshold, m.
         backend: "numba" (the compiled kernel) or "numpy" (the reference).
     """
-    # p_h: the last point at or before each horizon (-1: none)
-    last = np.searchsorted(taus, horizons_s + EPS_T, side="right") - 1  # [Hr]
+    at, last = score_points(taus, horizons_s, points)
     has = last >= 0
     if backend == "numba":
-        at = last[has] if points == "horizons" and has.any() else np.arange(taus.size)
         with np.errstate(divide="ignore"):
             logw = np.log(mixture_weights(prob, mode_valid))  # -inf for the modes left out
         out = np.empty((3, pred.shape[0]))
@@ -109,7 +118,6 @@ def score_rows(
     valid = np.ones(truth.shape[:2], dtype=bool)  # complete rows: every point arrived
     nll_t = mixture_nll_per_step(pred, cov, truth, prob, None, mode_valid, floor_m2)  # [R, P]
     if points == "horizons" and has.any():
-        at = last[has]
         ade_modes = ade_from_errors(err[:, :, at], np.ones((err.shape[0], at.size), bool))
         nll = mean_over_instants(nll_t[:, at])
     else:

@@ -88,6 +88,12 @@ class PendingRing:
         self.points = grown(self.points, (k1,))
         self.slots += [None] * (k1 - k0)
 
+    def room_for_a_point(self) -> None:
+        """Capacity for one more evaluation point in every live slot (`advance_ring`)."""
+        live = self.points[self.seq >= 0]
+        if live.size:
+            self._grow(0, 0, int(live.max()) + 1)
+
     def store(self, seq: int, t_issue: float, ids: np.ndarray, start: np.ndarray,
               tracks: list[Track], sel: np.ndarray | slice) -> None:
         """Store one issue in a free slot: agents `ids [N]` at `start [N, 2]` m, the rows
