@@ -27,7 +27,8 @@ from glk_env.geometry.association import (
 )
 from glk_env.geometry.map_index import MapIndex
 from glk_env.geometry.routes import RouteBatch
-from glk_env.predictors.route_cues import RouteCues, route_loglik, yaw_rate
+from glk_env.predictors.cue_rows import plan_cue_loglik
+from glk_env.predictors.route_cues import RouteCues
 from glk_env.scene import Scene
 
 __all__ = ["LanePlan", "PlanParams", "make_plan", "plan_candidates", "scene_association"]
@@ -176,8 +177,8 @@ def make_plan(
         return LanePlan.empty()
     routes, rq, _, row_route = index.routes.table_rows(
         lane_c, need, params.max_routes_per_lane if every_route else 1)
-    loglik = (_cue_loglik(scene, params.route_cues, assoc, routes, cand_agent[rq],
-                          cand_col[rq], row_route) if ranked else np.zeros(rq.shape[0]))
+    loglik = (plan_cue_loglik(scene, params.route_cues, assoc, routes, cand_agent[rq],
+                              cand_col[rq], row_route) if ranked else np.zeros(rq.shape[0]))
     agent, mode, prob, lane, hint, d0, dh0, route_index = _plan_rows(
         cand_agent, cand_col, lane_c, assoc.score, assoc.seg, assoc.d, assoc.heading_diff,
         index.seg_offsets, rq, row_route, n, params.max_modes, loglik, ranked)
@@ -227,21 +228,6 @@ def _plan_candidates(
                 need[k] = max(s[i, j], 0.0) + speed * horizon_s + route_margin
                 k += 1
     return agent, col, lane_c, need
-
-
-def _cue_loglik(
-    scene: Scene, cues: RouteCues, assoc: Association, routes: RouteBatch,
-    row_agent: np.ndarray, row_col: np.ndarray, row_route: np.ndarray,
-) -> np.ndarray:
-    """`[R]` the cues' log-likelihood of each (agent, route) row (`route_cues`): the agent's
-    arc length on the route is its lane's (a route starts at its first lane's start), the
-    yaw rate comes from `scene.history` (the past only)."""
-    omega, known = yaw_rate(scene.history, scene.valid, cues.yaw_window_s)
-    speed = np.hypot(scene.velocity[:, 0], scene.velocity[:, 1])
-    return route_loglik(cues, routes, row_route, assoc.s[row_agent, row_col],
-                        assoc.d[row_agent, row_col], speed[row_agent],
-                        scene.heading[row_agent], omega[row_agent],
-                        known[row_agent])
 
 
 @njit(cache=True, nogil=True)

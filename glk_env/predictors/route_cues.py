@@ -44,7 +44,7 @@ misleading cue cannot rule a route out (the mixture NLL pays for that). Defaults
 yaw rate lags: ~0.35 s of causal velocity estimate plus half the 0.5 s fit), the yaw rate
 fitted over `yaw_window_s = 0.5 s` of history; `sigma_lat = 0.5 m/s`, `tau_l = 3 s`;
 `sigma_a = 2.5 m/s^2`, `b = 2 m/s^2`, `tau_v = 3 s`, `w = 5 m`.
-`route_loglik` runs the compiled kernel (`_loglik_rows`); `backend="numpy"` the
+`route_loglik` runs the compiled kernel (`loglik_rows`); `backend="numpy"` the
 readable reference `route_loglik_reference` (equal to ~1e-12, tested).
 """
 
@@ -67,6 +67,7 @@ __all__ = [
     "DEFAULT_CUES",
     "ROUTE_MODELS",
     "RouteCues",
+    "loglik_rows",
     "route_loglik",
     "route_loglik_reference",
     "yaw_rate",
@@ -137,7 +138,7 @@ class RouteCues:
         ])
 
     def kernel_args(self) -> tuple[float, float, float, float, float, float, float, float]:
-        """The scalars `_loglik_rows` reads after the weights."""
+        """The scalars `loglik_rows` reads after the weights."""
         return (self.yaw_lookback_s, self.yaw_lookahead_s, self.min_window_m,
                 self.lateral_lookahead_s, self.brake_decel, self.speed_lookahead_s,
                 self.curvature_window_m, self.floor)
@@ -265,7 +266,7 @@ def _turn(s_a: float, s_b: float, s0: np.ndarray, ln: np.ndarray, turn: np.ndarr
 
 
 @njit(cache=True, nogil=True)
-def _loglik_rows(
+def loglik_rows(
     route_row: np.ndarray, s_agent: np.ndarray, d_agent: np.ndarray, speed: np.ndarray,
     heading: np.ndarray,
     omega: np.ndarray, known: np.ndarray, ax: np.ndarray, ay: np.ndarray, ux: np.ndarray,
@@ -314,7 +315,7 @@ def route_loglik(
     known: np.ndarray, backend: str = "numba",
 ) -> np.ndarray:
     """`[Q]` the cues' summed log-likelihood of each (agent, route) row (arguments as
-    `route_loglik_reference`): the compiled `_loglik_rows`, or the reference with
+    `route_loglik_reference`): the compiled `loglik_rows`, or the reference with
     `backend="numpy"`."""
     check_choice("backend", backend, BACKENDS)
     rows = np.ascontiguousarray(route_row, dtype=np.int64)
@@ -331,7 +332,7 @@ def route_loglik(
     pk = routes.packed
     out = np.empty(q)
     tb, ta, min_window, tl, brake, tv, window, floor = cues.kernel_args()
-    _loglik_rows(rows, s_, d_, v_, h_, w_, ok, pk.ax, pk.ay, pk.ux, pk.uy, pk.ln, pk.s0,
+    loglik_rows(rows, s_, d_, v_, h_, w_, ok, pk.ax, pk.ay, pk.ux, pk.uy, pk.ln, pk.s0,
                  pk.heading, routes.cum_turn, pk.lo, pk.hi, cues.weights(), tb, ta,
                  min_window, tl, brake, tv, window, floor, out)
     return out
