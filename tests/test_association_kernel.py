@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from glk_env.geometry import LaneMap, MapIndex, associate
-from glk_env.geometry.association import DEFAULT_MAX_LATERAL_FRACTION
+from glk_env.geometry.association import DEFAULT_MAX_LATERAL_FRACTION, PARALLEL_MIN_AGENTS
 
 PIECE_M = 8.0
 
@@ -121,3 +121,24 @@ def test_far_off_agents_have_no_lane_and_stay_finite():
     a = associate(lm, pos, np.zeros(3), index=MapIndex.build(lm))
     assert not a.valid.any()
     assert np.isfinite(a.s).all() and np.isinf(a.score).all()
+
+
+@given(st.integers(0, 10_000), st.sampled_from(["curved", "grid", "fork"]))
+@settings(max_examples=8, deadline=None)
+def test_parallel_association_equals_serial(seed, kind):
+    """Above `PARALLEL_MIN_AGENTS` the agents are split over threads: the same result, bit
+    for bit, as one serial pass (agents are independent)."""
+    rng = np.random.default_rng(seed)
+    lm = random_map(kind, rng)
+    lo, hi = lm.vertices.min(axis=0) - 5, lm.vertices.max(axis=0) + 5
+    n = PARALLEL_MIN_AGENTS + int(rng.integers(0, 700))
+    pos = rng.uniform(lo, hi, size=(n, 2))
+    heading = rng.uniform(-np.pi, np.pi, n)
+    index = MapIndex.build(lm)
+    whole = associate(lm, pos, heading, max_candidates=3, index=index)
+    head = associate(lm, pos[:100], heading[:100], max_candidates=3, index=index)  # serial
+    tail = associate(lm, pos[-100:], heading[-100:], max_candidates=3, index=index)
+    for field in ("lane", "seg", "s", "d", "heading_diff", "distance", "score", "valid"):
+        got = getattr(whole, field)
+        np.testing.assert_array_equal(got[:100], getattr(head, field), err_msg=field)
+        np.testing.assert_array_equal(got[-100:], getattr(tail, field), err_msg=field)

@@ -35,8 +35,9 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from glk_env.geometry.kernels import clamped_sq_distance
 from glk_env.geometry.lane_map import LaneMap
@@ -50,6 +51,7 @@ __all__ = [
     "DEFAULT_LATERAL_SCALE",
     "DEFAULT_MAX_HEADING",
     "DEFAULT_MAX_LATERAL_FRACTION",
+    "PARALLEL_MIN_AGENTS",
     "Association",
     "AssociationGate",
     "associate",
@@ -64,6 +66,9 @@ DEFAULT_MAX_HEADING = np.pi / 4  # rad
 DEFAULT_MAX_LATERAL_FRACTION = 0.5
 DEFAULT_LATERAL_SCALE = 1.0  # m
 DEFAULT_HEADING_SCALE = 0.25  # rad
+PARALLEL_MIN_AGENTS = 2000
+"""From this many agents on, association splits them over numba's threads (below it the
+threads' start-up costs more than they save)."""
 _PIECE_M = 8.0  # m, longest piece of a segment in the candidate grid
 _LINK_TOL_M = 1e-6  # m, projections this far beyond a linked lane end still count as on it
 # Rows of `AssociationGate.seg_tab`: what the distance screen of every pair reads.
@@ -302,13 +307,17 @@ def associate_gated(
     floats = np.empty((7, n, c))
     ints = np.empty((2, n, c), dtype=np.int64)
     valid = np.empty((n, c), dtype=np.bool_)
-    _associate_kernel(
+    args = (
         np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]), psi,
         gate.cell, gate.x0, gate.y0, gate.nx, gate.ny, gate.cell_key, gate.cell_start,
         gate.cell_piece, gate.piece_mid, gate.piece_seg, gate.seg_tab, gate.seg_out,
         gate.seg_lane, gate.num_lanes, max_heading, lateral_scale, heading_scale,
         floats, ints, valid,
     )
+    if n >= PARALLEL_MIN_AGENTS:
+        _associate_parallel(*args, 4 * numba.get_num_threads())
+    else:
+        _associate_kernel(*args)
     return Association(
         lane=ints[0], seg=ints[1], s=floats[_OUT_S], d=floats[_OUT_D],
         lane_heading=floats[_OUT_HEADING], heading_diff=floats[_OUT_DH],
@@ -383,6 +392,45 @@ def _associate_kernel(
 ) -> None:
     """Gate and rank every agent's lanes into `floats [7, N, C]` (rows `_OUT_*`), `ints
     [2, N, C]` (lane, segment) and `valid [N, C]`; invalid slots 0, -1, score +inf."""
+    _associate_agents(0, px.shape[0], px, py, psi, cell, x0, y0, nx, ny, cell_key,
+                      cell_start, cell_piece, piece_mid, piece_seg, seg_tab, seg_out,
+                      seg_lane, num_lanes, max_heading, lateral_scale, heading_scale,
+                      floats, ints, valid)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _associate_parallel(
+    px: np.ndarray, py: np.ndarray, psi: np.ndarray, cell: float, x0: float, y0: float,
+    nx: int, ny: int, cell_key: np.ndarray, cell_start: np.ndarray, cell_piece: np.ndarray,
+    piece_mid: np.ndarray, piece_seg: np.ndarray, seg_tab: np.ndarray, seg_out: np.ndarray,
+    seg_lane: np.ndarray, num_lanes: int, max_heading: float, lateral_scale: float,
+    heading_scale: float, floats: np.ndarray, ints: np.ndarray, valid: np.ndarray,
+    chunks: int,
+) -> None:
+    """`_associate_kernel` with the agents split into `chunks` over numba's threads (agents
+    are independent; each chunk has its own scratch arrays)."""
+    n = px.shape[0]
+    size = (n + chunks - 1) // chunks
+    for b in prange(chunks):
+        lo = b * size
+        hi = min(lo + size, n)
+        if lo < hi:
+            _associate_agents(lo, hi, px, py, psi, cell, x0, y0, nx, ny, cell_key,
+                              cell_start, cell_piece, piece_mid, piece_seg, seg_tab, seg_out,
+                              seg_lane, num_lanes, max_heading, lateral_scale, heading_scale,
+                              floats, ints, valid)
+
+
+@njit(cache=True, nogil=True)
+def _associate_agents(
+    lo: int, hi: int,
+    px: np.ndarray, py: np.ndarray, psi: np.ndarray, cell: float, x0: float, y0: float,
+    nx: int, ny: int, cell_key: np.ndarray, cell_start: np.ndarray, cell_piece: np.ndarray,
+    piece_mid: np.ndarray, piece_seg: np.ndarray, seg_tab: np.ndarray, seg_out: np.ndarray,
+    seg_lane: np.ndarray, num_lanes: int, max_heading: float, lateral_scale: float,
+    heading_scale: float, floats: np.ndarray, ints: np.ndarray, valid: np.ndarray,
+) -> None:
+    """The agents `lo .. hi - 1` of `_associate_kernel`."""
     c = valid.shape[1]
     seen = np.full(num_lanes, -1, np.int64)
     slot_of = np.empty(num_lanes, np.int64)
@@ -391,7 +439,7 @@ def _associate_kernel(
     slot_lane = np.empty(num_lanes, np.int64)
     top = np.empty(c, np.int64)  # slots of the kept lanes, best first
     two_pi = 2.0 * np.pi
-    for i in range(px.shape[0]):
+    for i in range(lo, hi):
         k = _nearest_per_lane(px[i], py[i], i, cell, x0, y0, nx, ny, cell_key, cell_start,
                               cell_piece, piece_mid, piece_seg, seg_tab, seg_lane, seen,
                               slot_of, best, best_seg, slot_lane)
