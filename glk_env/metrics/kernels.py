@@ -11,6 +11,8 @@ covariance is symmetrised, its eigenvalues clipped at 0 and floored,
     S' = V diag(lam1, lam2) V^T,  lam = max(tr/2 +- sqrt(((a - d)/2)^2 + b^2), 0) + floor
     NLL = 1/2 (u^2 / lam1 + v^2 / lam2) + 1/2 log(lam1 lam2) + log(2 pi),  (u, v) = V^T d
 
+(for a positive semi-definite S the clip does nothing and the kernel uses the equal
+`d^T (S + floor I)^-1 d` and `log det (S + floor I)` in closed form: no trigonometry),
 and the mixture is -log sum_m exp(log w_m - NLL_m) (log-sum-exp over the modes with w_m > 0 and
 a finite NLL_m). The loop runs per (prediction, instant) and writes straight into the output,
 so one call replaces the ~40 numpy calls of the reference (~120 for the row scores); each
@@ -35,6 +37,13 @@ def _mode_nll(mx: float, my: float, c00: float, c01: float, c10: float, c11: flo
     """NLL of the truth (tx, ty) under N((mx, my), [[c00, c01], [c10, c11]] regularised)."""
     dx, dy = tx - mx, ty - my
     b = 0.5 * (c01 + c10)
+    if c00 >= 0.0 and c11 >= 0.0 and c00 * c11 >= b * b:
+        # positive semi-definite (the usual case): clipping does nothing, S' = S + floor I,
+        # and its inverse and determinant have closed forms (no trigonometry)
+        a, d = c00 + floor_m2, c11 + floor_m2
+        det = a * d - b * b
+        r2 = (d * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / det
+        return 0.5 * r2 + 0.5 * math.log(det) + _LOG_2PI
     # closed-form eigen-decomposition of the symmetric 2x2 [[c00, b], [b, c11]]
     half_tr = 0.5 * (c00 + c11)
     rad = math.hypot(0.5 * (c00 - c11), b)

@@ -123,7 +123,7 @@ def _log_weights(pr: np.ndarray, ok: np.ndarray, src: np.ndarray) -> np.ndarray:
     return logw
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True)  # error_model="numpy" here made the call 2x slower
 def score_slot(
     mu: np.ndarray, sig: np.ndarray, pr: np.ndarray, ok: np.ndarray, src: np.ndarray,
     cols: np.ndarray, start: np.ndarray, truth: np.ndarray, times: np.ndarray,
