@@ -24,7 +24,7 @@ the one with the nearest piece midpoint (see `AssociationGate`), then the lower 
 index. Equal scores rank the lower lane index first. Both rules are order-free, so the
 result does not depend on how the candidates were found.
 
-The search is compiled (`_associate_kernel`): a uniform grid over segment pieces proposes
+The search is compiled (`_associate_agents`): a uniform grid over segment pieces proposes
 the candidates of each agent (the 3 x 3 cells around it), and the distances come from the
 one projection primitive `glk_env.geometry.kernels.clamped_sq_distance`.
 """
@@ -315,9 +315,9 @@ def associate_gated(
         floats, ints, valid,
     )
     if n >= PARALLEL_MIN_AGENTS:
-        _associate_parallel(*args, 4 * numba.get_num_threads())
+        _associate_parallel(4 * numba.get_num_threads(), args)
     else:
-        _associate_kernel(*args)
+        _associate_agents(0, n, *args)
     return Association(
         lane=ints[0], seg=ints[1], s=floats[_OUT_S], d=floats[_OUT_D],
         lane_heading=floats[_OUT_HEADING], heading_diff=floats[_OUT_DH],
@@ -382,43 +382,17 @@ def _nearest_per_lane(
     return k
 
 
-@njit(cache=True, nogil=True)
-def _associate_kernel(
-    px: np.ndarray, py: np.ndarray, psi: np.ndarray, cell: float, x0: float, y0: float,
-    nx: int, ny: int, cell_key: np.ndarray, cell_start: np.ndarray, cell_piece: np.ndarray,
-    piece_mid: np.ndarray, piece_seg: np.ndarray, seg_tab: np.ndarray, seg_out: np.ndarray,
-    seg_lane: np.ndarray, num_lanes: int, max_heading: float, lateral_scale: float,
-    heading_scale: float, floats: np.ndarray, ints: np.ndarray, valid: np.ndarray,
-) -> None:
-    """Gate and rank every agent's lanes into `floats [7, N, C]` (rows `_OUT_*`), `ints
-    [2, N, C]` (lane, segment) and `valid [N, C]`; invalid slots 0, -1, score +inf."""
-    _associate_agents(0, px.shape[0], px, py, psi, cell, x0, y0, nx, ny, cell_key,
-                      cell_start, cell_piece, piece_mid, piece_seg, seg_tab, seg_out,
-                      seg_lane, num_lanes, max_heading, lateral_scale, heading_scale,
-                      floats, ints, valid)
-
-
 @njit(cache=True, nogil=True, parallel=True)
-def _associate_parallel(
-    px: np.ndarray, py: np.ndarray, psi: np.ndarray, cell: float, x0: float, y0: float,
-    nx: int, ny: int, cell_key: np.ndarray, cell_start: np.ndarray, cell_piece: np.ndarray,
-    piece_mid: np.ndarray, piece_seg: np.ndarray, seg_tab: np.ndarray, seg_out: np.ndarray,
-    seg_lane: np.ndarray, num_lanes: int, max_heading: float, lateral_scale: float,
-    heading_scale: float, floats: np.ndarray, ints: np.ndarray, valid: np.ndarray,
-    chunks: int,
-) -> None:
-    """`_associate_kernel` with the agents split into `chunks` over numba's threads (agents
-    are independent; each chunk has its own scratch arrays)."""
-    n = px.shape[0]
+def _associate_parallel(chunks: int, args: tuple) -> None:  # type: ignore[type-arg]
+    """`_associate_agents(0, N, *args)` with the agents split into `chunks` over numba's
+    threads (agents are independent; each chunk has its own scratch arrays)."""
+    n = args[0].shape[0]
     size = (n + chunks - 1) // chunks
     for b in prange(chunks):
         lo = b * size
         hi = min(lo + size, n)
         if lo < hi:
-            _associate_agents(lo, hi, px, py, psi, cell, x0, y0, nx, ny, cell_key,
-                              cell_start, cell_piece, piece_mid, piece_seg, seg_tab, seg_out,
-                              seg_lane, num_lanes, max_heading, lateral_scale, heading_scale,
-                              floats, ints, valid)
+            _associate_agents(lo, hi, *args)
 
 
 @njit(cache=True, nogil=True)
@@ -430,7 +404,9 @@ def _associate_agents(
     seg_lane: np.ndarray, num_lanes: int, max_heading: float, lateral_scale: float,
     heading_scale: float, floats: np.ndarray, ints: np.ndarray, valid: np.ndarray,
 ) -> None:
-    """The agents `lo .. hi - 1` of `_associate_kernel`."""
+    """Gate and rank the lanes of agents `lo .. hi - 1` into `floats [7, N, C]` (rows
+    `_OUT_*`), `ints [2, N, C]` (lane, segment) and `valid [N, C]`; invalid slots 0, -1,
+    score +inf."""
     c = valid.shape[1]
     seen = np.full(num_lanes, -1, np.int64)
     slot_of = np.empty(num_lanes, np.int64)
