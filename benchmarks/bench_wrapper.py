@@ -34,6 +34,10 @@ from glk_env.wrappers.prediction import PredictionWrapper
 __all__ = ["run"]
 
 ENVS = ("highway-v0", "intersection-v0", "highway-fast-v0")  # the last: the env RL trains on
+# steps per env in a full run: about 15 s of bare stepping each (highway-v0 steps take ~0.37 s,
+# intersection-v0 ~0.1 s, highway-fast-v0 ~0.035 s), since the step time of one traffic
+# situation varies by several % and a 40-step ratio of highway-fast-v0 moved by +-0.03
+FULL_STEPS = {"highway-v0": 40, "intersection-v0": 120, "highway-fast-v0": 400}
 
 # CPU time of this process: other engineers' jobs share the 2 cores, and wall time would
 # charge their load to whichever env happened to be stepping
@@ -111,8 +115,8 @@ def _measure(env_id: str, steps: int, seed: int = 0) -> dict[str, Any]:
 def run(quick: bool = False) -> dict[str, Any]:
     """`{"wrapper": {env_id: {"overhead_ratio": ..., ...}}}` for highway-v0, intersection-v0
     and highway-fast-v0."""
-    steps = 8 if quick else 40
-    out: dict[str, Any] = {env_id: _measure(env_id, steps) for env_id in ENVS}
+    out: dict[str, Any] = {env_id: _measure(env_id, 8 if quick else FULL_STEPS[env_id])
+                           for env_id in ENVS}
     for entry in out.values():
         entry["blas_threads"] = os.environ.get("OPENBLAS_NUM_THREADS", "default")
     return {"wrapper": out}
