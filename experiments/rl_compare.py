@@ -33,7 +33,8 @@ reports the online ADE/FDE. Measured on this 2-core machine (shared, 2026-12-18)
 with 2 SubprocVecEnv workers, two runs side by side (issue 17's runs): about 260 env steps/s
 for `base`, 160-175 for `+glk-cv` and `+shuffled` on the reactive replay env, about 65 for
 `+oracle` (a look-ahead copy of the env per step); highway-fast-v0 about 55, intersection-v2
-about 29 (issue 17's figures).
+about 29 (issue 17's figures). With the configs' 10 Hz sub-steps (docs/rl.md) and four other
+agents on the machine, issue 17's final runs trained at 13-120 env steps/s (`+oracle` 13-43).
 
 Several workers can fill one grid (each a single `--envs E --variants V --seeds S` call into
 the same `--runs-dir`); `--reuse-only` then writes the report of the whole grid from the

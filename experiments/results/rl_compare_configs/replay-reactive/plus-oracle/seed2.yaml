@@ -5,9 +5,32 @@ env:
   config:
     action:
       type: DiscreteMetaAction
+      lateral: false
+      target_speeds:
+      - 0
+      - 3
+      - 6
+      - 9
+      - 12
     reactive: idm
     duration: 15
     policy_frequency: 2
+    simulation_frequency: 10
+    observation:
+      type: Kinematics
+      features_range:
+        x:
+        - -50
+        - 50
+        y:
+        - -50
+        - 50
+        vx:
+        - -20
+        - 20
+        vy:
+        - -20
+        - 20
   n_envs: 2
   vec_env: subproc
   ego_holdout: 0.2
@@ -33,21 +56,21 @@ features:
   heads: 2
 algo:
   name: ppo
-  total_timesteps: 50000
+  total_timesteps: 15000
   net_arch:
   - 64
   - 64
   device: cpu
   kwargs:
-    n_steps: 128
+    n_steps: 256
     batch_size: 64
-    n_epochs: 5
+    n_epochs: 10
     learning_rate: 0.0005
     gamma: 0.9
 train:
   out_dir: runs
-  run_dir: runs/rl_full/replay-reactive/plus-oracle/seed2
-  checkpoint_freq: 25000
+  run_dir: runs/rl_final/replay-reactive/plus-oracle/seed2
+  checkpoint_freq: 7500
   log_formats:
   - csv
   - tensorboard
