@@ -205,3 +205,66 @@ def test_backend_is_validated():
     for name in ("cv", "cv-turn", "glk-cv", "ls-cv-mm", "glk-idm"):
         with pytest.raises(ValueError, match="backend"):
             make(name, backend="torch")
+
+
+@st.composite
+def mixed_scene(draw):
+    """A Scene on `fork_and_loop_map` (optionally offset by 1e6 m): agents on the lanes, some
+    far off any lane and some against their lane (both on the CV fallback), some stopped; at
+    least one agent of each kind (on a lane / on the fallback)."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**20)))
+    offset = draw(st.sampled_from([0.0, 1e6]))
+    n = draw(st.integers(2, 10))
+    lanes = LaneMap.from_polylines(
+        [line + offset for line in fork_and_loop_map().centerlines()],
+        successors=[[1, 2], [], [], [], [4]])
+    x = rng.uniform(0, 60, n)
+    y = rng.choice([0.0, 3.5], n) + rng.normal(0, 0.4, n)
+    psi = rng.normal(0, 0.15, n)
+    kind = rng.integers(0, 3, n)  # 0 on a lane, 1 far off, 2 against the lane
+    kind[0], kind[1] = 0, draw(st.sampled_from([1, 2]))
+    pos = np.c_[x, y]
+    pos[kind == 1] += rng.uniform(200, 500, (int((kind == 1).sum()), 2))
+    psi[kind == 2] += np.pi
+    speed = np.where(rng.random(n) < 0.2, 0.0, rng.uniform(0, 20, n))
+    vel = speed[:, None] * np.c_[np.cos(psi), np.sin(psi)]
+    return Scene.create(pos + offset, vel, heading=psi, lanes=lanes)
+
+
+FALLBACK_MODELS = ["glk-cv", "glk-cv-mm", "glk-idm", "glk-idm-mm"]
+
+
+@settings(max_examples=30, deadline=None)
+@given(scene=mixed_scene(), name=st.sampled_from(FALLBACK_MODELS),
+       fallback=st.sampled_from([0.03, 7.0, [0.01, 0.01, 2.0, 2.0]]))
+def test_fallback_variance_numba_equals_numpy(scene, name, fallback):
+    """`sigma_fallback2`: both backends agree; the fallback rows are CV with that variance, the
+    lane rows do not see it, and leaving it unset is the blend's sigma_cv2 (today's meaning)."""
+    extra = {"min_observations": 0} if "idm" in name else {}
+    fast = make(name, sigma_fallback2=fallback, **extra)
+    ref = make(name, sigma_fallback2=fallback, backend="numpy", **extra)
+    shared = make(name, **extra)
+    same = make(name, sigma_fallback2=shared.sigma_cv2, **extra)
+    a, b = fast.predict(scene, 3.0, DT), ref.predict(scene, 3.0, DT)
+    close(a.mean, b.mean)
+    close(a.cov, b.cov)
+    np.testing.assert_array_equal(a.lane, b.lane)
+    off = a.lane[:, 0] < 0
+    assert off.any() and (~off).any()  # the scene has both kinds of agent
+    cv = make("cv", sigma_cv2=fallback).predict(scene, 3.0, DT)
+    close(a.mean[off, 0], cv.mean[off, 0])
+    close(a.cov[off, 0], cv.cov[off, 0])
+    base = shared.predict(scene, 3.0, DT)
+    np.testing.assert_array_equal(a.mean, base.mean)
+    np.testing.assert_array_equal(a.cov[~off], base.cov[~off])
+    assert not np.allclose(a.cov[off, 0], base.cov[off, 0])  # the option changed the fallback
+    np.testing.assert_array_equal(same.predict(scene, 3.0, DT).cov, base.cov)
+
+
+def test_fallback_variance_is_validated_by_name():
+    for bad in (0.0, -1.0, float("nan"), [1.0, 2.0], "x", True):
+        with pytest.raises(ValueError, match="sigma_fallback2"):
+            make("glk-cv", sigma_fallback2=bad)
+    for name in ("ls-cv", "ls-cv-mm", "ls-idm"):  # K = I: sigma_cv2 already is the fallback's
+        with pytest.raises(TypeError, match="sigma_fallback2"):
+            make(name, sigma_fallback2=0.1)

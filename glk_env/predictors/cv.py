@@ -58,7 +58,10 @@ def as_variances(value: float | np.ndarray, rows: int, name: str) -> np.ndarray:
 
     Variances must be finite and > 0 (zero would make the GLK blend 0/0).
     """
-    v = np.asarray(value, dtype=np.float64)
+    raw = np.asarray(value)
+    if raw.dtype.kind not in "iuf":  # bools, strings, None, objects: not a variance
+        raise ValueError(f"{name} must be a number or an array of numbers, got {value!r}")
+    v = raw.astype(np.float64)
     if v.ndim == 0:
         v = np.full(4, float(v))
     if v.shape not in ((4,), (rows, 4)):

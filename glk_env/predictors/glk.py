@@ -17,6 +17,12 @@ the Prediction's rows; `backend="numpy"` runs the numpy reference instead).
 Defaults (per prediction step; the paper gives no values): sigma_cv2 = 0.2, sigma_ls2 = 1.8, so
 K = 0.1 per step (at dt = 0.1 s the lateral offset to the lane decays like 0.9^t: ~35 % left
 after 1 s, ~4 % after 3 s) and Sigma = 0.18 per step.
+
+Where lane keeping is invalid (no usable lane, or the heading beyond the threshold) the paper
+transitions "exclusively to a constant velocity model": mu_t = A mu_{t-1},
+Sigma_t = A Sigma_{t-1} A^T + diag(sigma_fallback2), Sigma_0 = 0. Its per-step variance
+`sigma_fallback2` defaults to the blend's own sigma_cv2 (= Sigma / (1 - K) of Theorem 1); a
+separate value decouples it from the gain (docs/models.md, "Calibration").
 """
 
 from __future__ import annotations
@@ -115,6 +121,13 @@ class LaneFollowingPredictor(Predictor):
     (dtheta0 / remark1_heading_scale)^2) with the initial offset d0 (m) and heading
     difference dtheta0 (rad), so the lane is trusted less when the car is far from or angled to it.
 
+    CV fallback: `sigma_fallback2` (per step, scalar or `[4]` like sigma_cv2) is the variance of
+    the constant-velocity model of the agents without a usable lane; None (default) takes the
+    blend's sigma_cv2, the fallback's meaning before the option existed. With K fixed by the
+    mean the blend's sigma_cv2 = Sigma / (1 - K) can be far from what suits a CV prediction
+    (K = 0.999: 1000 Sigma). Lane snapping (`blend="ls"`) refuses it: there K = I, sigma_cv2
+    is used by the fallback only and already is this variance.
+
     `backend`: "numba" (default, the compiled `rollout_kernels`) or "numpy" (the references
     `blend_rollout_reference` / `cv_moments`, for debugging); the same numbers to ~1e-12.
     """
@@ -125,6 +138,7 @@ class LaneFollowingPredictor(Predictor):
         blend: str = "glk",
         sigma_cv2: float | np.ndarray = DEFAULT_SIGMA_CV2,
         sigma_ls2: float | np.ndarray = DEFAULT_SIGMA_LS2,
+        sigma_fallback2: float | np.ndarray | None = None,
         heading_threshold: float = DEFAULT_HEADING_THRESHOLD,
         max_modes: int = 1,
         max_routes_per_lane: int = 3,
@@ -144,6 +158,13 @@ class LaneFollowingPredictor(Predictor):
         self.blend = blend
         self.sigma_cv2 = as_variances(sigma_cv2, 1, "sigma_cv2")[0].copy()
         self.sigma_ls2 = as_variances(sigma_ls2, 1, "sigma_ls2")[0].copy()
+        if sigma_fallback2 is not None and blend == "ls":
+            # a TypeError, as for any keyword a model does not take (glk-fit skips it)
+            raise TypeError("lane snapping takes no sigma_fallback2: with K = I its sigma_cv2 "
+                            "is used by the CV fallback only and already is that variance")
+        # [4] the CV fallback's per-step variance (None: the blend's sigma_cv2, shared)
+        self.sigma_fallback2 = (self.sigma_cv2.copy() if sigma_fallback2 is None else
+                                as_variances(sigma_fallback2, 1, "sigma_fallback2")[0].copy())
         self.heading_threshold = _check("heading_threshold", heading_threshold, 0.0, np.pi)
         self.max_modes = check_integer("max_modes", max_modes, 1)
         self.max_routes_per_lane = check_integer("max_routes_per_lane", max_routes_per_lane, 1)
@@ -215,8 +236,9 @@ class LaneFollowingPredictor(Predictor):
         pred = empty_prediction(scene, times, m, model, written)
         if fallback.size:
             mean, cov = output_rows(pred)  # mode 0 of each fallback agent
-            cv_rollout(state[fallback], dt, steps, self.sigma_cv2, mean, cov, fallback * m,
-                       self.backend)
+            # P_cv where lane keeping is invalid: Sigma_t = A Sigma_{t-1} A^T + sigma_fallback2
+            cv_rollout(state[fallback], dt, steps, self.sigma_fallback2, mean, cov,
+                       fallback * m, self.backend)
             pred.prob[fallback, 0] = 1.0
             pred.valid[fallback, 0] = True
         return pred, plan, state
