@@ -58,7 +58,9 @@ from glk_env.scene import AgentHistory, Scene
 
 __all__ = [
     "COMPONENTS",
+    "DEFAULT_FALLBACK",
     "DEFAULT_OBJECTIVE",
+    "FALLBACKS",
     "FIT_PARAMS",
     "OBJECTIVES",
     "FitInstant",
@@ -116,6 +118,10 @@ class ModelFit:
             `glk_env.bench.fit_gain_scale`; for a model without a gain it is the NLL fit).
         ade: the bench ADE, m, of the fitted gain ("ade-scale" with a gain; else None).
         scale: the maximum-likelihood common scale c of the variances (likewise).
+        fallback: with the fallback variance fitted apart (`fit_fallback.fit_separate`): where
+            it was fitted (`fitted_on`: "fallback rows" or "all rows (cv)"), the fallback
+            `rows` of `of`, their NLL, `converged`, and the `lane_rows` the lane parameters
+            were fitted on; None when the fallback shares sigma_cv2.
     """
 
     model: str
@@ -131,6 +137,7 @@ class ModelFit:
     objective: str = "nll"
     ade: float | None = None
     scale: float | None = None
+    fallback: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The provenance record `glk-fit` writes under "fit" for this model."""
@@ -143,6 +150,8 @@ class ModelFit:
             out.update(gain=self.gain, noise=self.noise)
         if self.ade is not None:
             out.update(ade=self.ade, scale=self.scale)
+        if self.fallback is not None:
+            out["fallback"] = self.fallback
         return out
 
 
@@ -264,6 +273,13 @@ OBJECTIVES: dict[str, str] = {
                  "scale of both variances (fit_gain_scale); nll alone for models without a gain",
 }
 """`glk-fit --objective` choices -> the description recorded in the parameter file."""
+FALLBACKS: dict[str, str] = {
+    "separate": "the GLK models' CV fallback variance sigma_fallback2 by maximum likelihood on "
+                "the fallback rows, the lane parameters on the lane rows (fit_fallback)",
+    "shared": "the CV fallback takes the blend's sigma_cv2, every row fits the lane parameters",
+}
+"""`glk-fit --fallback` choices -> the description recorded in the parameter file."""
+DEFAULT_FALLBACK = "separate"
 DEFAULT_OBJECTIVE = "nll"
 """The joint maximum likelihood of the issue: kept as the default because the split fit's
 held-out figures are not better on both recordings (docs/models.md, "Calibration")."""
@@ -311,6 +327,7 @@ def fit_model(
     components: str = "scalar",
     max_evals: int = 60,
     fixed: Mapping[str, Any] | None = None,
+    names: Sequence[str] | None = None,
 ) -> ModelFit:
     """Maximum-likelihood `FIT_PARAMS` of `model` on the stacked instants (module docstring).
 
@@ -324,12 +341,14 @@ def fit_model(
             velocities apart).
         max_evals: the optimiser's budget of objective evaluations (>= 1).
         fixed: further keyword arguments of the model, held fixed.
+        names: the variances to fit (default `fitted_params(model)`; `fit_fallback` fits
+            `sigma_fallback2` alone).
     """
     if isinstance(max_evals, bool) or not isinstance(max_evals, int) or max_evals < 1:
         raise ValueError(f"max_evals must be an integer >= 1, got {max_evals!r}")
     if components not in COMPONENTS:
         raise ValueError(f"components must be one of {COMPONENTS}, got {components!r}")
-    names = fitted_params(model)
+    names = fitted_params(model) if names is None else tuple(names)
     fixed = dict(fixed or {})
     if is_stateful(make(model, **fixed)):
         raise ValueError(f"model {model!r} is stateful; glk-fit fits stateless models only")
@@ -382,14 +401,19 @@ def fit_recording(
     components: str = "scalar",
     max_evals: int = 60,
     objective: str = DEFAULT_OBJECTIVE,
+    fallback: str = DEFAULT_FALLBACK,
 ) -> dict[str, ModelFit]:
     """Fit each of `models` on `recording` (instants built and stacked once); `start` applies
-    to every model for the names it fits; `objective` one of `OBJECTIVES`."""
-    # imported here: fit_gain_scale builds on this module's pieces
+    to every model for the names it fits; `objective` one of `OBJECTIVES`; `fallback` one of
+    `FALLBACKS` ("separate": the GLK models get `sigma_fallback2`, `fit_fallback`)."""
+    # imported here: fit_gain_scale and fit_fallback build on this module's pieces
+    from glk_env.bench.fit_fallback import fit_separate, takes_fallback
     from glk_env.bench.fit_gain_scale import fit_gain_scale, has_gain
 
     if objective not in OBJECTIVES:
         raise ValueError(f"objective must be one of {list(OBJECTIVES)}, got {objective!r}")
+    if fallback not in FALLBACKS:
+        raise ValueError(f"fallback must be one of {list(FALLBACKS)}, got {fallback!r}")
     protocol = protocol or Protocol()
     instants = fit_instants(recording, protocol)
     if not instants:
@@ -400,7 +424,10 @@ def fit_recording(
     for model in models:
         names = fitted_params(model)
         own = {k: v for k, v in (start or {}).items() if k in names}
-        if objective == "ade-scale" and has_gain(model):
+        if fallback == "separate" and takes_fallback(model):
+            out[model] = fit_separate(model, stacked, protocol, objective=objective, start=own,
+                                      components=components, max_evals=max_evals)
+        elif objective == "ade-scale" and has_gain(model):
             out[model] = fit_gain_scale(model, stacked, protocol, start=own,
                                         components=components, max_evals=max_evals)
         else:

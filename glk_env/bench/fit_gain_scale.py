@@ -40,9 +40,12 @@ The fitted parameters are s_cv^2 = c s0, s_ls^2 = c s0 (1 - K) / K. Models whose
 depend on their variances (cv: K = 0; ls-cv: K = I) have no gain: all their parameters set the
 spread, and the split fit is the joint NLL fit (`fit_recording` records `objective` either way).
 
-Known limit, measured in `experiments/calibration_cross.py`: GLK's CV fallback (agents with no
+With the fallback shared (`glk-fit --fallback shared`), GLK's CV fallback (agents with no
 usable lane) takes the same s_cv^2, so K also fixes the ratio of the fallback's spread to the
-lane rows' (s_cv^2 / Sigma = 1 / (1 - K)); a large K widens the fallback rows.
+lane rows' (s_cv^2 / Sigma = 1 / (1 - K)); a large K widens the fallback rows (measured in
+`experiments/calibration_cross.py`). The default, `--fallback separate`
+(`glk_env.bench.fit_fallback`), runs this fit on the lane rows only and fits the fallback's
+own `sigma_fallback2` on the fallback rows; `scaled_variances` scales it with the others.
 """
 
 from __future__ import annotations
@@ -85,6 +88,7 @@ GAIN_BOUNDS = (1e-3, 1.0 - 1e-3)
 """Per-step K searched (K = 0 is CV, K = 1 lane snapping, both outside Theorem 1's open range)."""
 GAIN_GRID = 15
 """Grid points in logit K before the refinement (at most `max_evals` // 2)."""
+_VARIANCES = ("sigma_cv2", "sigma_ls2", "sigma_fallback2")  # what `scaled_variances` scales
 _SCALE_GRID = np.linspace(-12.0, 12.0, 49)  # log c around the closed form: e^-12 .. e^12
 
 
@@ -96,7 +100,7 @@ def scaled_variances(params: Mapping[str, Any], c: float) -> dict[str, Any]:
     """`params` with every variance of `FIT_PARAMS` times `c` (> 0): same means, covariance x c."""
     if not (math.isfinite(c) and c > 0):
         raise ValueError(f"scale c must be a finite number > 0, got {c!r}")
-    return {k: (np.asarray(v, dtype=np.float64) * c if k in ("sigma_cv2", "sigma_ls2") else v)
+    return {k: (np.asarray(v, dtype=np.float64) * c if k in _VARIANCES else v)
             for k, v in params.items()}
 
 

@@ -1,8 +1,10 @@
-"""`glk-fit`: choose sigma_cv^2 and sigma_ls^2 by maximum likelihood on one recording.
+"""`glk-fit`: choose sigma_cv^2 and sigma_ls^2 (and the GLK models' CV fallback variance
+sigma_fallback2) by maximum likelihood on one recording.
 
     glk-fit                                          # the embedded default recording
     glk-fit --recording scenario.parquet --out params/av2.json --components pos-vel
     glk-fit --objective ade-scale                    # GLK gain by ADE, then the scale by ML
+    glk-fit --fallback shared                        # no sigma_fallback2 (the blend's sigma_cv2)
     glk-bench --recording other.csv --params params/av2.json
 
 Thin: options -> `Protocol`, the file -> `Recording`, the fit in `glk_env.bench.fit`, the
@@ -19,7 +21,9 @@ from pathlib import Path
 
 from glk_env.bench.fit import (
     COMPONENTS,
+    DEFAULT_FALLBACK,
     DEFAULT_OBJECTIVE,
+    FALLBACKS,
     FIT_PARAMS,
     OBJECTIVES,
     fit_recording,
@@ -57,6 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "ADE, then one common scale of both variances (which scales the covariance "
                    "and leaves the mean) by maximum likelihood; models without a gain (cv, "
                    "ls-cv) are fitted by nll either way (default %(default)s)")
+    p.add_argument("--fallback", choices=list(FALLBACKS), default=DEFAULT_FALLBACK,
+                   help="separate: the GLK models' CV fallback (agents without a usable lane) "
+                   "gets its own variance sigma_fallback2, fitted by maximum likelihood on "
+                   "those rows, and the lane parameters are fitted on the lane rows; shared: "
+                   "the fallback takes the blend's sigma_cv2 (default %(default)s)")
     p.add_argument("--start", action="append", default=[], metavar="NAME=VALUE",
                    help=f"start value of {' or '.join(FIT_PARAMS)} (default: the package "
                    "defaults); repeatable")
@@ -124,7 +133,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         tic = time.perf_counter()
         fits = fit_recording(recording, models, protocol, start=start,
                              components=args.components, max_evals=args.max_evals,
-                             objective=args.objective)
+                             objective=args.objective, fallback=args.fallback)
     except (OSError, ValueError, EOFError) as exc:
         parser.exit(2, f"{parser.prog}: error: {exc}\n")
     params = ParamFile(
@@ -134,6 +143,7 @@ def main(argv: Sequence[str] | None = None) -> int:
              "lanes_path": None if lanes is None else str(lanes),
              "protocol": protocol.to_dict(), "objective": args.objective,
              "objective_text": OBJECTIVES[args.objective],
+             "fallback": args.fallback, "fallback_text": FALLBACKS[args.fallback],
              "models": {m: f.to_json() for m, f in fits.items()}},
     )
     written = write_params(args.out, params)
