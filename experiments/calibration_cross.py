@@ -2,13 +2,16 @@
 
     python experiments/calibration_cross.py [--out experiments/results] [--duration 100]
         [--max-evals 80] [--max-evals-pos-vel 200] [--components scalar pos-vel]
-        [--objectives nll ade-scale]
+        [--objectives nll ade-scale] [--fallbacks separate shared]
 
 `glk-fit` (`glk_env.bench.fit`) on the embedded synthetic recording and on the shipped
 Argoverse 2 scenario, with one variance per model (scalar, the paper's) and with positions and
 velocities apart (pos-vel), under each fit objective (`nll`: every variance by maximum
 likelihood; `ade-scale`: the GLK gain by ADE, then a common scale of the variances by maximum
-likelihood, `glk_env.bench.fit_gain_scale`); then every parameter set, the package defaults and
+likelihood, `glk_env.bench.fit_gain_scale`), with glk-cv's CV fallback variance fitted apart
+(`separate`: `sigma_fallback2` by maximum likelihood on the fallback rows, the lane parameters on
+the lane rows, `glk_env.bench.fit_fallback`) or shared with the blend (`shared`: the fallback
+takes sigma_cv2, as before the option); then every parameter set, the package defaults and
 the former hand-set values are scored on both recordings under the paper's protocol (Table 1).
 The -mm model takes glk-cv's fit. Everything is computed from the code it runs with (no cached
 numbers), so after a change to the models the whole table is one command again.
@@ -33,22 +36,20 @@ import numpy as np
 from glk_env.bench import Protocol, evaluate_recording
 from glk_env.bench.fit import (
     COMPONENTS,
+    FALLBACKS,
     OBJECTIVES,
     StackedInstants,
     fit_instants,
     fit_recording,
     stack_instants,
 )
-from glk_env.bench.fit_gain_scale import AlignedPrediction, ml_scale, scaled_variances
+from glk_env.bench.fit_gain_scale import AlignedPrediction
 from glk_env.bench.protocol import aligned_prediction, score_sample_index
 from glk_env.bench.report import json_ready
 from glk_env.data.io import load_recording
 from glk_env.data.recording import Recording
 from glk_env.data.synthetic import default_recording_paths
 from glk_env.metrics.calibration import coverage, ellipse_level
-from glk_env.metrics.displacement import masked_mean
-from glk_env.metrics.probabilistic import mixture_nll
-from glk_env.predictors.base import make
 from glk_env.predictors.param_file import ParamFile, make_with_params, write_params
 
 REPO = Path(__file__).resolve().parents[1]
@@ -63,12 +64,14 @@ HAND_SET = ParamFile(models={  # the hand-set values every model had before glk-
 }, predict_dt=0.1)
 
 
-def _params(fits: dict[str, Any], protocol: Protocol, name: str, objective: str) -> ParamFile:
+def _params(fits: dict[str, Any], protocol: Protocol, name: str, objective: str,
+            fallback: str) -> ParamFile:
     models = {m: f.params for m, f in fits.items()}
     models["glk-cv-mm"] = dict(models["glk-cv"])  # the multimodal GLK takes glk-cv's fit
     return ParamFile(models=models, predict_dt=protocol.predict_dt,
                      fit={"recording": name, "protocol": protocol.to_dict(),
                           "objective": objective, "objective_text": OBJECTIVES[objective],
+                          "fallback": fallback, "fallback_text": FALLBACKS[fallback],
                           "models": {m: f.to_json() for m, f in fits.items()}})
 
 
@@ -79,7 +82,7 @@ def _score(rec: Recording, params: ParamFile | None, protocol: Protocol) -> dict
     for m, s in res.record["models"].items():
         cov = s["coverage"]
         j = cov["horizons_s"].index(3.0)
-        out[m] = {"ade": s["ade"], "fde": s["fde"], "nll": s["nll"],
+        out[m] = {"ade": s["ade"], "fde": s["fde"], "nll": s["nll"], "min_ade": s.get("min_ade"),
                   "n": s["n_predictions"], "coverage": cov,
                   "mode_68_3s": cov["mode_68"][j], "mode_95_3s": cov["mode_95"][j]}
         if "mixture_95" in cov:
@@ -88,14 +91,12 @@ def _score(rec: Recording, params: ParamFile | None, protocol: Protocol) -> dict
 
 
 def _glk_rows(
-    stacked: StackedInstants, params: ParamFile | None, protocol: Protocol,
-    scale: float = 1.0,
+    stacked: StackedInstants, params: ParamFile | None, protocol: Protocol
 ) -> tuple[AlignedPrediction, np.ndarray]:
-    """glk-cv (the set's variances times `scale`) on the stacked instants, and `[R]` bool: the
-    rows on its CV fallback (no usable lane)."""
-    kw = dict(params.models.get("glk-cv", {})) if params is not None else {}
-    glk = make("glk-cv", **scaled_variances(kw, scale)) if kw else make("glk-cv")
-    pred = glk.predict(stacked.scene, protocol.horizon_s, protocol.predict_dt)
+    """glk-cv with the set's values on the stacked instants, and `[R]` bool: the rows on its
+    CV fallback (no usable lane)."""
+    pred = make_with_params("glk-cv", params).predict(stacked.scene, protocol.horizon_s,
+                                                      protocol.predict_dt)
     aligned = aligned_prediction(pred, stacked.scene.ids, score_sample_index(protocol))
     return aligned, pred.lane[:, 0] < 0
 
@@ -110,48 +111,18 @@ def _coverage_3s(aligned: AlignedPrediction, truth: np.ndarray, protocol: Protoc
     return coverage(ellipse_level(xy, cov, truth[rows, j]), 0.95)
 
 
-def _with_cv_fallback(
-    aligned: AlignedPrediction, fallback: np.ndarray, stacked: StackedInstants,
-    params: ParamFile | None, protocol: Protocol,
-) -> AlignedPrediction:
-    """The fallback rows' covariances replaced by the `cv` model's (the set's cv variance)."""
-    cv = make_with_params("cv", params).predict(stacked.scene, protocol.horizon_s,
-                                                protocol.predict_dt)
-    cv_cov = aligned_prediction(cv, stacked.scene.ids, score_sample_index(protocol))[1]
-    cov = np.where(fallback[:, None, None, None, None], cv_cov, aligned[1])
-    return aligned[0], cov, aligned[2], aligned[3]
-
-
 def _fallback_diagnostic(
-    stacked: dict[str, StackedInstants], fitted_on: str | None, params: ParamFile | None,
-    protocol: Protocol,
+    stacked: dict[str, StackedInstants], params: ParamFile | None, protocol: Protocol,
 ) -> dict[str, Any]:
-    """Per scored recording: glk-cv's 95 % coverage at 3 s on its lane rows and on its CV
-    fallback rows, and, for a fitted set, the what-if "the fallback takes the cv model's own
-    fitted variance, the common scale c is refitted on the lane rows of the fit recording"
-    (not a model of the package: Theorem 1's fallback shares sigma_cv2 with the blend)."""
+    """Per scored recording: glk-cv's share of CV-fallback predictions and its 95 % coverage
+    at 3 s on its lane rows and on its fallback rows."""
     out: dict[str, Any] = {}
-    scale = None
-    if fitted_on is not None:
-        own = stacked[fitted_on]
-        aligned, fallback = _glk_rows(own, params, protocol)
-        lane = ~fallback
-        sub = tuple(a[lane] for a in aligned)
-        scale = ml_scale(sub, own.truth[lane])[0] if lane.any() else 1.0  # type: ignore[arg-type]
     for name, st in stacked.items():
         aligned, fallback = _glk_rows(st, params, protocol)
-        row: dict[str, Any] = {
+        out[name] = {
             "fallback_share": float(fallback.mean()),
             "lane_95_3s": _coverage_3s(aligned, st.truth, protocol, ~fallback),
             "fallback_95_3s": _coverage_3s(aligned, st.truth, protocol, fallback)}
-        if scale is not None:
-            what, fb = _glk_rows(st, params, protocol, scale)
-            what = _with_cv_fallback(what, fb, st, params, protocol)
-            row["what_if"] = {
-                "lane_scale": scale,
-                "nll": masked_mean(mixture_nll(*what[:2], st.truth, what[2], None, what[3]))[0],
-                "mode_95_3s": _coverage_3s(what, st.truth, protocol, np.ones(fb.size, bool))}
-        out[name] = row
     return out
 
 
@@ -172,9 +143,12 @@ def _markdown(doc: dict[str, Any]) -> str:
              "Command: `python experiments/calibration_cross.py` "
              f"(duration {doc['protocol']['duration_s']} s, paper protocol). Parameter sets: the "
              "package defaults, and the fits (`glk-fit`) on each recording with scalar or "
-             "pos-vel variances, named fit-<recording>-<components>-<objective> (`nll`: every "
-             "variance by maximum likelihood; `ade-scale`: the GLK gain by ADE, then one common "
-             "scale of the variances by maximum likelihood); *hand-set* is what every model "
+             "pos-vel variances, named fit-<recording>-<components>-<objective>[-shared] (`nll`: "
+             "every variance by maximum likelihood; `ade-scale`: the GLK gain by ADE, then one "
+             "common scale of the variances by maximum likelihood; glk-cv's CV fallback "
+             "variance `sigma_fallback2` fitted apart on the fallback rows, or with `-shared` "
+             "the fallback takes the blend's sigma_cv2 as before the option); *hand-set* is what "
+             "every model "
              "had before the fit existed (0.2 per step, glk-cv sigma_ls2 1.8), *defaults* the "
              "package "
              "defaults of this run. *held out* marks a set scored on the recording "
@@ -194,39 +168,47 @@ def _markdown(doc: dict[str, Any]) -> str:
             f"{_fmt(s['cv']['nll'])} | {_fmt(s['ls-cv']['nll'])} | "
             f"{'met' if v['coverage_95_3s_in_90_98'] else 'NOT met'} | "
             f"{'met' if v['glk_ade_le_ls_ade'] else 'NOT met'} |")
-    lines += ["", "Fitted values (per 0.1 s step; K and Sigma of Theorem 1 for glk-cv):", "",
+    lines += ["", "glk-cv-mm (glk-cv's values, up to 6 modes):", "",
+              "| set | scored on | held out | ADE (most probable) | minADE | NLL | "
+              "mixture 95 % @ 3 s |", "|---|---|---|---:|---:|---:|---:|"]
+    for row in doc["rows"]:
+        mm = row["scores"]["glk-cv-mm"]
+        lines.append(
+            f"| {row['set']} | {row['scored_on']} | {'yes' if row['held_out'] else ''} | "
+            f"{_fmt(mm['ade'])} | {_fmt(mm.get('min_ade'))} | {_fmt(mm['nll'])} | "
+            f"{_fmt(mm.get('mixture_95_3s'))} |")
+    lines += ["", "Fitted values (per 0.1 s step; K and Sigma of Theorem 1 for glk-cv; its "
+              "fallback variance and the rows it was fitted on):", "",
               "| set | cv sigma_cv2 | ls-cv sigma_cv2 / sigma_ls2 | glk-cv sigma_cv2 | "
-              "glk-cv sigma_ls2 | glk-cv K | glk-cv Sigma | scale c | NLL start -> fit (glk-cv) |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "glk-cv sigma_ls2 | glk-cv K | glk-cv Sigma | scale c | glk-cv sigma_fallback2 "
+              "(fitted on) | NLL start -> fit (glk-cv) |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for name, p in doc["fits"].items():
         m, f = p["models"], p["fit"]["models"]["glk-cv"]
 
         def r(v: Any) -> str:
             return (f"{v:.4g}" if isinstance(v, float)
                     else "[" + ", ".join(f"{x:.3g}" for x in v) + "]")
+        fb = f.get("fallback")
+        own = ("shared" if fb is None else
+               f"{r(m['glk-cv']['sigma_fallback2'])} ({fb['fitted_on']}, {fb['rows']})")
         lines.append(
             f"| {name} | {r(m['cv']['sigma_cv2'])} | {r(m['ls-cv']['sigma_cv2'])} / "
             f"{r(m['ls-cv']['sigma_ls2'])} | {r(m['glk-cv']['sigma_cv2'])} | "
             f"{r(m['glk-cv']['sigma_ls2'])} | {r(f['gain'])} | {r(f['noise'])} | "
-            f"{_fmt(f.get('scale'), 4)} | "
+            f"{_fmt(f.get('scale'), 4)} | {own} | "
             f"{f['nll_start']:.3f} -> {f['nll']:.3f} |")
-    lines += ["", "glk-cv's CV fallback (agents without a usable lane take CV with glk-cv's own "
-              "sigma_cv2 = Sigma / (1 - K)): its share of the predictions and the 95 % "
-              "coverage at 3 s on lane and fallback rows. *What-if* (not a model of the "
-              "package): the fallback rows take the cv model's covariance with the set's cv "
-              "variance, and the common scale c of glk-cv is refitted on the lane rows of the "
-              "fit recording.", "",
+    lines += ["", "glk-cv's CV fallback (agents without a usable lane; CV with `sigma_fallback2`, "
+              "or with the blend's sigma_cv2 = Sigma / (1 - K) when shared): its share of the "
+              "predictions and the 95 % coverage at 3 s on lane and fallback rows.", "",
               "| set | scored on | held out | fallback share | lane rows 95 % @ 3 s | "
-              "fallback rows 95 % @ 3 s | what-if 95 % @ 3 s | what-if NLL |",
-              "|---|---|---|---:|---:|---:|---:|---:|"]
+              "fallback rows 95 % @ 3 s |", "|---|---|---|---:|---:|---:|"]
     for row in doc["rows"]:
         f = row["fallback"]
-        w = f.get("what_if", {})
         lines.append(
             f"| {row['set']} | {row['scored_on']} | {'yes' if row['held_out'] else ''} | "
             f"{f['fallback_share']:.2f} | {_fmt(f['lane_95_3s'])} | "
-            f"{_fmt(f['fallback_95_3s'])} | {_fmt(w.get('mode_95_3s'))} | "
-            f"{_fmt(w.get('nll'))} |")
+            f"{_fmt(f['fallback_95_3s'])} |")
     lines.append("")
     return "\n".join(lines)
 
@@ -242,6 +224,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="variance forms to fit (default: both)")
     parser.add_argument("--objectives", nargs="+", choices=list(OBJECTIVES),
                         default=list(OBJECTIVES), help="fit objectives (default: all)")
+    parser.add_argument("--fallbacks", nargs="+", choices=list(FALLBACKS),
+                        default=list(FALLBACKS),
+                        help="glk-cv's CV fallback variance fitted apart (separate) or shared "
+                        "with the blend (shared, named -shared) (default: both)")
     args = parser.parse_args(argv)
     if not args.duration > 0:
         parser.error(f"--duration must be > 0 s, got {args.duration}")
@@ -255,20 +241,22 @@ def main(argv: list[str] | None = None) -> int:
         "hand-set": (None, HAND_SET), "defaults": (None, None)}
     fits_doc: dict[str, Any] = {}
     for rec_name, rec in recordings.items():
-        for components, objective in product(args.components, args.objectives):
+        for fallback, components, objective in product(args.fallbacks, args.components,
+                                                       args.objectives):
             evals = args.max_evals if components == "scalar" else args.max_evals_pos_vel
             name = f"fit-{rec_name}-{components}-{objective}"
+            name += "-shared" if fallback == "shared" else ""
             print(f"fitting {name}", file=sys.stderr)
             fits = fit_recording(rec, FITTED, protocol, components=components, max_evals=evals,
-                                 objective=objective)
-            params = _params(fits, protocol, rec.name, objective)
+                                 objective=objective, fallback=fallback)
+            params = _params(fits, protocol, rec.name, objective, fallback)
             write_params(args.out / f"params_{name}.json", params)
             sets[name] = (rec_name, params)
             fits_doc[name] = params.to_json()
     rows = []
     stacked = {n: stack_instants(fit_instants(r, protocol)) for n, r in recordings.items()}
     for set_name, (fitted_on, params) in sets.items():
-        diagnostic = _fallback_diagnostic(stacked, fitted_on, params, protocol)
+        diagnostic = _fallback_diagnostic(stacked, params, protocol)
         for rec_name, rec in recordings.items():
             print(f"scoring {set_name} on {rec_name}", file=sys.stderr)
             scores = _score(rec, params, protocol)

@@ -19,7 +19,8 @@ def test_calibration_cross_smoke(tmp_path: Path):
     doc = json.loads((out / "calibration_cross.json").read_text())
     sets = {r["set"] for r in doc["rows"]}
     assert sets == {"hand-set", "defaults"} | {
-        f"fit-{rec}-scalar-{obj}" for rec in ("synthetic", "av2") for obj in ("nll", "ade-scale")}
+        f"fit-{rec}-scalar-{obj}{shared}" for rec in ("synthetic", "av2")
+        for obj in ("nll", "ade-scale") for shared in ("", "-shared")}
     for row in doc["rows"]:
         fitted_on = None if row["set"] in ("defaults", "hand-set") else row["set"].split("-")[1]
         assert row["held_out"] == (fitted_on is not None and fitted_on != row["scored_on"])
@@ -30,13 +31,18 @@ def test_calibration_cross_smoke(tmp_path: Path):
         assert "mixture_95_3s" in row["scores"]["glk-cv-mm"]
         fb = row["fallback"]
         assert 0.0 <= fb["fallback_share"] <= 1.0
-        assert ("what_if" in fb) == (fitted_on is not None)
         if fb["fallback_share"] == 0.0:  # every row on a lane: the lane rows are all rows
             assert fb["fallback_95_3s"] is None
             assert fb["lane_95_3s"] == pytest.approx(glk["mode_95_3s"], abs=1e-12)
     params = load_params(out / "params_fit-av2-scalar-nll.json")
     assert params.models["glk-cv-mm"] == params.models["glk-cv"]
-    assert params.fit["objective"] == "nll"
+    assert params.fit["objective"] == "nll" and params.fit["fallback"] == "separate"
+    assert params.models["glk-cv"]["sigma_fallback2"] > 0
+    assert params.fit["models"]["glk-cv"]["fallback"]["fitted_on"] in (
+        "fallback rows", "all rows (cv)")
+    shared = load_params(out / "params_fit-av2-scalar-nll-shared.json")
+    assert "sigma_fallback2" not in shared.models["glk-cv"]
+    assert shared.fit["fallback"] == "shared"
     assert params.fit["models"]["glk-cv"]["nll"] <= params.fit["models"]["glk-cv"]["nll_start"]
     split = load_params(out / "params_fit-av2-scalar-ade-scale.json")
     assert split.fit["objective"] == "ade-scale"
