@@ -9,7 +9,10 @@ Format (JSON object; unknown top-level keys are refused, so a typo cannot pass u
                                                   per prediction step, so they mean something
                                                   else at another step)
       "models": {                                 required: registry name -> keyword arguments
-        "glk-cv": {"sigma_cv2": 0.05, "sigma_ls2": 0.6},
+        "glk-cv": {"sigma_cv2": 0.05, "sigma_ls2": 0.6,
+                   "sigma_fallback2": 0.04},      optional: the CV fallback's own variance
+                                                  (absent: the blend's sigma_cv2, as in
+                                                  files written before the option)
         "cv": {"sigma_cv2": [0.1, 0.1, 0.3, 0.3]}  a number, or a list (per-component [4])
       },
       "fit": {...}                                optional provenance (recording, protocol,
