@@ -54,7 +54,6 @@ from glk_env.predictors.param_file import ParamFile, make_with_params, write_par
 
 REPO = Path(__file__).resolve().parents[1]
 AV2 = REPO / "data" / "av2" / "scenario_0a1e6f0a-1817-4a98-b02e-db8c9327d151.parquet"
-FITTED = ("cv", "ls-cv", "glk-cv")
 SCORED = ("cv", "ls-cv", "glk-cv", "glk-cv-mm")
 TARGET_COVERAGE = (0.90, 0.98)  # 95 % region at 3 s
 HAND_SET = ParamFile(models={  # the hand-set values every model had before glk-fit existed
@@ -247,8 +246,13 @@ def main(argv: list[str] | None = None) -> int:
             name = f"fit-{rec_name}-{components}-{objective}"
             name += "-shared" if fallback == "shared" else ""
             print(f"fitting {name}", file=sys.stderr)
-            fits = fit_recording(rec, FITTED, protocol, components=components, max_evals=evals,
-                                 objective=objective, fallback=fallback)
+            kw = {"components": components, "max_evals": evals, "objective": objective,
+                  "fallback": fallback}
+            # glk-cv starts from the hand-set values, not from the package defaults (which
+            # came from these fits): the fits do not depend on what was decided from them
+            fits = fit_recording(rec, ("cv", "ls-cv"), protocol, **kw)
+            fits |= fit_recording(rec, ("glk-cv",), protocol, start=HAND_SET.models["glk-cv"],
+                                  **kw)
             params = _params(fits, protocol, rec.name, objective, fallback)
             write_params(args.out / f"params_{name}.json", params)
             sets[name] = (rec_name, params)

@@ -25,6 +25,8 @@ from glk_env.data.io import load_recording
 from glk_env.data.synthetic import default_recording_paths
 from glk_env.geometry import LaneMap
 from glk_env.predictors import make
+from glk_env.predictors.cv import CV_MODEL_SIGMA_CV2
+from glk_env.predictors.glk import GLK_CV_SIGMA_CV2, GLK_CV_SIGMA_LS2, GLK_SIGMA_FALLBACK2
 from glk_env.predictors.param_file import ParamFile, load_params, parse_params, write_params
 from glk_env.scene import Scene
 
@@ -146,7 +148,9 @@ def test_only_lane_rows_or_only_fallback_rows():
     stacked = StackedInstants(off, _draw(make("glk-cv", sigma_fallback2=0.5), off, 6))
     fit = fit_separate("glk-cv", stacked, PROTOCOL, max_evals=6)
     assert fit.fallback["lane_rows"] == 0
-    assert (fit.params["sigma_cv2"], fit.params["sigma_ls2"]) == (0.2, 1.8)
+    default = make("glk-cv")
+    assert fit.params["sigma_cv2"] == default.sigma_cv2[0]
+    assert fit.params["sigma_ls2"] == default.sigma_ls2[0]
     assert fit.params["sigma_fallback2"] == pytest.approx(0.5, rel=0.25)
     with pytest.raises(ValueError, match="sigma_fallback2"):
         fit_separate("ls-cv", stacked, PROTOCOL)
@@ -207,3 +211,20 @@ def test_glk_fit_records_the_fallback_choice(tmp_path):
         assert doc["fit"]["fallback"] == choice
         assert ("sigma_fallback2" in doc["models"]["glk-cv"]) == (choice == "separate")
         load_params(out)
+
+
+def test_registered_defaults_and_the_old_meaning_of_a_given_sigma_cv2():
+    assert GLK_SIGMA_FALLBACK2 == CV_MODEL_SIGMA_CV2  # the fallback is the cv model
+    for name, lane in (("glk-cv", (GLK_CV_SIGMA_CV2, GLK_CV_SIGMA_LS2)),
+                       ("glk-idm", (GLK_CV_SIGMA_CV2, GLK_CV_SIGMA_LS2)),
+                       ("glk-cv-mm", (0.2, 1.8)), ("glk-idm-mm", (0.2, 1.8))):
+        p = make(name)
+        np.testing.assert_array_equal([p.sigma_cv2, p.sigma_ls2], np.repeat([lane], 4, 0).T)
+        np.testing.assert_array_equal(p.sigma_fallback2, GLK_SIGMA_FALLBACK2)
+        # sigma_cv2 given, sigma_fallback2 not: shared, as every caller had it before
+        np.testing.assert_array_equal(make(name, sigma_cv2=0.7).sigma_fallback2, 0.7)
+        np.testing.assert_array_equal(
+            make(name, sigma_cv2=0.7, sigma_fallback2=0.05).sigma_fallback2, 0.05)
+    # K = 0.2 per step and Sigma = 2.8 (Theorem 1), the values docs/models.md states
+    k = GLK_CV_SIGMA_CV2 / (GLK_CV_SIGMA_CV2 + GLK_CV_SIGMA_LS2)
+    assert k == pytest.approx(0.2) and k * GLK_CV_SIGMA_LS2 == pytest.approx(2.8)

@@ -239,12 +239,15 @@ FALLBACK_MODELS = ["glk-cv", "glk-cv-mm", "glk-idm", "glk-idm-mm"]
        fallback=st.sampled_from([0.03, 7.0, [0.01, 0.01, 2.0, 2.0]]))
 def test_fallback_variance_numba_equals_numpy(scene, name, fallback):
     """`sigma_fallback2`: both backends agree; the fallback rows are CV with that variance, the
-    lane rows do not see it, and leaving it unset is the blend's sigma_cv2 (today's meaning)."""
+    lane rows do not see it, and a sigma_cv2 given without it is shared with the fallback (the
+    meaning before the option)."""
     extra = {"min_observations": 0} if "idm" in name else {}
     fast = make(name, sigma_fallback2=fallback, **extra)
     ref = make(name, sigma_fallback2=fallback, backend="numpy", **extra)
     shared = make(name, **extra)
-    same = make(name, sigma_fallback2=shared.sigma_cv2, **extra)
+    cv2 = shared.sigma_cv2
+    old = make(name, sigma_cv2=cv2, **extra)  # as before the option: the fallback takes cv2
+    same = make(name, sigma_cv2=cv2, sigma_fallback2=cv2, **extra)
     a, b = fast.predict(scene, 3.0, DT), ref.predict(scene, 3.0, DT)
     close(a.mean, b.mean)
     close(a.cov, b.cov)
@@ -258,7 +261,8 @@ def test_fallback_variance_numba_equals_numpy(scene, name, fallback):
     np.testing.assert_array_equal(a.mean, base.mean)
     np.testing.assert_array_equal(a.cov[~off], base.cov[~off])
     assert not np.allclose(a.cov[off, 0], base.cov[off, 0])  # the option changed the fallback
-    np.testing.assert_array_equal(same.predict(scene, 3.0, DT).cov, base.cov)
+    np.testing.assert_array_equal(same.predict(scene, 3.0, DT).cov,
+                                  old.predict(scene, 3.0, DT).cov)
 
 
 def test_fallback_variance_is_validated_by_name():

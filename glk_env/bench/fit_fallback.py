@@ -96,7 +96,7 @@ def fit_fallback_variance(
     protocol: Protocol,
     *,
     param: str = FALLBACK_PARAM,
-    start: float = 0.2,
+    start: float | None = None,
     components: str = "scalar",
     max_evals: int = 60,
     fixed: Mapping[str, Any] | None = None,
@@ -104,8 +104,10 @@ def fit_fallback_variance(
     """`(value, nll, evaluations, converged)`: the maximum-likelihood `param` of `model` on
     every row of `stacked` (module docstring), where `model` predicts those rows by CV with
     `param` as its per-step variance (the fallback rows of a GLK model, or `cv` and sigma_cv2).
-    `start` (> 0) is the reference level q0."""
+    `start` (> 0) is the reference level q0 (default: the model's default of `param`)."""
     fixed = dict(fixed or {})
+    if start is None:
+        start = float(np.mean(getattr(make(model, **fixed), param)))
     if not (math.isfinite(start) and start > 0):
         raise ValueError(f"start: the fallback variance must be a number > 0, got {start!r}")
     aligned = stacked_prediction(make(model, **fixed, **{param: start}), stacked, protocol)
@@ -120,18 +122,18 @@ def fit_fallback_variance(
 
 def _fallback_fit(
     model: str, stacked: StackedInstants, protocol: Protocol, rows: np.ndarray,
-    components: str, max_evals: int, start: float,
+    components: str, max_evals: int,
 ) -> tuple[float | list[float], dict[str, Any], int, bool]:
     """The fallback variance on its own rows, or on every row with `cv` (too few of them)."""
     n = int(rows.sum())
     if n >= MIN_FALLBACK_ROWS:
         value, nll, evals, ok = fit_fallback_variance(
-            model, select_rows(stacked, rows), protocol, start=start,
-            components=components, max_evals=max_evals)
+            model, select_rows(stacked, rows), protocol, components=components,
+            max_evals=max_evals)
         where = "fallback rows"
     else:
         value, nll, evals, ok = fit_fallback_variance(
-            "cv", stacked, protocol, param="sigma_cv2", start=start, components=components,
+            "cv", stacked, protocol, param="sigma_cv2", components=components,
             max_evals=max_evals)
         where = "all rows (cv)"
     record = {"fitted_on": where, "rows": n, "of": int(rows.size), "nll": nll,
@@ -172,9 +174,8 @@ def fit_separate(
         part = ModelFit(model=model, components=components, params=dict(begin), start=begin,
                         nll_start=math.nan, nll=math.nan, evaluations=0, converged=True,
                         gain=k.tolist(), noise=q.tolist())
-    level = float(np.mean(np.asarray(part.start["sigma_cv2"], dtype=np.float64)))
     value, record, evals, ok = _fallback_fit(model, stacked, protocol, fb, components,
-                                             max_evals, level)
+                                             max_evals)
     params = {n: part.params[n] for n in names} | {FALLBACK_PARAM: value}
     final = make(model, **{k: np.asarray(v) for k, v in params.items()})
     start_model = make(model, **{k: np.asarray(v) for k, v in part.start.items()})

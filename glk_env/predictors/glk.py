@@ -14,15 +14,24 @@ scene share their plans only through the explicit call
 The rollout is the compiled blend (`rollout_kernels.blend_rows`, writing straight into
 the Prediction's rows; `backend="numpy"` runs the numpy reference instead).
 
-Defaults (per prediction step; the paper gives no values): sigma_cv2 = 0.2, sigma_ls2 = 1.8, so
-K = 0.1 per step (at dt = 0.1 s the lateral offset to the lane decays like 0.9^t: ~35 % left
-after 1 s, ~4 % after 3 s) and Sigma = 0.18 per step.
+Defaults (per prediction step; the paper gives no values). `glk-cv` and `glk-idm`:
+sigma_cv2 = 3.5, sigma_ls2 = 14, so K = 0.2 per step (at dt = 0.1 s the lateral offset to the
+lane decays like 0.8^t: ~11 % left after 1 s) and Sigma = 2.8 per step: `glk-fit --objective
+ade-scale` on the lane rows of the shipped AV2 scenario (K = 0.1985, c s0 = 3.51, 14.19),
+rounded, and checked on the synthetic recording it never saw (ADE 2.98 -> 2.91 m, 95 %
+coverage at 3 s 0.90 -> 0.95, NLL 14.2 -> 7.4 nats; docs/models.md, "Calibration"). The class
+and the -mm models keep the hand-set sigma_cv2 = 0.2, sigma_ls2 = 1.8 (K = 0.1, Sigma = 0.18):
+with the fitted values the mixture NLL of glk-cv-mm got worse on the synthetic recording.
 
 Where lane keeping is invalid (no usable lane, or the heading beyond the threshold) the paper
 transitions "exclusively to a constant velocity model": mu_t = A mu_{t-1},
 Sigma_t = A Sigma_{t-1} A^T + diag(sigma_fallback2), Sigma_0 = 0. Its per-step variance
-`sigma_fallback2` defaults to the blend's own sigma_cv2 (= Sigma / (1 - K) of Theorem 1); a
-separate value decouples it from the gain (docs/models.md, "Calibration").
+`sigma_fallback2` of the registered GLK models defaults to `GLK_SIGMA_FALLBACK2` = 0.11, the
+`cv` model's own default (the fallback is that model; fitted on the synthetic recording, checked
+on the AV2 scenario's fallback rows: NLL 5.10 -> 4.68 nats against 0.2). A caller who sets
+sigma_cv2 without sigma_fallback2 gets the fallback it had before the option (the blend's
+sigma_cv2, = Sigma / (1 - K) of Theorem 1), so parameter files written before it keep their
+meaning (`glk_defaults`).
 """
 
 from __future__ import annotations
@@ -45,6 +54,7 @@ from glk_env.predictors.blend import (
     lane_snap_step,
 )
 from glk_env.predictors.cv import (
+    CV_MODEL_SIGMA_CV2,
     DEFAULT_SIGMA_CV2,
     as_variances,
     cv_rollout,
@@ -66,12 +76,16 @@ from glk_env.scene import Scene
 __all__ = [
     "DEFAULT_HEADING_THRESHOLD",
     "DEFAULT_SIGMA_LS2",
+    "GLK_CV_SIGMA_CV2",
+    "GLK_CV_SIGMA_LS2",
+    "GLK_SIGMA_FALLBACK2",
     "STANDSTILL_SPEED",
     "GaussianLaneKeeping",
     "LaneFollowingPredictor",
     "LanePlan",
     "PlanParams",
     "blend_rollout",
+    "glk_defaults",
     "glk_gain",
     "glk_jacobian",
     "glk_rollout",
@@ -82,12 +96,33 @@ __all__ = [
 ]
 
 DEFAULT_HEADING_THRESHOLD = np.pi / 6  # rad, beyond it lane keeping is invalid -> CV
+# glk-cv / glk-idm: glk-fit --objective ade-scale --fallback separate on the AV2 scenario's lane
+# rows (K = 0.1985 -> 0.2, c s0 = 3.51 -> 3.5), checked on the synthetic recording (module doc)
+GLK_CV_SIGMA_CV2 = 3.5
+GLK_CV_SIGMA_LS2 = 14.0
+GLK_SIGMA_FALLBACK2 = CV_MODEL_SIGMA_CV2  # the fallback is the cv model: its default variance
 DEFAULT_ROUTE_MARGIN = 20.0  # m of route beyond s + |v| horizon
 
 
 def _check(name: str, value: object, lo: float = 0.0, hi: float = np.inf) -> float:
     return check_number(name, value, lo, hi)
 
+
+
+def glk_defaults(params: dict[str, object], *, fitted_lane: bool) -> dict[str, object]:
+    """The registered GLK models' defaults filled into `params` (in place, and returned).
+
+    `fitted_lane` (glk-cv, glk-idm): sigma_cv2 = `GLK_CV_SIGMA_CV2`, sigma_ls2 =
+    `GLK_CV_SIGMA_LS2` unless given. sigma_fallback2, unless given: `GLK_SIGMA_FALLBACK2` when
+    sigma_cv2 is not given either, else the given sigma_cv2 (the CV fallback's meaning before
+    the option, so old parameter files and callers keep their numbers).
+    """
+    if "sigma_fallback2" not in params:
+        params["sigma_fallback2"] = params.get("sigma_cv2", GLK_SIGMA_FALLBACK2)
+    if fitted_lane:
+        params.setdefault("sigma_cv2", GLK_CV_SIGMA_CV2)
+        params.setdefault("sigma_ls2", GLK_CV_SIGMA_LS2)
+    return params
 
 
 def mark_lane_rows(pred: Prediction, plan: LanePlan) -> None:
@@ -297,4 +332,4 @@ class GaussianLaneKeeping(LaneFollowingPredictor):
 def _make_glk(**params: object) -> Predictor:
     if "blend" in params or "max_modes" in params:
         raise TypeError("glk-cv fixes blend and max_modes; use glk-cv-mm for modes")
-    return GaussianLaneKeeping(max_modes=1, **params)
+    return GaussianLaneKeeping(max_modes=1, **glk_defaults(params, fitted_lane=True))

@@ -70,7 +70,7 @@ from glk_env.predictors.blend import (
     rollout_outputs,
 )
 from glk_env.predictors.cv import scene_state
-from glk_env.predictors.glk import LaneFollowingPredictor, mark_lane_rows
+from glk_env.predictors.glk import LaneFollowingPredictor, glk_defaults, mark_lane_rows
 from glk_env.predictors.idm import MAX_DECEL, MIN_GAP, IDMParams, idm_acceleration
 from glk_env.predictors.kept_association import KeptAssociation
 from glk_env.predictors.lane_plan import (
@@ -491,6 +491,8 @@ def _factory(blend: str, multimodal: bool, name: str) -> Callable[..., Predictor
                               else LS_CV_SIGMA_LS2)
             if not multimodal:
                 params.setdefault("sigma_cv2", LS_CV_SIGMA_CV2)
+        else:  # glk-idm is glk-cv with IDM speeds: its defaults; glk-idm-mm glk-cv-mm's
+            glk_defaults(params, fitted_lane=not multimodal)
         if multimodal:
             params.setdefault("max_modes", DEFAULT_MAX_MODES)
         else:

@@ -17,7 +17,7 @@ invalid zeros.
 from __future__ import annotations
 
 from glk_env.predictors.base import Predictor, register
-from glk_env.predictors.glk import LaneFollowingPredictor
+from glk_env.predictors.glk import LaneFollowingPredictor, glk_defaults
 from glk_env.predictors.lane_snap import DEFAULT_SIGMA_LS2_SNAP
 
 __all__ = ["DEFAULT_MAX_MODES", "MultiModalLaneFollowing"]
@@ -46,4 +46,4 @@ def _make_ls_mm(**params: object) -> Predictor:
 def _make_glk_mm(**params: object) -> Predictor:
     if "blend" in params:
         raise TypeError("glk-cv-mm fixes blend='glk'")
-    return MultiModalLaneFollowing(blend="glk", **params)
+    return MultiModalLaneFollowing(blend="glk", **glk_defaults(params, fitted_lane=False))
