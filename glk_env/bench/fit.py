@@ -9,7 +9,10 @@ instant, `bench_nll`, for models that predict each agent on its own).
 Stateless models only: a stateful one (the IDM particle filter) needs every frame replayed.
 
 Parameters, per model, among `FIT_PARAMS` those the model takes (cv: sigma_cv2; ls-cv, glk-cv and
-the -mm variants: both; sigma_cv2 also drives their CV fallback for agents without a lane).
+the -mm variants: both; ls-cv's sigma_cv2 is its CV fallback's variance). The GLK models' own
+fallback variance `sigma_fallback2` is fitted apart on the fallback rows by default
+(`fit_recording(fallback="separate")`, `glk_env.bench.fit_fallback`); with "shared" the fallback
+takes the blend's sigma_cv2 and every row fits the two variances, as here.
 They are optimised as logarithms (variances stay > 0, and a factor is a step of the same size
 anywhere) with Nelder-Mead (`scipy.optimize.minimize`, derivative-free: the objective is a
 rollout over a lane map, with kinks where the association changes), from a start that defaults
