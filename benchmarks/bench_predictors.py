@@ -51,8 +51,8 @@ import numpy as np
 from glk_env.geometry import LaneMap, associate, build_routes
 from glk_env.predictors import make
 from glk_env.predictors.blend import PARALLEL_MIN_ROW_STEPS, blend_rollout
-from glk_env.predictors.cv import DEFAULT_SIGMA_CV2, output_rows
-from glk_env.predictors.glk import DEFAULT_SIGMA_LS2, LaneFollowingPredictor
+from glk_env.predictors.cv import output_rows
+from glk_env.predictors.glk import GLK_CV_SIGMA_CV2, GLK_CV_SIGMA_LS2, LaneFollowingPredictor
 from glk_env.scene import Scene
 from glk_env.sim import highway_env as hw
 
@@ -94,10 +94,11 @@ def reference_glk_loop(
     lane: np.ndarray,
     dt: float,
     steps: int,
-    sigma_cv2: float = DEFAULT_SIGMA_CV2,
-    sigma_ls2: float = DEFAULT_SIGMA_LS2,
+    sigma_cv2: float = GLK_CV_SIGMA_CV2,
+    sigma_ls2: float = GLK_CV_SIGMA_LS2,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Algorithm 1 for ONE agent, as printed: position `[2]`, velocity `[2]`, lane `[K, 2]`.
+    """Algorithm 1 for ONE agent, as printed: position `[2]`, velocity `[2]`, lane `[K, 2]`
+    (default variances: `glk-cv`'s).
 
     Returns the means `[T, 4]` and covariances `[T, 4, 4]`.
     """
