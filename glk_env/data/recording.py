@@ -1,7 +1,9 @@
 """`Recording`: a whole recorded (or generated) traffic file as columnar arrays.
 
-Rows are kept sorted by (agent, frame), so one agent's track is a contiguous slice and any
-(agent, frame) lookup is a binary search on one packed int64 key. Loaders (`citysim.py`,
+Rows are kept sorted by (agent, frame), so one agent's track is a contiguous slice. An
+(agent, frame) lookup is O(1) on a track without gaps (`glk_env.data.lookup`; the readable
+reference is a binary search on one packed int64 key, `rows_at(..., backend="numpy")`), and the
+rows of a frame are one slice of a by-frame order built at load. Loaders (`citysim.py`,
 `av2.py`, `synthetic.py`) build a `Recording` with `Recording.from_columns`.
 """
 
@@ -13,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from glk_env.data.lookup import rows_of_pairs, track_row
 from glk_env.geometry.lane_map import LaneMap
 from glk_env.scene import AgentHistory, Scene
 
@@ -39,6 +42,10 @@ class Recording:
         lanes: the recording's lane map, or None.
         provenance: how the file was read, for the results (JSON-ready values), e.g.
             "fps_source", "estimator", "lanes_source"; empty for hand-made recordings.
+
+    Built at load (read-only): `agent_ids` `[A]` sorted unique ids, `agent_offsets` `[A + 1]`
+    (track k is rows `agent_offsets[k] : agent_offsets[k + 1]`), `row_agent` `[R]` the dense
+    agent index of each row, `states` `[R, 5]` (x, y, vx, vy, heading) per row, for gathers.
     """
 
     name: str
@@ -58,6 +65,10 @@ class Recording:
     provenance: Mapping[str, Any] = field(default_factory=dict)
     agent_ids: np.ndarray = field(init=False, repr=False)
     agent_offsets: np.ndarray = field(init=False, repr=False)
+    row_agent: np.ndarray = field(init=False, repr=False)
+    states: np.ndarray = field(init=False, repr=False)
+    _agent_slot: dict[int, int] = field(init=False, repr=False)
+    _frame_slot: dict[int, int] = field(init=False, repr=False)
     _key: np.ndarray = field(init=False, repr=False)
     _by_frame: np.ndarray = field(init=False, repr=False)
     _frame_values: np.ndarray = field(init=False, repr=False)
@@ -137,7 +148,8 @@ class Recording:
         if span >= int(_FRAME_SPAN):
             raise ValueError(f"{self.name}: frames span {span} frames (from {f0}), more than "
                              "2^32")
-        key = np.searchsorted(ids, self.agent) * _FRAME_SPAN + (self.frame - f0)
+        row_agent = np.searchsorted(ids, self.agent).astype(np.int64)
+        key = row_agent * _FRAME_SPAN + (self.frame - f0)
         if key.shape[0] > 1 and np.any(np.diff(key) == 0):
             i = int(np.flatnonzero(np.diff(key) == 0)[0])
             raise ValueError(
@@ -147,8 +159,16 @@ class Recording:
         set_(self, "agent_ids", ids)
         set_(self, "agent_offsets", np.append(starts, self.agent.shape[0]).astype(np.int64))
         set_(self, "_key", key)
+        # stable: within a frame the rows keep their (agent-sorted) order
         by_frame = np.argsort(self.frame, kind="stable")
         values, fstarts = np.unique(self.frame[by_frame], return_index=True)
+        states = np.stack([self.x, self.y, self.vx, self.vy, self.heading], axis=1)
+        for arr in (row_agent, states, by_frame):
+            arr.flags.writeable = False  # handed out as views
+        set_(self, "row_agent", row_agent)
+        set_(self, "states", states)
+        set_(self, "_agent_slot", {int(a): k for k, a in enumerate(ids.tolist())})
+        set_(self, "_frame_slot", {int(f): k for k, f in enumerate(values.tolist())})
         set_(self, "_by_frame", by_frame)
         set_(self, "_frame_values", values)
         set_(self, "_frame_offsets", np.append(fstarts, by_frame.shape[0]).astype(np.int64))
@@ -209,16 +229,36 @@ class Recording:
         out[known] = self.frame[self.agent_offsets[k[known] + 1] - 1] / self.fps
         return out
 
-    def rows_at(self, ids: np.ndarray, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def agent_index(self, agent_id: int) -> int:
+        """The dense index of `agent_id` in `agent_ids`, -1 when absent (O(1))."""
+        return self._agent_slot.get(int(agent_id), -1)
+
+    def row_of(self, agent_id: int, frame: int) -> int:
+        """The row of one (agent, frame) pair, -1 when absent (O(1) on a track without gaps)."""
+        k = self._agent_slot.get(int(agent_id), -1)
+        return -1 if k < 0 else int(track_row(self.agent_offsets, self.frame, k, int(frame)))
+
+    def rows_at(self, ids: np.ndarray, frames: np.ndarray,
+                backend: str = "numba") -> tuple[np.ndarray, np.ndarray]:
         """Row indices of (agent, frame) pairs, broadcast together.
 
-        Returns (rows, found): rows is clipped to a valid index where `found` is False.
+        Returns (rows, found): rows is a valid row index where `found` is False (0 with
+        `backend="numba"`, the compiled `glk_env.data.lookup.rows_of_pairs`; the insertion
+        point, clipped, with `backend="numpy"`, the binary search on the packed key that is
+        the spec). Where `found`, both backends return the same rows.
         """
         ids, frames = np.broadcast_arrays(
             np.asarray(ids, dtype=np.int64), np.asarray(frames, dtype=np.int64)
         )
         if self.num_rows == 0:
             return np.zeros(ids.shape, dtype=np.int64), np.zeros(ids.shape, dtype=bool)
+        if backend == "numba":
+            rows, found = rows_of_pairs(self.agent_ids, self.agent_offsets, self.frame,
+                                        np.ascontiguousarray(ids).ravel(),
+                                        np.ascontiguousarray(frames).ravel())
+            return rows.reshape(ids.shape), found.reshape(ids.shape)
+        if backend != "numpy":
+            raise ValueError(f"rows_at: backend must be 'numba' or 'numpy', got {backend!r}")
         k = np.clip(np.searchsorted(self.agent_ids, ids), 0, self.agent_ids.shape[0] - 1)
         offset = frames - self._frame0
         known = (self.agent_ids[k] == ids) & (offset >= 0) & (offset < _FRAME_SPAN)
@@ -227,12 +267,12 @@ class Recording:
         return rows, known & (self._key[rows] == key)
 
     def rows_in_frame(self, frame: int) -> np.ndarray:
-        """Row indices of all agents present at `frame` (sorted by agent id)."""
-        k = int(np.searchsorted(self._frame_values, frame))
-        if k >= self._frame_values.shape[0] or self._frame_values[k] != frame:
+        """Row indices of all agents present at `frame` (sorted by agent id): a read-only view
+        of the by-frame order built at load (O(1))."""
+        k = self._frame_slot.get(int(frame), -1)
+        if k < 0:
             return np.zeros(0, dtype=np.int64)
-        rows = self._by_frame[self._frame_offsets[k] : self._frame_offsets[k + 1]]
-        return np.sort(rows)
+        return self._by_frame[self._frame_offsets[k] : self._frame_offsets[k + 1]]
 
     def positions_at(self, ids: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Ground truth: positions of `ids [N]` at absolute `times [T]` (s).

@@ -293,10 +293,8 @@ class CitySimReplayEnv(gym.Env):
         at = self.action_type
         sub_dt = self.dt / self._substeps
         if isinstance(at, LogReplayAction):
-            rows, found = self.recording.rows_at(np.array([self._ego_id]),
-                                                 np.array([self._frame(self.steps + 1)]))
-            if found[0]:
-                row = int(rows[0])
+            row = self.recording.row_of(self._ego_id, self._frame(self.steps + 1))
+            if row >= 0:
                 self._ego = EgoState.from_log(self.recording, row, self._traffic.sizes[row])
             for _ in range(self._substeps):
                 self._traffic.step(sub_dt, self._ego)
@@ -340,8 +338,7 @@ class CitySimReplayEnv(gym.Env):
             return True
         frame_next = self._frame(self.steps + 1)
         if isinstance(self.action_type, LogReplayAction):
-            _, found = self.recording.rows_at(np.array([self._ego_id]), np.array([frame_next]))
-            return not bool(found[0])
+            return self.recording.row_of(self._ego_id, frame_next) < 0
         return frame_next > int(self.recording.frames[-1])
 
     # ------------------------------------------------------------------ state
@@ -431,7 +428,7 @@ class CitySimReplayEnv(gym.Env):
         back = np.arange(self._ring.num_steps - 1, -1, -1)  # steps back, oldest first
         frames = self._f0 + (self.steps - back) * self._frames_per_step
         return replay_history(self.recording, self._current, self._ring, self._simulated(),
-                              self.steps, frames)
+                              self.steps, frames, agents=self._traffic.agents)
 
     # ------------------------------------------------------------------ render
     def render(self) -> np.ndarray | None:

@@ -4,7 +4,8 @@ The other vehicles are replayed from the log (`reactive=False`: each sits on its
 or reactive (`glk_env.envs.reactive.ReactiveTraffic`: IDM speeds along the logged paths). The
 ego's own logged rows are never another vehicle. `replay_history` adds the short past a
 predictor reads: logged rows for replayed vehicles, the simulation's own states (a
-`HistoryBuffer`) for simulated ones since the reset.
+`HistoryBuffer`) for simulated ones since the reset; it is one compiled gather
+(`glk_env.envs.replay_window`) with the numpy code kept as the spec (`backend="numpy"`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 from glk_env.data.recording import Recording
 from glk_env.envs.ego import EgoState
 from glk_env.envs.reactive import ReactiveTraffic
+from glk_env.envs.replay_window import history_window
 from glk_env.geometry.lane_map import LaneMap
 from glk_env.history import HistoryBuffer, pack_states
 from glk_env.scene import AgentHistory, Scene
@@ -38,9 +40,12 @@ class Traffic:
         self.sizes = sizes
         self.reactive = reactive
         self.rows = np.zeros(0, dtype=np.int64)  # recording rows of the reactive vehicles
+        # `[N]` dense agent index (`recording.agent_ids`) of each row of the last `scene`
+        self.agents = np.zeros(0, dtype=np.int64)
 
     def reset(self) -> None:
         self.rows = np.zeros(0, dtype=np.int64)
+        self.agents = np.zeros(0, dtype=np.int64)
         if self.reactive is not None:
             self.reactive.reset()
 
@@ -70,6 +75,9 @@ class Traffic:
         size = np.empty((n, 2))
         size[0] = ego.size
         size[1:] = self.sizes[rows]
+        self.agents = np.empty(n, dtype=np.int64)
+        self.agents[0] = rec.agent_index(ego_id)
+        self.agents[1:] = rec.row_agent[rows]
         return Scene(
             ids=np.concatenate([[ego_id], ids]).astype(np.int64),
             position=pos, velocity=vel, heading=head, size=size,
@@ -111,7 +119,7 @@ class Traffic:
 
 def replay_history(
     recording: Recording, scene: Scene, ring: HistoryBuffer, simulated: np.ndarray,
-    step: int, frames: np.ndarray,
+    step: int, frames: np.ndarray, agents: np.ndarray | None = None, backend: str = "numba",
 ) -> Scene:
     """`scene` with `ring.num_steps` steps of history at the ring's dt, oldest first.
 
@@ -122,11 +130,38 @@ def replay_history(
         simulated: `[N]` bool, the rows whose in-episode history is the ring's.
         step: the env's step now; `frames`: `[H]` the recording frames of the history steps
             (before the reset too: simulated vehicles' past before it is their log).
+        agents: `[N]` int64 dense recording agent index of each scene row (`Traffic.agents`),
+            -1 for ids not in the log; None looks the ids up.
+        backend: "numba" (one compiled gather, `replay_window.history_window`) or "numpy"
+            (the reference); both give the same arrays.
 
     Steps without a state hold the current position and heading and zero velocity.
     """
+    if backend == "numpy":
+        return _replay_history_numpy(recording, scene, ring, simulated, step, frames)
+    if backend != "numba":
+        raise ValueError(f"replay_history: backend must be 'numba' or 'numpy', got {backend!r}")
+    frames = np.asarray(frames, dtype=np.int64)
+    if frames.shape != (ring.num_steps,):
+        raise ValueError(f"replay_history: frames has shape {frames.shape}, the ring holds "
+                         f"{ring.num_steps} steps")
+    if agents is None:
+        agents = np.array([recording.agent_index(i) for i in scene.ids.tolist()], np.int64)
+    pos, vel, head, valid = history_window(
+        recording.agent_offsets, recording.frame, recording.states, agents, frames,
+        scene.position, scene.velocity, scene.heading, simulated, ring.states, ring.valid,
+        ring.slot_step, step)
+    history = AgentHistory(position=pos, velocity=vel, heading=head, valid=valid, dt=ring.dt)
+    return dataclasses.replace(scene, history=history)
+
+
+def _replay_history_numpy(
+    recording: Recording, scene: Scene, ring: HistoryBuffer, simulated: np.ndarray,
+    step: int, frames: np.ndarray,
+) -> Scene:
+    """The reference of `replay_history` (see there), in numpy."""
     rec = recording
-    rows, found = rec.rows_at(scene.ids[:, None], frames[None, :])
+    rows, found = rec.rows_at(scene.ids[:, None], frames[None, :], backend="numpy")
     pos = np.stack([rec.x[rows], rec.y[rows]], axis=-1)
     vel = np.stack([rec.vx[rows], rec.vy[rows]], axis=-1)
     head = rec.heading[rows].copy()
