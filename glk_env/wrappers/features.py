@@ -13,7 +13,10 @@ Feature layout `[K, H, F]`, per observed slot k and feature horizon h: `[presenc
   offset (`s' = 2 s / (hi - lo)`), clipped to [0, 1] when x, y are clipped.
 
 `slots_of` turns a source's `ObservedRows` (agent ids) into scene rows; `prediction_features`
-builds the array; `feature_bounds` gives the Box bounds the features always meet.
+builds the array; `feature_bounds` gives the Box bounds the features always meet. Both
+`slots_of` and `prediction_features` run one compiled kernel by default
+(`glk_env.wrappers.feature_kernels`, equal to the float32 bit where a test can tell); the
+numpy code here is the readable reference (`backend="numpy"`).
 """
 
 from __future__ import annotations
@@ -26,8 +29,11 @@ import numpy as np
 
 from glk_env.predictors.base import Prediction
 from glk_env.scene import Scene
+from glk_env.wrappers.feature_kernels import features_kernel, slots_kernel
 from glk_env.wrappers.scoring import interpolate_track
 from glk_env.wrappers.source import ObservationLayout, ObservedRows
+
+_BACKENDS = ("numba", "numpy")
 
 __all__ = ["DEFAULT_RANGE_M", "Normalisation", "Slots", "feature_bounds", "normalisation_of",
            "prediction_features", "rows_of_ids", "slots_of"]
@@ -121,19 +127,32 @@ def rows_of_ids(scene_ids: np.ndarray, ids: np.ndarray) -> np.ndarray:
     return out
 
 
-def slots_of(scene: Scene, observed: ObservedRows, count: int) -> Slots:
+def _check_backend(backend: str, where: str) -> None:
+    if backend not in _BACKENDS:
+        raise ValueError(f"{where}: backend must be one of {_BACKENDS}, got {backend!r}")
+
+
+def slots_of(scene: Scene, observed: ObservedRows, count: int, backend: str = "numba") -> Slots:
     """The `count` slots of a source's observed rows: ids -> scene rows (-1 where the id is
     -1 or not in the scene), static objects where `static_xy` is finite and no agent is; the
-    origin is `observed.origin`, else the first slot's agent position (0 when it has none)."""
+    origin is `observed.origin`, else the first slot's agent position (0 when it has none).
+
+    `backend`: "numba" (`feature_kernels.slots_kernel`) or "numpy" (the reference)."""
+    _check_backend(backend, "slots_of")
     ids = np.asarray(observed.ids, dtype=np.int64).reshape(-1)[:count]
-    rows = np.full(count, -1, dtype=np.int64)
-    rows[: ids.size] = rows_of_ids(scene.ids, ids)
-    static = np.zeros(count, dtype=bool)
-    static_xy = np.zeros((count, 2))
-    if observed.static_xy is not None:
-        given = np.asarray(observed.static_xy, dtype=np.float64)[:count]
-        static[: given.shape[0]] = np.isfinite(given[:, 0]) & (rows[: given.shape[0]] < 0)
-        static_xy[static] = given[static[: given.shape[0]]]
+    if backend == "numba":
+        given = np.zeros((0, 2)) if observed.static_xy is None else \
+            np.asarray(observed.static_xy, dtype=np.float64).reshape(-1, 2)
+        rows, static, static_xy = slots_kernel(scene.ids, ids, count, given)
+    else:
+        rows = np.full(count, -1, dtype=np.int64)
+        rows[: ids.size] = rows_of_ids(scene.ids, ids)
+        static = np.zeros(count, dtype=bool)
+        static_xy = np.zeros((count, 2))
+        if observed.static_xy is not None:
+            given = np.asarray(observed.static_xy, dtype=np.float64)[:count]
+            static[: given.shape[0]] = np.isfinite(given[:, 0]) & (rows[: given.shape[0]] < 0)
+            static_xy[static] = given[static[: given.shape[0]]]
     if observed.origin is not None:
         origin = np.asarray(observed.origin, dtype=np.float64)
     elif rows[0] >= 0:
@@ -150,6 +169,7 @@ def prediction_features(
     start: np.ndarray,
     normalisation: Normalisation | None = None,
     include_std: bool = True,
+    backend: str = "numba",
 ) -> np.ndarray:
     """`[K, H, F]` float32 features of the slots (see the module docstring).
 
@@ -161,8 +181,27 @@ def prediction_features(
         start: `[N, 2]` m, the agents' positions at issue (offset 0 of the tracks).
         normalisation: None: relative positions in m, unnormalised.
         include_std: F = 5 with the std features, else 3.
+        backend: "numba" (one call of `feature_kernels.features_kernel`) or "numpy" (the
+            reference, `_features_numpy`).
     """
+    _check_backend(backend, "prediction_features")
     norm = normalisation or Normalisation(normalize=np.array([False, False]))
+    if backend == "numpy":
+        return _features_numpy(prediction, slots, horizons_s, start, norm, include_std)
+    n = prediction.num_agents
+    modes = prediction.best_mode() if prediction.num_modes > 1 else np.zeros(n, np.int64)
+    return features_kernel(
+        np.asarray(prediction.times, dtype=np.float64), prediction.mean, prediction.cov,
+        modes, np.asarray(start, dtype=np.float64), slots.rows, slots.static,
+        np.asarray(slots.static_xy, dtype=np.float64), np.asarray(slots.origin, np.float64),
+        np.asarray(horizons_s, dtype=np.float64).reshape(-1), bool(norm.relative),
+        np.asarray(norm.normalize, dtype=np.bool_), bool(norm.clip),
+        np.asarray(norm.xy_range, dtype=np.float64), bool(include_std))
+
+
+def _features_numpy(prediction: Prediction, slots: Slots, horizons_s: np.ndarray,
+                    start: np.ndarray, norm: Normalisation, include_std: bool) -> np.ndarray:
+    """The reference of `prediction_features` (same arguments), in numpy."""
     k_slots, h = slots.rows.shape[0], np.asarray(horizons_s).size
     out = np.zeros((k_slots, h, 5 if include_std else 3), dtype=np.float64)
     veh = slots.rows >= 0
