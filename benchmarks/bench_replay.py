@@ -69,6 +69,56 @@ def _steps_per_s(env: gym.Env, steps: int, seed: int = 0) -> float:
     return steps / total
 
 
+def _ms_per_call(fn: Any, calls: int, repeats: int = 5) -> float:
+    """ms per call of `fn()`, the best of `repeats` runs of `calls` calls (after one warm-up)."""
+    fn()
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / calls)
+    return 1e3 * best
+
+
+def _parts(rec: Recording, ego: int, quick: bool) -> dict[str, float]:
+    """The wrapped step's env-side parts, compiled against their numpy references in the
+    same process: the scene with its history (`glk_scene`, `replay_history`) and the feature
+    builder (`slots_of` + `prediction_features`, K = 5 slots, glk-cv), in ms per call."""
+    from glk_env.envs.traffic import replay_history
+    from glk_env.wrappers import PredictionWrapper
+    from glk_env.wrappers.features import prediction_features, slots_of
+
+    env = PredictionWrapper(gym.make("glk_env/CitySimReplay-v0", config={
+        "recording": rec, "ego": ego, "start": "first", "duration": 1e6,
+        "offroad_terminal": False, "collision_terminal": False, "action": "LogReplay"}),
+        predictor="glk-cv", score=("glk-cv",))
+    env.reset(seed=0)
+    for _ in range(20):
+        env.step(0)
+    u, src = env.unwrapped, env.source
+    scene = src.glk_scene()
+    frames = u._f0 + (u.steps - np.arange(u._ring.num_steps - 1, -1, -1)) * u._frames_per_step
+    pred = env.last_prediction
+    assert pred is not None
+    calls = 200 if quick else 2000
+    out: dict[str, float] = {}
+    for backend in ("numba", "numpy"):
+        out[f"scene_{backend}_ms"] = _ms_per_call(lambda b=backend: replay_history(
+            u.recording, u._current, u._ring, u._simulated(), u.steps, frames,
+            agents=u._traffic.agents, backend=b), calls)
+
+        def features(b: str = backend) -> np.ndarray:
+            slots = slots_of(scene, src.glk_observed(env.vehicles, None), env.vehicles, b)
+            return prediction_features(pred, slots, env.horizons_s, scene.position, env._norm,
+                                       env.include_std, b)
+        out[f"features_{backend}_ms"] = _ms_per_call(features, calls)
+    env.close()
+    out["scene_vs_numpy"] = out["scene_numpy_ms"] / out["scene_numba_ms"]
+    out["features_vs_numpy"] = out["features_numpy_ms"] / out["features_numba_ms"]
+    return out
+
+
 def run(quick: bool = False) -> dict[str, Any]:
     """Measure steps/s of the replay env and of highway-fast-v0 in this process.
 
@@ -78,7 +128,8 @@ def run(quick: bool = False) -> dict[str, Any]:
     (ContinuousAction ego, random actions), `idm_steps_per_s` (reactive IDM traffic),
     `target_steps_per_s`, and through `PredictionWrapper` in the same run:
     `wrapped_steps_per_s` (glk-cv features, glk-cv scored), `wrapped_idm_steps_per_s`
-    (glk-idm features; cv, glk-cv and glk-idm scored), with their targets.
+    (glk-idm features; cv, glk-cv and glk-idm scored), with their targets; `parts`: the
+    scene-with-history and feature-builder ms per call, compiled and numpy (`_parts`).
     """
     steps = 300 if quick else 3000
     rec = dense_recording()
@@ -116,8 +167,10 @@ def run(quick: bool = False) -> dict[str, Any]:
     hw = gym.make("highway-fast-v0")
     hw_sps = _steps_per_s(hw, max(steps // 10, 30))
     hw.close()
+    parts = _parts(rec, ego, quick)
     return {"replay": {
         **measured,
+        "parts": parts,
         "vehicles": int(vehicles),
         "highway_fast_steps_per_s": hw_sps,
         "vs_highway_fast": measured["steps_per_s"] / hw_sps,

@@ -237,14 +237,18 @@ def test_ego_overlaps_equals_sat_on_every_vehicle(seed: int, n: int) -> None:
     scene = Scene.create(pos, np.zeros((n + 1, 2)), heading=head, size=size)
     want = np.flatnonzero(boxes_overlap(pos[0], head[0], size[0], pos[1:], head[1:],
                                         size[1:])) + 1
-    np.testing.assert_array_equal(ego_overlaps(scene), want)
+    for backend in ("numba", "numpy"):  # the compiled loop and the numpy path
+        got = ego_overlaps(scene, backend=backend)
+        assert got.dtype == np.int64
+        np.testing.assert_array_equal(got, want)
 
 
 def test_ego_overlaps_touching_boxes_do_not_overlap() -> None:
     pos = np.array([[0.0, 0.0], [5.0, 0.0], [4.9, 0.0], [0.0, 30.0]])
     scene = Scene.create(pos, np.zeros((4, 2)), heading=np.zeros(4),
                          size=np.tile([5.0, 2.0], (4, 1)))
-    np.testing.assert_array_equal(ego_overlaps(scene), [2])  # row 1 touches, row 3 is far
+    for backend in ("numba", "numpy"):  # row 1 touches, row 3 is far
+        np.testing.assert_array_equal(ego_overlaps(scene, backend=backend), [2])
 
 
 # ---------------------------------------------------------------- traffic

@@ -7,12 +7,17 @@ edge normals (two per box) separates their projections:
     |(c_b - c_a) . k| >= r_a(k) + r_b(k),   r(k) = L/2 |u . k| + W/2 |n . k|
 
 with `u = (cos theta, sin theta)` and `n = (-sin theta, cos theta)` the box's own axes. Boxes that
-only touch (equality) count as not overlapping.
+only touch (equality) count as not overlapping. `boxes_overlap` is the batched numpy SAT (the
+spec); `ego_overlaps` runs the same operations for the ego against a scene in one compiled loop
+(`backend="numpy"` keeps the numpy path).
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 from glk_env.scene import Scene
 
@@ -100,15 +105,53 @@ def boxes_overlap(
     return ~sep
 
 
-def ego_overlaps(scene: Scene) -> np.ndarray:
+@njit(cache=True, nogil=True)
+def _ego_overlaps_kernel(pos: np.ndarray, cos_h: np.ndarray, sin_h: np.ndarray,
+                         size: np.ndarray) -> np.ndarray:
+    """Rows i >= 1 whose box overlaps row 0's: the circumscribed-circle prefilter, then the
+    four SAT axes in `boxes_overlap`'s operation order. pos `[N, 2]` m, cos_h / sin_h `[N]`
+    of the headings, size `[N, 2]` m."""
+    out = np.empty(max(pos.shape[0] - 1, 0), np.int64)
+    count = 0
+    reach0 = math.hypot(size[0, 0], size[0, 1])
+    cos_a, sin_a = cos_h[0], sin_h[0]
+    la, wa = 0.5 * size[0, 0], 0.5 * size[0, 1]
+    for i in range(1, pos.shape[0]):
+        dx, dy = pos[i, 0] - pos[0, 0], pos[i, 1] - pos[0, 1]
+        reach = 0.5 * (reach0 + math.hypot(size[i, 0], size[i, 1]))
+        if not dx * dx + dy * dy < reach * reach:
+            continue
+        cos_b, sin_b = cos_h[i], sin_h[i]
+        lb, wb = 0.5 * size[i, 0], 0.5 * size[i, 1]
+        cd = abs(cos_a * cos_b + sin_a * sin_b)
+        sd = abs(sin_a * cos_b - cos_a * sin_b)
+        sep = abs(dx * cos_a + dy * sin_a) >= la + lb * cd + wb * sd
+        sep = sep or abs(-dx * sin_a + dy * cos_a) >= wa + lb * sd + wb * cd
+        sep = sep or abs(dx * cos_b + dy * sin_b) >= lb + la * cd + wa * sd
+        sep = sep or abs(-dx * sin_b + dy * cos_b) >= wb + la * sd + wa * cd
+        if not sep:
+            out[count] = i
+            count += 1
+    return out[:count].copy()
+
+
+def ego_overlaps(scene: Scene, backend: str = "numba") -> np.ndarray:
     """`[C]` int64 rows of `scene` whose box overlaps the ego's (row 0), ascending.
 
     Only the vehicles within the sum of the two boxes' half diagonals of the ego can overlap
-    it (the boxes' circumscribed circles must meet); SAT decides for those few.
+    it (the boxes' circumscribed circles must meet); SAT decides for those few. `backend`:
+    "numba" (one compiled loop; the headings' cos and sin from numpy, as in `boxes_overlap`)
+    or "numpy" (`boxes_overlap` on the prefiltered rows).
     """
+    if backend not in ("numba", "numpy"):
+        raise ValueError(f"ego_overlaps: backend must be 'numba' or 'numpy', got {backend!r}")
     if scene.num_agents < 2:
         return np.zeros(0, dtype=np.int64)
     pos, size = scene.position, scene.size
+    if backend == "numba":
+        head = np.asarray(scene.heading, dtype=np.float64)
+        return _ego_overlaps_kernel(np.asarray(pos, dtype=np.float64), np.cos(head),
+                                    np.sin(head), np.asarray(size, dtype=np.float64))
     d = pos[1:] - pos[0]
     reach = 0.5 * (np.hypot(*size[0]) + np.hypot(size[1:, 0], size[1:, 1]))
     near = np.flatnonzero(np.einsum("ij,ij->i", d, d) < reach * reach) + 1
