@@ -45,7 +45,7 @@ class Recording:
 
     Built at load (read-only): `agent_ids` `[A]` sorted unique ids, `agent_offsets` `[A + 1]`
     (track k is rows `agent_offsets[k] : agent_offsets[k + 1]`), `row_agent` `[R]` the dense
-    agent index of each row, `states` `[R, 5]` (x, y, vx, vy, heading) per row, for gathers.
+    agent index of each row.
     """
 
     name: str
@@ -66,7 +66,6 @@ class Recording:
     agent_ids: np.ndarray = field(init=False, repr=False)
     agent_offsets: np.ndarray = field(init=False, repr=False)
     row_agent: np.ndarray = field(init=False, repr=False)
-    states: np.ndarray = field(init=False, repr=False)
     _agent_slot: dict[int, int] = field(init=False, repr=False)
     _frame_slot: dict[int, int] = field(init=False, repr=False)
     _key: np.ndarray = field(init=False, repr=False)
@@ -162,11 +161,9 @@ class Recording:
         # stable: within a frame the rows keep their (agent-sorted) order
         by_frame = np.argsort(self.frame, kind="stable")
         values, fstarts = np.unique(self.frame[by_frame], return_index=True)
-        states = np.stack([self.x, self.y, self.vx, self.vy, self.heading], axis=1)
-        for arr in (row_agent, states, by_frame):
+        for arr in (row_agent, by_frame):
             arr.flags.writeable = False  # handed out as views
         set_(self, "row_agent", row_agent)
-        set_(self, "states", states)
         set_(self, "_agent_slot", {int(a): k for k, a in enumerate(ids.tolist())})
         set_(self, "_frame_slot", {int(f): k for k, f in enumerate(values.tolist())})
         set_(self, "_by_frame", by_frame)

@@ -29,7 +29,7 @@ __all__ = ["history_window"]
 
 @njit(cache=True, nogil=True)
 def history_window(
-    offsets: np.ndarray, frame: np.ndarray, states: np.ndarray, agents: np.ndarray,
+    offsets: np.ndarray, frame: np.ndarray, logged: tuple[np.ndarray, ...], agents: np.ndarray,
     frames: np.ndarray, position: np.ndarray, velocity: np.ndarray, heading: np.ndarray,
     simulated: np.ndarray, ring_states: np.ndarray, ring_valid: np.ndarray,
     slot_step: np.ndarray, step: int,
@@ -37,8 +37,8 @@ def history_window(
     """`(position [N, H, 2] m, velocity [N, H, 2] m/s, heading [N, H] rad, valid [N, H])`.
 
     Args:
-        offsets, frame, states: the recording's `agent_offsets [A + 1]`, `frame [R]` and
-            `states [R, 5]` (x, y, vx, vy, heading).
+        offsets, frame, logged: the recording's `agent_offsets [A + 1]`, `frame [R]` and
+            its columns `(x, y, vx, vy, heading)`, `[R]` each.
         agents: `[N]` int64 dense agent index of each scene row, -1 when not in the log.
         frames: `[H]` int64 recording frames of the history steps, oldest first.
         position, velocity, heading: the scene now, `[N, 2]` m, `[N, 2]` m/s, `[N]` rad.
@@ -70,10 +70,15 @@ def history_window(
                 vel[n, h, 0], vel[n, h, 1] = 0.0, 0.0
                 head[n, h] = heading[n]
                 continue
-            src = ring_states[slot, k] if slot >= 0 else states[r]
-            pos[n, h, 0], pos[n, h, 1] = src[0], src[1]
-            vel[n, h, 0], vel[n, h, 1] = src[2], src[3]
-            head[n, h] = src[4]
+            if slot >= 0:
+                src = ring_states[slot, k]
+                pos[n, h, 0], pos[n, h, 1] = src[0], src[1]
+                vel[n, h, 0], vel[n, h, 1] = src[2], src[3]
+                head[n, h] = src[4]
+            else:
+                pos[n, h, 0], pos[n, h, 1] = logged[0][r], logged[1][r]
+                vel[n, h, 0], vel[n, h, 1] = logged[2][r], logged[3][r]
+                head[n, h] = logged[4][r]
         last = h_steps - 1
         pos[n, last, 0], pos[n, last, 1] = position[n, 0], position[n, 1]
         vel[n, last, 0], vel[n, last, 1] = velocity[n, 0], velocity[n, 1]

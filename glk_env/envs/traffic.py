@@ -148,7 +148,8 @@ def replay_history(
     if agents is None:
         agents = np.array([recording.agent_index(i) for i in scene.ids.tolist()], np.int64)
     pos, vel, head, valid = history_window(
-        recording.agent_offsets, recording.frame, recording.states, agents, frames,
+        recording.agent_offsets, recording.frame,
+        (recording.x, recording.y, recording.vx, recording.vy, recording.heading), agents, frames,
         scene.position, scene.velocity, scene.heading, simulated, ring.states, ring.valid,
         ring.slot_step, step)
     history = AgentHistory(position=pos, velocity=vel, heading=head, valid=valid, dt=ring.dt)
