@@ -135,3 +135,21 @@ def test_kernel_slots_equal_the_numpy_reference(data) -> None:
 def test_unknown_backend_is_a_value_error(call) -> None:
     with pytest.raises(ValueError, match="backend"):
         call()
+
+
+@pytest.mark.parametrize("clip", [False, True])
+def test_a_degenerate_range_divides_as_numpy_does(clip: bool) -> None:
+    """hi == lo (outside the contract, hi > lo): inf / NaN as in the reference, no exception."""
+    times = time_grid(1.0, 0.5)
+    mean = np.ones((1, 1, times.size, 4))
+    cov = np.zeros((1, 1, times.size, 4, 4))
+    pred = Prediction(np.arange(1), times, mean, cov, np.ones((1, 1)), np.ones((1, 1), bool),
+                      np.full((1, 1), -1))
+    norm = Normalisation(relative=False, clip=clip, xy_range=np.array([[1.0, 1.0], [0.0, 4.0]]))
+    slots = Slots(np.array([0]), np.array([False]), np.zeros((1, 2)), np.zeros(2))
+    got = prediction_features(pred, slots, np.array([1.0]), np.zeros((1, 2)), norm)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ref = prediction_features(pred, slots, np.array([1.0]), np.zeros((1, 2)), norm,
+                                  backend="numpy")
+    np.testing.assert_array_equal(got, ref)  # NaN where both are NaN
+    assert np.isnan(got[0, 0, 1]) and got[0, 0, 2] == np.float32(-0.5)

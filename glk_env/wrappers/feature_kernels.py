@@ -12,7 +12,8 @@ Per slot k (scene row r = rows[k], its most probable mode m) and feature horizon
     x'       = -1 + (x - lo) / half,  s' = s / half,  half = (hi - lo) / 2   where normalised
                (clipped to [-1, 1] and [0, 1] when `clip`)
 
-the same operations in the same order as the reference, so the float32 features are equal.
+the same operations in the same order as the reference, so the float32 features are equal
+(`error_model="numpy"`: a degenerate range divides to inf / NaN as numpy does, no exception).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from glk_env.metrics.pending import EPS_T
 __all__ = ["features_kernel", "slots_kernel"]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _grid_point(times: np.ndarray, horizon: float) -> tuple[float, int, bool]:
     """`(t, j, on_grid)`: the clipped offset t (s), the first grid index with
     `times[j] >= t - EPS_T`, and whether `times[j]` is t (within EPS_T)."""
@@ -38,14 +39,14 @@ def _grid_point(times: np.ndarray, horizon: float) -> tuple[float, int, bool]:
     return t, j, abs(times[j] - t) <= EPS_T
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _lerp(t: float, t0: float, t1: float, v0: float, v1: float) -> float:
     """`(1 - w) v0 + w v1`, `w = (t - t0) / (t1 - t0)` (the reference's operation order)."""
     w = (t - t0) / (t1 - t0)
     return (1.0 - w) * v0 + w * v1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _clip(v: float, lo: float, hi: float) -> float:
     """np.clip of one value (NaN stays NaN)."""
     if v < lo:
@@ -55,7 +56,7 @@ def _clip(v: float, lo: float, hi: float) -> float:
     return v
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _write_slot(out: np.ndarray, k: int, times: np.ndarray, mean: np.ndarray, cov: np.ndarray,
                 r: int, m: int, start: np.ndarray, horizons: np.ndarray) -> None:
     """out[k, :, 1:] = the interpolated mean (and std when F = 5) of agent r, mode m."""
@@ -77,7 +78,7 @@ def _write_slot(out: np.ndarray, k: int, times: np.ndarray, mean: np.ndarray, co
                 out[k, h, 3 + d] = math.sqrt(0.0 if var < 0.0 else var)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def features_kernel(
     times: np.ndarray, mean: np.ndarray, cov: np.ndarray, modes: np.ndarray, start: np.ndarray,
     rows: np.ndarray, static: np.ndarray, static_xy: np.ndarray, origin: np.ndarray,
@@ -120,7 +121,7 @@ def features_kernel(
     return out.astype(np.float32)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def slots_kernel(scene_ids: np.ndarray, ids: np.ndarray, count: int,
                  given_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`(rows [count] int64, static [count] bool, static_xy [count, 2] m)` of the observed
