@@ -585,18 +585,14 @@ def lanes_from_tracks(
         complete_fraction: tracks shorter than this fraction of the path's longest track are
             left out of the average (0: average all, the paper's method).
         drop_subpaths: drop paths contained in a longer kept path (by zone sequence, or
-            without zones by distance; without zones, partial tracks also join the path they
-            lie on instead of forming paths of their own).
+            without zones by distance; then partial tracks join the path they lie on).
         subpath_distance_m: m, the distance of "contained" without zones.
         successor_gap_m: m, end-to-start distance under which lanes are linked.
         width: lane width, m (None: `DEFAULT_LANE_WIDTH`).
 
-    Returns:
-        A `LaneMap` with one lane per path, centre lines `[resample_points, 2]` m (fewer after
-        de-duplication); empty when no path has enough tracks.
-
-    Raises:
-        ValueError: on non-positive knobs (`resample_points < 2`, `min_tracks < 1`, ...).
+    Returns a `LaneMap`, one lane per path, centre lines `[resample_points, 2]` m (fewer
+    after de-duplication; empty when no path has enough tracks). ValueError on non-positive
+    knobs (`resample_points < 2`, `min_tracks < 1`, ...).
     """
     _check_knobs(recording.name, resample_points, min_tracks, savgol_window, savgol_order,
                  complete_fraction, {"cluster_distance_m": cluster_distance_m,
