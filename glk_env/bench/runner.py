@@ -14,7 +14,6 @@ partly failed run keeps everything computed, and a rerun only computes what is m
 
 from __future__ import annotations
 
-import contextlib
 import os
 import sys
 import time
@@ -26,6 +25,7 @@ from tqdm.auto import tqdm
 
 from glk_env.bench.cache import TaskCache
 from glk_env.bench.merge import merge_shards
+from glk_env.bench.processes import ProcessBackend, died
 from glk_env.bench.protocol import BenchResult
 from glk_env.bench.tasks import BenchTask, TaskOutcome, peak_rss_bytes, run_task
 
@@ -56,64 +56,6 @@ class SerialBackend:
 
     def close(self) -> None:
         return None
-
-
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-                "NUMBA_NUM_THREADS")
-
-
-@contextlib.contextmanager
-def _one_thread_per_worker() -> Iterator[None]:
-    """Environment for spawning workers: one BLAS / OpenMP / numba thread each (as Ray does
-    for its tasks), so N workers on N cores do not each start a pool of N threads. Variables
-    the user set are kept."""
-    unset = [v for v in _THREAD_VARS if v not in os.environ]
-    os.environ.update(dict.fromkeys(unset, "1"))
-    try:
-        yield
-    finally:
-        for v in unset:
-            os.environ.pop(v, None)
-
-
-def _died(task: BenchTask, exc: BaseException) -> TaskOutcome:
-    return TaskOutcome(task, None, f"the worker running it died ({type(exc).__name__}: {exc})")
-
-
-class ProcessBackend:
-    """A local pool of `workers` processes ("spawn": each loads only its own recordings)."""
-
-    name = "processes"
-
-    def __init__(self, workers: int, context: str = "spawn") -> None:
-        if workers < 1:
-            raise ValueError(f"workers must be >= 1, got {workers!r}")
-        self.workers = workers
-        self.context = context
-        self._pool: Any = None
-
-    def start(self) -> None:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        self._pool = ProcessPoolExecutor(
-            self.workers, mp_context=multiprocessing.get_context(self.context))
-
-    def imap(self, tasks: Sequence[BenchTask]) -> Iterator[TaskOutcome]:
-        from concurrent.futures import as_completed
-
-        with _one_thread_per_worker():  # the workers are spawned on submit, with this env
-            futures = {self._pool.submit(run_task, t): t for t in tasks}
-        for fut in as_completed(futures):
-            try:
-                yield fut.result()
-            except Exception as exc:  # BrokenProcessPool: a worker was killed (e.g. OOM)
-                yield _died(futures[fut], exc)
-
-    def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
 
 
 class RayBackend:
@@ -171,7 +113,7 @@ class RayBackend:
                 try:
                     yield ray.get(ref)
                 except Exception as exc:  # the worker process died
-                    yield _died(refs[ref], exc)
+                    yield died(refs[ref], exc)
 
     def close(self) -> None:
         if self._owned:
