@@ -3,23 +3,33 @@
 The same tasks (one per synthetic recording, `glk-synth --count 16` style: seeds 0..15,
 100 s each at 10 fps, the paper's five models; serial ~45 s on a quiet 2-core machine, a
 workload where the workers' start-up is small beside the work) run serially, on
-`ProcessBackend(2)` and on `RayBackend(num_cpus=2)`, back to back, `REPEATS` times; each
-figure is the median over the repeats of the ratio measured within one repeat.
+`ProcessBackend(2)`, on `ProcessBackend(2, in_parent=False)` and on `RayBackend(num_cpus=2)`,
+back to back, `REPEATS` times; each figure is the median over the repeats of the ratio
+measured within one repeat.
 
 - serial: in this process, after a warm-up evaluation of a short recording (imports done,
   numba kernels loaded, or compiled into the cache on a fresh clone), so it is the work alone.
-- workers_2: spawned workers; their start-up (process, imports, numba cache loads) is inside
-  the time, as a user pays it: speedup = serial / (startup_s + wall_s).
+- workers_2: what `glk-bench --workers 2` runs: this process and one spawned worker take
+  tasks from one queue. The spawned worker's start-up (process, imports, numba cache loads)
+  is inside the time, as a user pays it: speedup = serial / (startup_s + wall_s).
+- workers_2_spawned: two spawned workers while this process only collects (the pool before
+  this process took tasks; `in_parent=False`), measured beside it, same definition.
 - ray_local: a fresh local instance per repeat; its start-up (ray.init and its worker
   processes, `startup_s`) and shutdown (`close_s`) are reported apart, as the target asks;
   glk-env's imports in the Ray workers stay inside wall_s. speedup = serial / wall_s, and
   `speedup_incl_startup` beside it.
+- workers_2.fresh_process: `ProcessBackend(2)` once more from a fresh interpreter (as the
+  glk-bench command is: its own imports done before the clock starts, its first task
+  loading numba's cache), against the median serial time: the pool does not owe its speed
+  to a parent the serial runs warmed.
 
 `timeline` says where the parallel time went (from the tasks' own clocks): `first_start_s`,
 s until the last worker started its first task (start-up and imports); `utilisation`, busy
 worker time over workers x wall; `tail_s`, s a worker idled at the end (load imbalance).
 Peak RSS of every worker is compared with that of a fresh process that runs one task (a
-single-recording run).
+single-recording run). This process's own peak (ru_maxrss: the lifetime peak, which the
+synthesis and the serial runs set) says nothing about its pool share, so the parent's peak
+comes from the fresh-process run.
 
 Run: `python benchmarks/run.py --json OUT.json --only bench_scale [--quick]`, or this file
 (`--quick`: 8 recordings of 30 s, one repeat). On a machine shared with other jobs the
@@ -71,6 +81,28 @@ def _single_task_rss(task: Any) -> int:
     return int(done.stdout.decode().split()[-1])
 
 
+def _fresh_pool_run(tasks: list[Any]) -> dict[str, Any]:
+    """`ProcessBackend(2)` over `tasks` in a fresh interpreter: its wall s (start-up
+    included), the parent's pid and every process's peak RSS (bytes)."""
+    code = (
+        "import json, os, pickle, sys\n"
+        "from glk_env.bench.processes import ProcessBackend\n"
+        "from glk_env.bench.runner import run_bench\n"
+        "from glk_env.bench.tasks import peak_rss_bytes\n"
+        "if __name__ == '__main__':\n"
+        "    run = run_bench(pickle.loads(sys.stdin.buffer.read()), ProcessBackend(2))\n"
+        "    assert not run.failures, run.failures\n"
+        "    rss = {**run.peak_rss_bytes, os.getpid(): peak_rss_bytes()}\n"
+        "    print(json.dumps({'wall_s': run.startup_s + run.wall_s, 'parent': os.getpid(),\n"
+        "                      'rss': {str(k): v for k, v in rss.items()}}))\n"
+    )
+    import pickle
+
+    done = subprocess.run([sys.executable, "-c", code], input=pickle.dumps(tasks),
+                          capture_output=True, check=True)
+    return dict(json.loads(done.stdout.decode().strip().splitlines()[-1]))
+
+
 def _load() -> float | None:
     return os.getloadavg()[0] if hasattr(os, "getloadavg") else None
 
@@ -81,9 +113,11 @@ def _timeline(run: Any) -> dict[str, Any]:
 
 
 def _pool_figures(serial: Any, pool: Any) -> dict[str, Any]:
+    """The spawned workers' RSS only: this process's is its lifetime peak (module docstring)."""
+    rss = {k: v for k, v in pool.peak_rss_bytes.items() if k != os.getpid()}
     return {"startup_s": pool.startup_s, "wall_s": pool.wall_s, "close_s": pool.close_s,
             "speedup": serial.wall_s / (pool.startup_s + pool.wall_s),
-            "timeline": _timeline(pool), "rss": pool.peak_rss_bytes}
+            "timeline": _timeline(pool), "rss": rss}
 
 
 def _repeat(tasks: list[Any]) -> dict[str, Any]:
@@ -93,24 +127,26 @@ def _repeat(tasks: list[Any]) -> dict[str, Any]:
     load_before = _load()
     serial = run_bench(tasks, SerialBackend())
     pool = run_bench(tasks, ProcessBackend(2))
+    spawned = run_bench(tasks, ProcessBackend(2, in_parent=False))
     try:
         ray_run = run_bench(tasks, RayBackend(num_cpus=2))
     except RuntimeError as exc:  # e.g. the raylet did not come up in time on a loaded machine
         ray_run = None
         ray_error = str(exc)
-    same = _records(serial.results) == _records(pool.results)
+    same = _records(serial.results) == _records(pool.results) == _records(spawned.results)
+    pools = {"workers_2": _pool_figures(serial, pool),
+             "workers_2_spawned": _pool_figures(serial, spawned)}
     if ray_run is None:
         return {"load_avg_1min": [load_before, _load()], "identical_results": same,
                 "models": sorted(serial.results[0].record["models"]),
-                "serial_s": serial.wall_s, "workers_2": _pool_figures(serial, pool),
-                "ray_local": {"error": ray_error}}
+                "serial_s": serial.wall_s, **pools, "ray_local": {"error": ray_error}}
     same = same and _records(serial.results) == _records(ray_run.results)
     return {
         "load_avg_1min": [load_before, _load()],
         "identical_results": same,
         "models": sorted(serial.results[0].record["models"]),
         "serial_s": serial.wall_s,
-        "workers_2": _pool_figures(serial, pool),
+        **pools,
         "ray_local": {"startup_s": ray_run.startup_s, "wall_s": ray_run.wall_s,
                       "close_s": ray_run.close_s, "speedup": serial.wall_s / ray_run.wall_s,
                       "speedup_incl_startup": serial.wall_s / (
@@ -152,7 +188,16 @@ def run(quick: bool = False) -> dict[str, Any]:
         run_bench(plan_tasks([(warm, None)], None, Protocol(), fps=FPS), SerialBackend())
         rounds = [_repeat(tasks) for _ in range(size["repeats"])]
         single = _single_task_rss(tasks[0])
+        fresh = _fresh_pool_run(tasks)
     pool = _summary(rounds, "workers_2", single)
+    serial_s = statistics.median(r["serial_s"] for r in rounds)
+    fresh_rss = list(fresh["rss"].values())
+    pool["fresh_process"] = {
+        "wall_s": fresh["wall_s"], "speedup": serial_s / fresh["wall_s"],
+        "parent_peak_rss_mb": fresh["rss"][str(fresh["parent"])] / 2.0**20,
+        "peak_rss_ratio": max(fresh_rss) / single}
+    pool["peak_rss_ratio"] = max(pool["peak_rss_ratio"], pool["fresh_process"]["peak_rss_ratio"])
+    spawned = _summary(rounds, "workers_2_spawned", single)
     ray_local = _summary(rounds, "ray_local", single)
     return {"bench_scale": {
         "recordings": size["recordings"],
@@ -162,10 +207,11 @@ def run(quick: bool = False) -> dict[str, Any]:
         "models": rounds[0]["models"],
         "load_avg_1min": [r["load_avg_1min"] for r in rounds],
         "identical_results": all(r["identical_results"] for r in rounds),
-        "serial_s": statistics.median(r["serial_s"] for r in rounds),
+        "serial_s": serial_s,
         "serial_s_per_repeat": [r["serial_s"] for r in rounds],
         "single_recording_peak_rss_mb": single / 2.0**20,
         "workers_2": {**pool, "target_speedup": 1.7, "target_peak_rss_ratio": 1.2},
+        "workers_2_spawned": spawned,
         "ray_local": {**ray_local, "num_cpus": 2, "target_speedup": 1.5},
     }}
 

@@ -150,13 +150,23 @@ def _scale(doc: dict[str, Any] | None) -> list[str]:
            "", "| backend | start-up s | wall s | speedup | target | first task starts s | "
            "utilisation | tail s | peak RSS / single run |",
            "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for label, b in (("--workers 2 (start-up inside the speedup)", w),
-                     (f"Ray local, num_cpus={r.get('num_cpus')} (start-up apart)", r)):
+    rows = [("--workers 2: this process + 1 spawned (start-up inside the speedup)", w),
+            ("2 spawned, this process only collects (before; same definition)",
+             doc.get("workers_2_spawned", {})),
+            (f"Ray local, num_cpus={r.get('num_cpus')} (start-up apart)", r)]
+    for label, b in rows:
+        if not b:
+            continue
         tl = (b.get("timeline_per_repeat") or [{}])[0]
         out.append(f"| {label} | {_f(b.get('startup_s'))} | {_f(b.get('wall_s'))} | "
                    f"{_f(b.get('speedup'), 2)} | {_f(b.get('target_speedup'))} | "
                    f"{_f(tl.get('first_start_s'))} | {_f(tl.get('utilisation'), 2)} | "
                    f"{_f(tl.get('tail_s'))} | {_f(b.get('peak_rss_ratio'), 2)} |")
+    fresh = w.get("fresh_process")
+    if fresh:
+        out += ["", f"`--workers 2` from a fresh interpreter (its first task loads numba's "
+                f"cache): {_f(fresh.get('wall_s'))} s, {_f(fresh.get('speedup'), 2)}x the "
+                f"median serial; the parent's peak RSS {_f(fresh.get('parent_peak_rss_mb'))} MB."]
     return [*out, ""]
 
 

@@ -10,6 +10,8 @@ and yields `TaskOutcome`s as they finish; results are put back in task order and
 merged by `merge_shards`, so the numbers do not depend on the backend or the number of
 workers. Each finished task is written to the cache as soon as it arrives: an interrupted or
 partly failed run keeps everything computed, and a rerun only computes what is missing.
+The local pool (`glk_env.bench.processes.ProcessBackend`) runs tasks in this process and in
+`workers - 1` spawned ones, from one queue ordered longest first.
 """
 
 from __future__ import annotations
@@ -128,7 +130,7 @@ Backend = SerialBackend | ProcessBackend | RayBackend
 
 def make_backend(workers: int = 1, ray_address: str | None = None, ray: bool = False) -> Backend:
     """Ray when `ray` (at `ray_address`, else local with `workers` CPUs when > 1), a process
-    pool when `workers` > 1, else serial."""
+    pool of `workers` processes (this one among them) when `workers` > 1, else serial."""
     if ray:
         return RayBackend(ray_address, workers if workers > 1 and ray_address is None else None)
     return ProcessBackend(workers) if workers > 1 else SerialBackend()

@@ -79,8 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--npz", action="store_true", help="also save per-prediction errors (.npz)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     p.add_argument("--workers", type=int, default=1, metavar="N",
-                   help="local worker processes (default 1: in this process); with --ray "
-                   "and no address, the CPUs of the local Ray instance")
+                   help="local processes that run tasks: this one and N - 1 spawned ones "
+                   "(default 1: in this process only); with --ray and no address, the CPUs "
+                   "of the local Ray instance")
     p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
                    help="run the tasks on Ray: the cluster at ADDRESS ('auto', HOST:6379 or "
                    "ray://HOST:10001), or a local instance when no address is given "
