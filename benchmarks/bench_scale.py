@@ -167,28 +167,22 @@ def _summary(rounds: list[dict[str, Any]], backend: str, single: int) -> dict[st
     out["timeline_per_repeat"] = [p["timeline"] for p in parts]
     rss = sorted(v for p in parts for v in p["rss"].values())
     out["peak_rss_mb_per_worker"] = [v / mb for v in rss]
-    out["peak_rss_ratio"] = max(rss) / single
+    out["peak_rss_ratio"] = max(rss) / single if rss else None  # None: the parent ran all
     return out
 
 
-def run(quick: bool = False) -> dict[str, Any]:
-    """Measure; returns `{"bench_scale": {...}}` (see the module docstring)."""
+def measure(paths: list[str], warm: str, repeats: int) -> dict[str, Any]:
+    """The figures over the recordings `paths` (10 fps CSVs) after a warm-up run of `warm`:
+    the `bench_scale` document without the sizes (see the module docstring)."""
     from glk_env.bench.protocol import Protocol
     from glk_env.bench.runner import SerialBackend, run_bench
     from glk_env.bench.tasks import plan_tasks
-    from glk_env.data.synthetic import generate_default
 
-    size = QUICK if quick else FULL
-    with tempfile.TemporaryDirectory(prefix="glk-bench-scale-") as tmp:
-        paths = [generate_default(tmp, seed=s, duration_s=size["recording_s"], fps=FPS,
-                                  name=f"intersection_s{s:03d}")[0]
-                 for s in range(size["recordings"])]
-        tasks = plan_tasks([(p, None) for p in paths], None, Protocol(), fps=FPS)
-        warm = generate_default(tmp, seed=999, duration_s=10.0, fps=FPS, name="warmup")[0]
-        run_bench(plan_tasks([(warm, None)], None, Protocol(), fps=FPS), SerialBackend())
-        rounds = [_repeat(tasks) for _ in range(size["repeats"])]
-        single = _single_task_rss(tasks[0])
-        fresh = _fresh_pool_run(tasks)
+    tasks = plan_tasks([(p, None) for p in paths], None, Protocol(), fps=FPS)
+    run_bench(plan_tasks([(warm, None)], None, Protocol(), fps=FPS), SerialBackend())
+    rounds = [_repeat(tasks) for _ in range(repeats)]
+    single = _single_task_rss(tasks[0])
+    fresh = _fresh_pool_run(tasks)
     pool = _summary(rounds, "workers_2", single)
     serial_s = statistics.median(r["serial_s"] for r in rounds)
     fresh_rss = list(fresh["rss"].values())
@@ -196,14 +190,12 @@ def run(quick: bool = False) -> dict[str, Any]:
         "wall_s": fresh["wall_s"], "speedup": serial_s / fresh["wall_s"],
         "parent_peak_rss_mb": fresh["rss"][str(fresh["parent"])] / 2.0**20,
         "peak_rss_ratio": max(fresh_rss) / single}
-    pool["peak_rss_ratio"] = max(pool["peak_rss_ratio"], pool["fresh_process"]["peak_rss_ratio"])
+    pool["peak_rss_ratio"] = max(r for r in (pool["peak_rss_ratio"],
+                                             pool["fresh_process"]["peak_rss_ratio"])
+                                 if r is not None)
     spawned = _summary(rounds, "workers_2_spawned", single)
     ray_local = _summary(rounds, "ray_local", single)
-    return {"bench_scale": {
-        "recordings": size["recordings"],
-        "recording_s": size["recording_s"],
-        "fps": FPS,
-        "repeats": size["repeats"],
+    return {
         "models": rounds[0]["models"],
         "load_avg_1min": [r["load_avg_1min"] for r in rounds],
         "identical_results": all(r["identical_results"] for r in rounds),
@@ -213,7 +205,22 @@ def run(quick: bool = False) -> dict[str, Any]:
         "workers_2": {**pool, "target_speedup": 1.7, "target_peak_rss_ratio": 1.2},
         "workers_2_spawned": spawned,
         "ray_local": {**ray_local, "num_cpus": 2, "target_speedup": 1.5},
-    }}
+    }
+
+
+def run(quick: bool = False) -> dict[str, Any]:
+    """Measure; returns `{"bench_scale": {...}}` (see the module docstring)."""
+    from glk_env.data.synthetic import generate_default
+
+    size = QUICK if quick else FULL
+    with tempfile.TemporaryDirectory(prefix="glk-bench-scale-") as tmp:
+        paths = [str(generate_default(tmp, seed=s, duration_s=size["recording_s"], fps=FPS,
+                                      name=f"intersection_s{s:03d}")[0])
+                 for s in range(size["recordings"])]
+        warm = str(generate_default(tmp, seed=999, duration_s=10.0, fps=FPS, name="warmup")[0])
+        figures = measure(paths, warm, size["repeats"])
+    return {"bench_scale": {"recordings": size["recordings"], "recording_s": size["recording_s"],
+                            "fps": FPS, "repeats": size["repeats"], **figures}}
 
 
 if __name__ == "__main__":
