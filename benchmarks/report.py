@@ -20,6 +20,7 @@ def _f(x: Any, digits: int = 1) -> str:
 
 
 def render(doc: dict[str, Any], source: str) -> str:
+    """The Markdown page of one benchmark JSON (`source`: its path, for the command line)."""
     m = doc.get("machine", {})
     out = [
         "# Speed figures",
@@ -33,94 +34,117 @@ def render(doc: dict[str, Any], source: str) -> str:
     ]
     if doc.get("note"):
         out += [f"Note: {doc['note']}.", ""]
+    out += _predictors(doc) + _jit(doc.get("jit")) + _interactive(doc)
+    out += _wrapper(doc.get("wrapper")) + _replay(doc.get("replay"))
+    out += _learned(doc.get("learned_inference")) + _scale(doc.get("bench_scale"))
+    return "\n".join(out)
+
+
+def _predictors(doc: dict[str, Any]) -> list[str]:
     preds = doc.get("predictors", {})
     ref = doc.get("reference_loop", {})
     hw = doc.get("highway_env", {})
     sizes = sorted({int(n) for v in preds.values() for n in v}, key=int)
-    if ref:
-        out += [
-            "## Predictors (horizon 60 steps on curved lanes)",
-            "",
-            "`agent_steps_per_s` = agents x steps / wall time of one `predict`;"
-            " `vs_reference_loop` and `vs_highway_env`: how many times faster than a per-agent"
-            " Python loop of Algorithm 1 and than highway-env's"
-            " `predict_trajectory_constant_speed` per agent-step; `vs_write_bound`: our time over"
-            " the time to fill an array the size of the output (1 is the memory bound).",
-            "",
-            "`seconds`: one whole `predict` (association + routes + compiled rollout; the"
-            " model keeps its `MapIndex`); `rollout`: the kernel alone on the prepared plan.",
-            "",
-            "| predictor | N | seconds (ms) | rollout (ms) | agent-steps/s | vs reference loop |"
-            " vs highway-env | vs write bound |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|",
-        ]
-        for name, per_n in preds.items():
-            for n in sizes:
-                r = per_n.get(str(n))
-                if not r or "vs_reference_loop" not in r:
-                    continue
-                out.append(
-                    f"| {name} | {n} | {_f(1e3 * r.get('seconds', float('nan')), 3)} | "
-                    f"{_f(1e3 * r.get('rollout_seconds', float('nan')), 3)} | "
-                    f"{_f(r['agent_steps_per_s'])} | "
-                    f"{_f(r['vs_reference_loop'])} | {_f(r['vs_highway_env'])} | "
-                    f"{_f(r['vs_write_bound'])} |"
-                )
-        out += ["", "| N | reference loop agent-steps/s | highway-env agent-steps/s |",
-                "|---:|---:|---:|"]
-        for n in sorted(ref, key=int):
-            out.append(f"| {n} | {_f(ref[n]['agent_steps_per_s'])} | "
-                       f"{_f(hw.get(n, {}).get('agent_steps_per_s'))} |")
-        out.append("")
-    jit = doc.get("jit")
-    if jit:
-        out += [f"numba: cold compile in a fresh process with an empty cache "
-                f"{_f(jit.get('cold_compile_s'))} s ({_f(jit.get('cold_compile_cpu_s'))} s CPU), "
-                f"a warm (cached) start {_f(jit.get('warm_s'), 2)} s; "
-                f"{jit.get('threads')} threads.", ""]
+    if not ref:
+        return []
+    out = [
+        "## Predictors (horizon 60 steps on curved lanes)",
+        "",
+        "`agent_steps_per_s` = agents x steps / wall time of one `predict`;"
+        " `vs_reference_loop` and `vs_highway_env`: how many times faster than a per-agent"
+        " Python loop of Algorithm 1 and than highway-env's"
+        " `predict_trajectory_constant_speed` per agent-step; `vs_write_bound`: our time over"
+        " the time to fill an array the size of the output (1 is the memory bound).",
+        "",
+        "`seconds`: one whole `predict` (association + routes + compiled rollout; the"
+        " model keeps its `MapIndex`); `rollout`: the kernel alone on the prepared plan.",
+        "",
+        "| predictor | N | seconds (ms) | rollout (ms) | agent-steps/s | vs reference loop |"
+        " vs highway-env | vs write bound |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for name, per_n in preds.items():
+        for n in sizes:
+            r = per_n.get(str(n))
+            if not r or "vs_reference_loop" not in r:
+                continue
+            out.append(
+                f"| {name} | {n} | {_f(1e3 * r.get('seconds', float('nan')), 3)} | "
+                f"{_f(1e3 * r.get('rollout_seconds', float('nan')), 3)} | "
+                f"{_f(r['agent_steps_per_s'])} | "
+                f"{_f(r['vs_reference_loop'])} | {_f(r['vs_highway_env'])} | "
+                f"{_f(r['vs_write_bound'])} |"
+            )
+    out += ["", "| N | reference loop agent-steps/s | highway-env agent-steps/s |",
+            "|---:|---:|---:|"]
+    for n in sorted(ref, key=int):
+        out.append(f"| {n} | {_f(ref[n]['agent_steps_per_s'])} | "
+                   f"{_f(hw.get(n, {}).get('agent_steps_per_s'))} |")
+    out.append("")
+    return out
+
+
+def _jit(jit: dict[str, Any] | None) -> list[str]:
+    if not jit:
+        return []
+    return [f"numba: cold compile in a fresh process with an empty cache "
+            f"{_f(jit.get('cold_compile_s'))} s ({_f(jit.get('cold_compile_cpu_s'))} s CPU), "
+            f"a warm (cached) start {_f(jit.get('warm_s'), 2)} s; "
+            f"{jit.get('threads')} threads.", ""]
+
+
+def _interactive(doc: dict[str, Any]) -> list[str]:
     pf = doc.get("particle_filter")
-    if pf:
-        out += ["## Interactive models", "",
-                f"Particle filter update, {pf.get('vehicles')} vehicles x "
-                f"{pf.get('particles')} particles: {_f(pf.get('update_ms'), 3)} ms mean "
-                f"(target < {pf.get('target_update_ms', 1.0)} ms).", "",
-                "| predictor | N | agent-steps/s | predict ms | observe ms |",
-                "|---|---:|---:|---:|---:|"]
-        for name in ("ls-idm", "glk-idm"):
-            for n, r in sorted(preds.get(name, {}).items(), key=lambda kv: int(kv[0])):
-                out.append(f"| {name} | {n} | {_f(r.get('agent_steps_per_s'))} | "
-                           f"{_f(r.get('predict_ms'), 2)} | {_f(r.get('observe_ms'), 2)} |")
-        out.append("")
-    wrapper = doc.get("wrapper")
-    if wrapper:
-        out += ["## PredictionWrapper overhead", "",
-                "Wrapped step time / bare step time - 1, glk-cv features and three scored models,"
-                " same seed and actions (target < 0.05).", "",
-                "| env | overhead ratio | wrapper update only | bare step ms |",
-                "|---|---:|---:|---:|"]
-        for env_id, r in wrapper.items():
-            bare = r.get("bare_step_ms", r.get("bare_ms"))
-            out.append(f"| {env_id} | {_f(r.get('overhead_ratio'), 3)} | "
-                       f"{_f(r.get('wrapper_only_ratio'), 3)} | {_f(bare)} |")
-        out.append("")
-    rep = doc.get("replay")
-    if rep:
-        out += ["## Replay env", "",
-                f"{rep.get('vehicles')} replayed vehicles in view, no rendering.", "",
-                "| mode | steps/s |", "|---|---:|",
-                f"| LogReplay | {_f(rep.get('steps_per_s'))} |",
-                f"| ContinuousAction | {_f(rep.get('continuous_steps_per_s'))} |",
-                f"| reactive IDM | {_f(rep.get('idm_steps_per_s'))} |",
-                f"| LogReplay + PredictionWrapper (glk-cv features, glk-cv scored) | "
-                f"{_f(rep.get('wrapped_steps_per_s'))} |",
-                f"| LogReplay + PredictionWrapper (glk-idm features; cv, glk-cv, glk-idm "
-                f"scored) | {_f(rep.get('wrapped_idm_steps_per_s'))} |",
-                f"| highway-fast-v0 (same run) | {_f(rep.get('highway_fast_steps_per_s'))} |",
-                "",
-                f"`vs_highway_fast` = {_f(rep.get('vs_highway_fast'))}x (targets: >= 1000 steps/s"
-                " and >= 10x).", ""]
-    out += _learned(doc.get("learned_inference")) + _scale(doc.get("bench_scale"))
-    return "\n".join(out)
+    preds = doc.get("predictors", {})
+    if not pf:
+        return []
+    out = ["## Interactive models", "",
+            f"Particle filter update, {pf.get('vehicles')} vehicles x "
+            f"{pf.get('particles')} particles: {_f(pf.get('update_ms'), 3)} ms mean "
+            f"(target < {pf.get('target_update_ms', 1.0)} ms).", "",
+            "| predictor | N | agent-steps/s | predict ms | observe ms |",
+            "|---|---:|---:|---:|---:|"]
+    for name in ("ls-idm", "glk-idm"):
+        for n, r in sorted(preds.get(name, {}).items(), key=lambda kv: int(kv[0])):
+            out.append(f"| {name} | {n} | {_f(r.get('agent_steps_per_s'))} | "
+                       f"{_f(r.get('predict_ms'), 2)} | {_f(r.get('observe_ms'), 2)} |")
+    out.append("")
+    return out
+
+
+def _wrapper(wrapper: dict[str, Any] | None) -> list[str]:
+    if not wrapper:
+        return []
+    out = ["## PredictionWrapper overhead", "",
+            "Wrapped step time / bare step time - 1, glk-cv features and three scored models,"
+            " same seed and actions (target < 0.05).", "",
+            "| env | overhead ratio | wrapper update only | bare step ms |",
+            "|---|---:|---:|---:|"]
+    for env_id, r in wrapper.items():
+        bare = r.get("bare_step_ms", r.get("bare_ms"))
+        out.append(f"| {env_id} | {_f(r.get('overhead_ratio'), 3)} | "
+                   f"{_f(r.get('wrapper_only_ratio'), 3)} | {_f(bare)} |")
+    out.append("")
+    return out
+
+
+def _replay(rep: dict[str, Any] | None) -> list[str]:
+    if not rep:
+        return []
+    return ["## Replay env", "",
+            f"{rep.get('vehicles')} replayed vehicles in view, no rendering.", "",
+            "| mode | steps/s |", "|---|---:|",
+            f"| LogReplay | {_f(rep.get('steps_per_s'))} |",
+            f"| ContinuousAction | {_f(rep.get('continuous_steps_per_s'))} |",
+            f"| reactive IDM | {_f(rep.get('idm_steps_per_s'))} |",
+            f"| LogReplay + PredictionWrapper (glk-cv features, glk-cv scored) | "
+            f"{_f(rep.get('wrapped_steps_per_s'))} |",
+            f"| LogReplay + PredictionWrapper (glk-idm features; cv, glk-cv, glk-idm "
+            f"scored) | {_f(rep.get('wrapped_idm_steps_per_s'))} |",
+            f"| highway-fast-v0 (same run) | {_f(rep.get('highway_fast_steps_per_s'))} |",
+            "",
+            f"`vs_highway_fast` = {_f(rep.get('vs_highway_fast'))}x (targets: >= 1000 steps/s"
+            " and >= 10x).", ""]
 
 
 def _learned(doc: dict[str, Any] | None) -> list[str]:
