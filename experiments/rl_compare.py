@@ -33,7 +33,8 @@ reports the online ADE/FDE. Measured on this 2-core machine (shared, 2026-12-18)
 with 2 SubprocVecEnv workers, two runs side by side (issue 17's runs): about 260 env steps/s
 for `base`, 160-175 for `+glk-cv` and `+shuffled` on the reactive replay env, about 65 for
 `+oracle` (a look-ahead copy of the env per step); highway-fast-v0 about 55, intersection-v2
-about 29 (issue 17's figures).
+about 29 (issue 17's figures). With the configs' 10 Hz sub-steps (docs/rl.md) and four other
+agents on the machine, issue 17's final runs trained at 13-120 env steps/s (`+oracle` 13-43).
 
 Several workers can fill one grid (each a single `--envs E --variants V --seeds S` call into
 the same `--runs-dir`); `--reuse-only` then writes the report of the whole grid from the
@@ -513,10 +514,16 @@ def _result_lines(summary: Sequence[Mapping[str, Any]]) -> list[str]:
     for s in tested:
         lines.append(f"- {s['env']}, `{s['variant']}`: {s['verdict']}; return effect "
                      f"{_effect(s, 'return')}, crash-rate effect {_effect(s, 'crashed')}.")
-    if tested and all(not (math.isfinite(s["p"]) and s["p"] < 0.05) for s in tested):
+    significant = [s for s in tested if math.isfinite(s["p"]) and s["p"] < 0.05]
+    if tested and not significant:
         lines += ["", "In plain words: at this budget and number of seeds, no prediction "
                   "variant changed the evaluation return significantly compared with the base "
                   "observation."]
+    elif significant:
+        named = ", ".join(f"{s['env']} `{s['variant']}` ({_effect(s, 'return')}, "
+                          f"p = {s['p']:.3f})" for s in significant)
+        lines += ["", f"In plain words: the evaluation return differed significantly from the "
+                  f"base observation's for {named}; every other variant did not."]
     return lines
 
 
@@ -551,7 +558,9 @@ def write_markdown(
         "",
         "Caveats: a few seeds and a small budget give low power; a non-significant result "
         "is not evidence of no effect. Learning curves: `rl_compare_curves.png`; final "
-        "metrics: `rl_compare_final.png`; per-run numbers: `rl_compare.csv`.",
+        "metrics: `rl_compare_final.png`; per-run numbers: `rl_compare.csv`. Why earlier "
+        "runs collapsed, the fix in the run configs and the pilot behind the seed count: "
+        "`docs/rl.md`.",
         "",
         "## Reproduce",
         "",
