@@ -46,6 +46,9 @@ observation:
   - cv
   - glk-cv
   predictor_params:
+    glk-cv:  # the glk-cv defaults when these runs were trained (before issue 15 part 4)
+      sigma_cv2: 0.2
+      sigma_ls2: 1.8
     glk-idm:
       min_observations: 4
 features:
