@@ -254,7 +254,12 @@ def blend_rollout_reference(
 def kernel_array(value: np.ndarray, shape: tuple[int, ...], dtype: type = np.float64) -> np.ndarray:
     """A fresh writable C-contiguous copy of `value` broadcast to `shape` (the one array type
     the compiled kernels are built for: readonly or strided inputs would compile again)."""
-    return np.array(np.broadcast_to(np.asarray(value, dtype=dtype), shape), order="C")
+    a: np.ndarray = np.asarray(value, dtype=dtype)
+    if a.shape == shape:
+        return np.array(a, order="C")
+    out: np.ndarray = np.empty(shape, dtype)
+    out[...] = a  # an assignment broadcasts in C; np.broadcast_to cost ~10 us a call
+    return out
 
 
 def rollout_outputs(

@@ -51,6 +51,7 @@ from glk_env.predictors.blend import (
     glk_jacobian,
     glk_rollout,
     glk_step,
+    kernel_array,
     lane_snap_step,
 )
 from glk_env.predictors.cv import (
@@ -304,8 +305,7 @@ class LaneFollowingPredictor(Predictor):
             # glk_gain of the (validated) [4] variances, computed once and repeated per row
             cv, ls = self.sigma_cv2, self.sigma_ls2
             total = cv + ls
-            return (np.broadcast_to(cv / total, (r, 4)),
-                    np.broadcast_to(cv * ls / total, (r, 4)))
+            return kernel_array(cv / total, (r, 4)), kernel_array(cv * ls / total, (r, 4))
         if self.blend == "glk":
             ls2 = np.broadcast_to(self.sigma_ls2, (r, 4))
             if self.remark1:

@@ -12,6 +12,7 @@ every group of models sharing one `PlanParams`. The row building is compiled
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -101,6 +102,15 @@ class PlanParams:
     route_margin: float
     route_model: str = "cues"
     route_cues: RouteCues = RouteCues()  # noqa: RUF009 (frozen: one shared default is safe)
+
+    def __hash__(self) -> int:
+        # frozen, so hashed once: `predict_together` keys its dicts by these every step, and
+        # the generated hash walks every field of the nested RouteCues each time
+        cached = self.__dict__.get("_hash")
+        if cached is None:
+            cached = hash(tuple(getattr(self, f.name) for f in dataclasses.fields(self)))
+            object.__setattr__(self, "_hash", cached)
+        return int(cached)
 
 
 def scene_association(
