@@ -13,8 +13,8 @@ import glk_env.predictors.lane_plan as lane_plan
 from glk_env.geometry.lane_map import LaneMap
 from glk_env.geometry.map_index import MapIndex
 from glk_env.predictors import make
-from glk_env.predictors.cue_rows import _window_steps, plan_cue_loglik, yaw_rate_rows
-from glk_env.predictors.route_cues import CUES, RouteCues, yaw_rate
+from glk_env.predictors.cue_rows import plan_cue_loglik, yaw_rate_rows
+from glk_env.predictors.route_cues import CUES, RouteCues, yaw_rate, yaw_window_steps
 from glk_env.scene import AgentHistory, Scene
 
 
@@ -34,7 +34,7 @@ def test_yaw_rate_kernel_equals_reference(seed, n, h, dt, window):
     valid = rng.random(n) > 0.2
     omega, known = yaw_rate(hist, valid, window)
     fast, fast_known = yaw_rate_rows(hist.heading, hist.valid, valid,
-                                     _window_steps(h, dt, window), dt)
+                                     yaw_window_steps(h, dt, window), dt)
     np.testing.assert_array_equal(fast_known, known)
     np.testing.assert_allclose(fast, omega, rtol=1e-12, atol=1e-12)
 

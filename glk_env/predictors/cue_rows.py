@@ -23,7 +23,13 @@ from numba import njit
 from glk_env.geometry.association import Association
 from glk_env.geometry.routes import RouteBatch
 from glk_env.predictors.params import BACKENDS, check_choice
-from glk_env.predictors.route_cues import RouteCues, loglik_rows, route_loglik, yaw_rate
+from glk_env.predictors.route_cues import (
+    RouteCues,
+    loglik_rows,
+    route_loglik,
+    yaw_rate,
+    yaw_window_steps,
+)
 from glk_env.scene import Scene
 
 __all__ = ["plan_cue_loglik", "yaw_rate_rows"]
@@ -87,11 +93,6 @@ def _gather_rows(row_agent: np.ndarray, row_col: np.ndarray, s: np.ndarray, d: n
     return s_, d_, v_, h_, w_, ok
 
 
-def _window_steps(history_steps: int, dt: float, window_s: float) -> int:
-    """The history steps `yaw_rate` fits: the newest and those within `window_s`."""
-    return min(history_steps, max(2, math.floor(window_s / dt + 1e-9) + 1))
-
-
 def plan_cue_loglik(
     scene: Scene, cues: RouteCues, assoc: Association, routes: RouteBatch,
     row_agent: np.ndarray, row_col: np.ndarray, row_route: np.ndarray,
@@ -116,7 +117,7 @@ def plan_cue_loglik(
         omega, known = np.zeros(n), np.zeros(n, bool)
     else:
         omega, known = yaw_rate_rows(hist.heading, hist.valid, scene.valid,
-                                     _window_steps(hist.num_steps, hist.dt, cues.yaw_window_s),
+                                     yaw_window_steps(hist.num_steps, hist.dt, cues.yaw_window_s),
                                      float(hist.dt))
     s_, d_, v_, h_, w_, ok = _gather_rows(row_agent, row_col, assoc.s, assoc.d,
                                           scene.velocity, scene.heading, omega, known)

@@ -71,6 +71,7 @@ __all__ = [
     "route_loglik",
     "route_loglik_reference",
     "yaw_rate",
+    "yaw_window_steps",
 ]
 
 CUES: tuple[str, ...] = ("yaw", "lateral", "speed")
@@ -144,6 +145,12 @@ class RouteCues:
                 self.curvature_window_m, self.floor)
 
 
+def yaw_window_steps(history_steps: int, dt: float, window_s: float) -> int:
+    """The history steps the yaw-rate fit reads: the newest and those within `window_s` (s)
+    of it, at least 2, at most `history_steps` (steps `dt` s apart)."""
+    return min(history_steps, max(2, math.floor(window_s / dt + 1e-9) + 1))
+
+
 def yaw_rate(
     history: AgentHistory | None, valid: np.ndarray, window_s: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -158,7 +165,7 @@ def yaw_rate(
     if history is None or history.num_steps < 2 or n == 0:
         return np.zeros(n), np.zeros(n, bool)
     h = history.num_steps
-    k = min(h, max(2, math.floor(window_s / history.dt + 1e-9) + 1))
+    k = yaw_window_steps(h, history.dt, window_s)
     ok = history.valid[:, h - k:] & valid[:, None]
     t = (np.arange(k) - (k - 1)) * history.dt
     head = np.where(history.valid[:, h - k:], history.heading[:, h - k:], 0.0)
