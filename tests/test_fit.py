@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import FIT_WINDOW as SHORT
 
 from glk_env.bench import Protocol, evaluate_recording
 from glk_env.bench.fit import (
@@ -16,13 +17,10 @@ from glk_env.bench.fit import (
     fit_recording,
     fitted_params,
     glk_gain_noise,
-    stack_instants,
     stacked_nll,
 )
 from glk_env.cli import bench as bench_cli
 from glk_env.cli import fit as fit_cli
-from glk_env.data.io import load_recording
-from glk_env.data.synthetic import default_recording_paths
 from glk_env.predictors import make
 from glk_env.predictors.param_file import (
     PARAMS_FORMAT,
@@ -32,27 +30,15 @@ from glk_env.predictors.param_file import (
     write_params,
 )
 
-SHORT = Protocol(duration_s=8.0, interval_s=1.0)  # a short window of the synthetic recording
-
-
-@pytest.fixture(scope="module")
-def recording():
-    csv, lanes = default_recording_paths()
-    return load_recording(csv, lanes=lanes)
-
-
-@pytest.fixture(scope="module")
-def stacked(recording):
-    return stack_instants(fit_instants(recording, SHORT))
-
 
 @pytest.mark.parametrize("model", ["cv", "cv-turn", "ls-cv", "glk-cv", "glk-cv-mm"])
-def test_the_objective_is_the_bench_nll_and_stacking_changes_nothing(recording, stacked, model):
+def test_the_objective_is_the_bench_nll_and_stacking_changes_nothing(fit_synthetic, fit_stacked,
+                                                                     model):
     p = make(model, sigma_cv2=0.3) if model != "ls-cv" else make(model, sigma_ls2=0.5)
-    bench = evaluate_recording(recording, [p], SHORT).record["models"][model]["nll"]
-    reference = bench_nll(p, fit_instants(recording, SHORT), SHORT)
+    bench = evaluate_recording(fit_synthetic, [p], SHORT).record["models"][model]["nll"]
+    reference = bench_nll(p, fit_instants(fit_synthetic, SHORT), SHORT)
     np.testing.assert_allclose(reference, bench, rtol=1e-12)
-    np.testing.assert_allclose(stacked_nll(p, stacked, SHORT), bench, rtol=1e-9)
+    np.testing.assert_allclose(stacked_nll(p, fit_stacked, SHORT), bench, rtol=1e-9)
 
 
 def test_gain_and_noise_are_theorem_1_and_invert():
@@ -62,22 +48,22 @@ def test_gain_and_noise_are_theorem_1_and_invert():
     np.testing.assert_allclose([q / (1 - k), q / k], [0.2, 1.8])
 
 
-def test_fit_improves_the_nll_over_a_bad_start(stacked):
+def test_fit_improves_the_nll_over_a_bad_start(fit_stacked):
     bad = {"sigma_cv2": 50.0, "sigma_ls2": 1e-3}  # K ~ 1 and a huge noise: both wrong
-    fit = fit_model("glk-cv", stacked, SHORT, start=bad, max_evals=12)
+    fit = fit_model("glk-cv", fit_stacked, SHORT, start=bad, max_evals=12)
     assert fit.evaluations <= 12
-    assert fit.nll_start == pytest.approx(stacked_nll(make("glk-cv", **bad), stacked, SHORT))
+    assert fit.nll_start == pytest.approx(stacked_nll(make("glk-cv", **bad), fit_stacked, SHORT))
     assert fit.nll < fit.nll_start - 0.5
     # what the fit reports is what the model scores with the reported parameters
-    got = stacked_nll(make("glk-cv", **fit.params), stacked, SHORT)
+    got = stacked_nll(make("glk-cv", **fit.params), fit_stacked, SHORT)
     assert got == pytest.approx(fit.nll, rel=1e-12)
     k, q = glk_gain_noise(fit.params["sigma_cv2"], fit.params["sigma_ls2"])
     assert fit.gain == pytest.approx([float(k)] * 4)
     assert fit.noise == pytest.approx([float(q)] * 4)
 
 
-def test_pos_vel_components_fit_four_values(stacked):
-    fit = fit_model("glk-cv", stacked, SHORT, components="pos-vel", max_evals=10,
+def test_pos_vel_components_fit_four_values(fit_stacked):
+    fit = fit_model("glk-cv", fit_stacked, SHORT, components="pos-vel", max_evals=10,
                     start={"sigma_cv2": [5.0, 5.0], "sigma_ls2": 0.01})
     cv = fit.params["sigma_cv2"]
     assert isinstance(cv, list) and len(cv) == 4 and cv[0] == cv[1] and cv[2] == cv[3]
@@ -85,19 +71,19 @@ def test_pos_vel_components_fit_four_values(stacked):
     assert fit.start["sigma_cv2"] == [5.0, 5.0, 5.0, 5.0]
 
 
-def test_fit_refuses_what_it_cannot_fit(stacked, recording):
+def test_fit_refuses_what_it_cannot_fit(fit_stacked, fit_synthetic):
     assert fitted_params("cv") == ("sigma_cv2",)
     assert fitted_params("glk-cv") == ("sigma_cv2", "sigma_ls2")
     with pytest.raises(ValueError, match="stateful"):
-        fit_model("glk-idm", stacked, SHORT, max_evals=2)
+        fit_model("glk-idm", fit_stacked, SHORT, max_evals=2)
     with pytest.raises(ValueError, match="sigma_ls2"):
-        fit_model("cv", stacked, SHORT, start={"sigma_ls2": 1.0})
+        fit_model("cv", fit_stacked, SHORT, start={"sigma_ls2": 1.0})
     with pytest.raises(ValueError, match="max_evals"):
-        fit_model("cv", stacked, SHORT, max_evals=0)
+        fit_model("cv", fit_stacked, SHORT, max_evals=0)
     with pytest.raises(ValueError, match="components"):
-        fit_model("cv", stacked, SHORT, components="diag")
+        fit_model("cv", fit_stacked, SHORT, components="diag")
     with pytest.raises(ValueError, match="nothing to fit"):
-        fit_recording(recording, ["cv"], Protocol(start_s=1e6))
+        fit_recording(fit_synthetic, ["cv"], Protocol(start_s=1e6))
 
 
 def _doc(**models):
@@ -184,7 +170,7 @@ def test_glk_bench_refuses_a_bad_params_file(tmp_path, capsys):
     assert "models.glk-cv.sigma_ls2" in capsys.readouterr().err
 
 
-def test_only_the_glk_blends_report_a_gain(stacked):
-    assert fit_model("ls-cv", stacked, SHORT, max_evals=2).gain is None  # K = I
-    assert fit_model("cv", stacked, SHORT, max_evals=2).gain is None
-    assert fit_model("glk-cv-mm", stacked, SHORT, max_evals=2).gain is not None
+def test_only_the_glk_blends_report_a_gain(fit_stacked):
+    assert fit_model("ls-cv", fit_stacked, SHORT, max_evals=2).gain is None  # K = I
+    assert fit_model("cv", fit_stacked, SHORT, max_evals=2).gain is None
+    assert fit_model("glk-cv-mm", fit_stacked, SHORT, max_evals=2).gain is not None

@@ -8,16 +8,15 @@ import json
 
 import numpy as np
 import pytest
+from conftest import FIT_WINDOW as SHORT
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from glk_env.bench import Protocol, evaluate_recording
+from glk_env.bench import evaluate_recording
 from glk_env.bench.fit import (
     OBJECTIVES,
-    fit_instants,
     fit_model,
     fit_recording,
-    stack_instants,
     stacked_nll,
 )
 from glk_env.bench.fit_gain_scale import (
@@ -32,14 +31,10 @@ from glk_env.bench.fit_gain_scale import (
     stacked_prediction,
 )
 from glk_env.cli import fit as fit_cli
-from glk_env.data.io import load_recording
-from glk_env.data.synthetic import default_recording_paths
 from glk_env.geometry import LaneMap
 from glk_env.predictors import make
 from glk_env.predictors.param_file import load_params
 from glk_env.scene import Scene
-
-SHORT = Protocol(duration_s=8.0, interval_s=1.0)
 
 
 def _arc(radius: float, n: int) -> np.ndarray:
@@ -135,68 +130,58 @@ def test_ml_scale_is_the_closed_form_and_recovers_a_known_scale():
         assert _nll(aligned, truth, c * f) > nll
 
 
-@pytest.fixture(scope="module")
-def recording():
-    csv, lanes = default_recording_paths()
-    return load_recording(csv, lanes=lanes)
-
-
-@pytest.fixture(scope="module")
-def stacked(recording):
-    return stack_instants(fit_instants(recording, SHORT))
-
-
-def test_rescaling_a_prediction_equals_predicting_with_scaled_variances(stacked):
+def test_rescaling_a_prediction_equals_predicting_with_scaled_variances(fit_stacked):
     base = {"sigma_cv2": 0.2, "sigma_ls2": 1.8}
-    aligned = stacked_prediction(make("glk-cv", **base), stacked, SHORT)
+    aligned = stacked_prediction(make("glk-cv", **base), fit_stacked, SHORT)
     for c in (0.05, 3.0, 400.0):
-        direct = stacked_nll(make("glk-cv", **scaled_variances(base, c)), stacked, SHORT)
-        assert _nll(aligned, stacked.truth, c) == pytest.approx(direct, rel=1e-9)
+        direct = stacked_nll(make("glk-cv", **scaled_variances(base, c)), fit_stacked, SHORT)
+        assert _nll(aligned, fit_stacked.truth, c) == pytest.approx(direct, rel=1e-9)
 
 
-def test_split_fit_takes_the_gain_by_ade_and_the_scale_by_likelihood(recording, stacked):
-    fit = fit_gain_scale("glk-cv", stacked, SHORT, max_evals=20)
+def test_split_fit_takes_the_gain_by_ade_and_the_scale_by_likelihood(fit_synthetic, fit_stacked):
+    fit = fit_gain_scale("glk-cv", fit_stacked, SHORT, max_evals=20)
     k = fit.gain[0]
     assert GAIN_BOUNDS[0] <= k <= GAIN_BOUNDS[1] and fit.objective == "ade-scale"
     assert fit.evaluations <= 21
     # the ADE is no worse than at the hand-set K = 0.1 or near the bounds (its grid points)
     for gain in (GAIN_BOUNDS[0], 0.1, GAIN_BOUNDS[1]):
         p = make("glk-cv", sigma_cv2=0.2, sigma_ls2=0.2 * (1 - gain) / gain)
-        assert fit.ade <= _ade(stacked_prediction(p, stacked, SHORT), stacked.truth) + 1e-12
+        assert fit.ade <= _ade(stacked_prediction(p, fit_stacked, SHORT), fit_stacked.truth) + 1e-12
     # the reported numbers are what the model scores with the reported parameters, on the
     # bench itself
-    bench = evaluate_recording(recording, [make("glk-cv", **fit.params)], SHORT)
+    bench = evaluate_recording(fit_synthetic, [make("glk-cv", **fit.params)], SHORT)
     scores = bench.record["models"]["glk-cv"]
     assert scores["ade"] == pytest.approx(fit.ade, rel=1e-9)
     assert scores["nll"] == pytest.approx(fit.nll, rel=1e-9)
     # the scale is a likelihood optimum at that gain: c e^{+-0.02} scores worse
     params = {k_: np.asarray(v) for k_, v in fit.params.items()}
     for f in (np.exp(-0.02), np.exp(0.02)):
-        assert stacked_nll(make("glk-cv", **scaled_variances(params, f)), stacked, SHORT) > fit.nll
+        scaled = make("glk-cv", **scaled_variances(params, f))
+        assert stacked_nll(scaled, fit_stacked, SHORT) > fit.nll
     # Theorem 1 in the fitted values: K = s_cv^2 / (s_cv^2 + s_ls^2)
     assert k == pytest.approx(fit.params["sigma_cv2"] / (fit.params["sigma_cv2"]
                                                         + fit.params["sigma_ls2"]), rel=1e-12)
 
 
-def test_pos_vel_split_fit_has_two_gains(stacked):
-    fit = fit_gain_scale("glk-cv", stacked, SHORT, components="pos-vel", max_evals=12,
+def test_pos_vel_split_fit_has_two_gains(fit_stacked):
+    fit = fit_gain_scale("glk-cv", fit_stacked, SHORT, components="pos-vel", max_evals=12,
                          start={"sigma_cv2": [0.1, 0.4]})
     assert fit.gain[0] == fit.gain[1] and fit.gain[2] == fit.gain[3]
     cv = fit.params["sigma_cv2"]
     assert isinstance(cv, list) and cv[2] / cv[0] == pytest.approx(4.0)  # the start's p : v
 
 
-def test_models_without_a_gain_take_the_nll_fit(recording, stacked):
+def test_models_without_a_gain_take_the_nll_fit(fit_synthetic, fit_stacked):
     assert has_gain("glk-cv") and has_gain("glk-cv-mm")
     assert not has_gain("ls-cv") and not has_gain("cv")
     with pytest.raises(ValueError, match="no GLK gain"):
-        fit_gain_scale("ls-cv", stacked, SHORT, max_evals=2)
+        fit_gain_scale("ls-cv", fit_stacked, SHORT, max_evals=2)
     with pytest.raises(ValueError, match="stateful"):
-        fit_gain_scale("glk-idm", stacked, SHORT, max_evals=2)
+        fit_gain_scale("glk-idm", fit_stacked, SHORT, max_evals=2)
     with pytest.raises(ValueError, match="objective"):
-        fit_recording(recording, ["cv"], SHORT, objective="ade")
-    split = fit_recording(recording, ["cv"], SHORT, max_evals=4, objective="ade-scale")["cv"]
-    joint = fit_model("cv", stacked, SHORT, max_evals=4)
+        fit_recording(fit_synthetic, ["cv"], SHORT, objective="ade")
+    split = fit_recording(fit_synthetic, ["cv"], SHORT, max_evals=4, objective="ade-scale")["cv"]
+    joint = fit_model("cv", fit_stacked, SHORT, max_evals=4)
     assert split.objective == "ade-scale" and split.params == joint.params
 
 
