@@ -96,32 +96,40 @@ def project_point(
     if window < 0:
         hint = lo
         window = hi - lo + 1
+    # Every array is read inside the candidate loop only, and the chosen candidate's values
+    # travel as scalars: an array read after the loop (or in one branch only) leaves numba's
+    # reference-count pruning an incref / decref pair per array in the caller's step loop,
+    # which cost ~8x this whole projection.
     best_i = -1
     best_d2 = np.inf
     best_f = lo
-    best_rx = best_ry = best_al = 0.0
+    best_rx = best_ry = best_al = best_ux = best_uy = best_ln = best_s0 = 0.0
     # the candidate after the first minimum, for the tie rule
     next_d2 = np.inf
     next_f = lo
-    next_rx = next_ry = next_al = 0.0
+    next_rx = next_ry = next_al = next_ux = next_uy = next_ln = next_s0 = 0.0
     for i in range(window + 1):
         f = min(max(hint - 1 + i, lo), hi)
-        rx, ry, al, d2 = clamped_sq_distance(px, py, ax[f], ay[f], ux[f], uy[f], ln[f])
+        fux, fuy, fln, fs0 = ux[f], uy[f], ln[f], s0[f]
+        rx, ry, al, d2 = clamped_sq_distance(px, py, ax[f], ay[f], fux, fuy, fln)
         if i == 0 or d2 < best_d2:  # the first minimum (NaN only at candidate 0, as argmin)
             best_i, best_d2, best_f, best_rx, best_ry, best_al = i, d2, f, rx, ry, al
+            best_ux, best_uy, best_ln, best_s0 = fux, fuy, fln, fs0
         elif i == best_i + 1:
             next_d2, next_f, next_rx, next_ry, next_al = d2, f, rx, ry, al
+            next_ux, next_uy, next_ln, next_s0 = fux, fuy, fln, fs0
         if i == best_i:  # a new minimum: its successor is not known yet
             next_d2 = np.inf
     if best_i + 1 <= window and next_d2 <= best_d2 + tie_tol:
         best_d2, best_f, best_rx, best_ry, best_al = next_d2, next_f, next_rx, next_ry, next_al
+        best_ux, best_uy, best_ln, best_s0 = next_ux, next_uy, next_ln, next_s0
     t = best_al
     if best_f != lo:
         t = max(t, 0.0)
     if best_f != hi:
-        t = min(t, ln[best_f])
-    d = ux[best_f] * best_ry - uy[best_f] * best_rx  # cross(u, p - a), left positive
-    return s0[best_f] + t, d, best_f, np.sqrt(best_d2)
+        t = min(t, best_ln)
+    d = best_ux * best_ry - best_uy * best_rx  # cross(u, p - a), left positive
+    return best_s0 + t, d, best_f, np.sqrt(best_d2)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -140,19 +148,33 @@ def locate(
     searches the whole range.
     """
     f = min(max(hint, lo), hi)
-    for _ in range(max(max_walk, 1)):
-        fwd = s >= s0[f] + ln[f] and f < hi
-        back = s < s0[f] and f > lo
-        if not (fwd or back):
-            return f
-        f += 1 if fwd else -1
-    if not ((s >= s0[f] + ln[f] and f < hi) or (s < s0[f] and f > lo)):
-        return f
+    walk = max(max_walk, 1)
+    # One loop with one exit, no early return and no test after it: the walk (up to `walk`
+    # moves, each followed by a check) and then, if it did not arrive, the full search. A
+    # `break`, a `return` or a branch after the loop lets LLVM split its exit, and numba's
+    # reference-count pruning then leaves an incref / decref pair per array in the caller's
+    # loop (costing several times the search itself).
+    k = 0
+    j = lo + 1  # the full search: interior segment starts at or below s, counted
     count = 0
-    for j in range(lo + 1, hi + 1):  # interior segment starts at or below s
-        if s0[j] <= s:
-            count += 1
-    return lo + count
+    done = False
+    while not done:
+        if k <= walk:
+            start = s0[f]
+            fwd = s >= start + ln[f] and f < hi
+            back = s < start and f > lo
+            done = not (fwd or back)
+            if not done and k < walk:
+                f += 1 if fwd else -1
+            k += 1
+        elif j <= hi:
+            if s0[j] <= s:
+                count += 1
+            j += 1
+        else:
+            f = lo + count
+            done = True
+    return f
 
 
 @njit(cache=True, nogil=True, inline="always")
