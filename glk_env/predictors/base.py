@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import abc
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -26,9 +27,10 @@ def time_grid(horizon_s: float, dt: float) -> np.ndarray:
 
     Raises ValueError unless 0 < dt <= horizon_s and horizon_s is (close to) a multiple of dt.
     """
-    if not (np.isfinite(dt) and dt > 0):
+    # math.isfinite: np.isfinite on a Python float costs a ufunc call (~1 us), every predict
+    if not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be > 0, got {dt!r}")
-    if not (np.isfinite(horizon_s) and horizon_s >= dt):
+    if not (math.isfinite(horizon_s) and horizon_s >= dt):
         raise ValueError(f"horizon_s must be >= dt ({dt}), got {horizon_s!r}")
     steps = horizon_s / dt
     t_count = round(steps)

@@ -58,17 +58,24 @@ def as_variances(value: float | np.ndarray, rows: int, name: str) -> np.ndarray:
 
     Variances must be finite and > 0 (zero would make the GLK blend 0/0).
     """
+    return np.broadcast_to(_variances(value, rows, name), (rows, 4))
+
+
+def _variances(value: float | np.ndarray, rows: int, name: str) -> np.ndarray:
+    """`as_variances` before the broadcast: float64 `[4]` or `[R, 4]` (possibly `value`
+    itself). Kept to few numpy calls: the CV rollouts check their variances every predict."""
     raw = np.asarray(value)
     if raw.dtype.kind not in "iuf":  # bools, strings, None, objects: not a variance
         raise ValueError(f"{name} must be a number or an array of numbers, got {value!r}")
-    v = raw.astype(np.float64)
+    v = raw.astype(np.float64, copy=False)
     if v.ndim == 0:
         v = np.full(4, float(v))
     if v.shape not in ((4,), (rows, 4)):
         raise ValueError(f"{name} must be a scalar, [4] or [{rows}, 4], got shape {v.shape}")
-    if not np.all(np.isfinite(v)) or np.any(v <= 0):
+    # finite and > 0 in one test: NaN and +-inf fail `0 < v < inf`
+    if not ((v > 0) & (v < np.inf)).all():
         raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-    return np.broadcast_to(v, (rows, 4))
+    return v
 
 
 def cv_moments(
@@ -200,7 +207,9 @@ def kernel_inputs(
     x = np.array(state, dtype=np.float64, order="C")
     r = x.shape[0]
     rows = np.array(np.asarray(out_rows).reshape(r), dtype=np.int64)
-    return x, rows, np.array(as_variances(sigma_cv2, r, "sigma_cv2"), order="C")
+    q = np.empty((r, 4))
+    q[...] = _variances(sigma_cv2, r, "sigma_cv2")  # broadcast by assignment (cheaper)
+    return x, rows, q
 
 
 def cv_rollout(

@@ -217,21 +217,22 @@ class LaneFollowingPredictor(Predictor):
             raise ValueError(f"route_cues must be a RouteCues or None, got {route_cues!r}")
         self.route_cues = route_cues if route_cues is not None else RouteCues()
         self._index: MapIndex | None = None
+        self._plan_params: tuple[tuple[object, ...], PlanParams] | None = None
         self.backend = check_choice("backend", backend, BACKENDS)
 
     @property
     def plan_params(self) -> PlanParams:
-        """What this model's `LanePlan` depends on besides the scene and horizon."""
-        return PlanParams(
-            max_lateral=self.max_lateral,
-            max_heading=self.max_heading,
-            heading_threshold=self.heading_threshold,
-            max_modes=self.max_modes,
-            max_routes_per_lane=self.max_routes_per_lane,
-            route_margin=self.route_margin,
-            route_model=self.route_model,
-            route_cues=self.route_cues,
-        )
+        """What this model's `LanePlan` depends on besides the scene and horizon.
+
+        The same (hashed-once) object while those attributes are unchanged: `predict_together`
+        keys its dicts by it every step. A changed attribute gives a new one."""
+        key = (self.max_lateral, self.max_heading, self.heading_threshold, self.max_modes,
+               self.max_routes_per_lane, self.route_margin, self.route_model, self.route_cues)
+        kept = self.__dict__.get("_plan_params")  # absent in models pickled before it
+        if kept is None or kept[0] != key:
+            kept = (key, PlanParams(*key))
+            self._plan_params = kept
+        return kept[1]
 
     def map_index(self, lane_map: LaneMap) -> MapIndex:
         """The `MapIndex` of `lane_map`, kept by this predictor until it sees another map."""

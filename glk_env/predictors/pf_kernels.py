@@ -119,23 +119,39 @@ def _block_sum(a: np.ndarray, lo: int, n: int) -> np.float32:
     return res
 
 
+_STACK = 64  # halving from 2^63 elements: the deepest `_pairwise_sum` stack
+
+
+@njit(cache=True)
+def _sum_stack() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Scratch of `_pairwise_sum_into`: `(los, ns, stage, vals)`."""
+    return (np.empty(_STACK, np.int64), np.empty(_STACK, np.int64),
+            np.zeros(_STACK, np.int64), np.empty(_STACK + 1, np.float32))
+
+
 @njit(cache=True)
 def _pairwise_sum(a: np.ndarray, lo: int, n: int) -> np.float32:
     """numpy's pairwise float32 sum of `a[lo : lo + n]` (same order, same rounding).
 
     numpy splits `n > 128` at `n2 = n // 2 - (n // 2) % 8` and adds the two halves' sums; the
     recursion is unrolled onto an explicit stack (numba's cache does not keep recursive
-    functions reliably).
+    functions reliably): `_pairwise_sum_into` with a fresh stack.
     """
     if n <= _BLOCK:
         return _block_sum(a, lo, n)
-    depth = 64  # halving from 2^63 elements
-    los = np.empty(depth, np.int64)
-    ns = np.empty(depth, np.int64)
-    stage = np.zeros(depth, np.int64)  # 0: left next, 1: right next, 2: add
-    vals = np.empty(depth + 1, np.float32)
+    los, ns, stage, vals = _sum_stack()
+    return _pairwise_sum_into(a, lo, n, los, ns, stage, vals)
+
+
+@njit(cache=True)
+def _pairwise_sum_into(a: np.ndarray, lo: int, n: int, los: np.ndarray, ns: np.ndarray,
+                       stage: np.ndarray, vals: np.ndarray) -> np.float32:
+    """`_pairwise_sum` on the caller's stack arrays (`_sum_stack`; reused across calls, so
+    a loop of sums allocates nothing)."""
+    if n <= _BLOCK:
+        return _block_sum(a, lo, n)
     top, nv = 0, 0
-    los[0], ns[0] = lo, n
+    los[0], ns[0], stage[0] = lo, n, 0  # 0: left next, 1: right next, 2: add
     while top >= 0:
         m = ns[top]
         if m <= _BLOCK:
@@ -174,6 +190,7 @@ def posterior(
     """
     floor = np.float32(outlier_floor)
     p_count = lik.shape[1]
+    los, ns, stage, vals = _sum_stack()
     for i in range(rows.shape[0]):
         r = rows[i]
         row = w[r] if in_place else lik[i]
@@ -185,7 +202,7 @@ def posterior(
         else:
             for p in range(p_count):
                 row[p] = (lik[i, p] + floor) * w[r, p]
-        total = _pairwise_sum(row, 0, p_count)
+        total = _pairwise_sum_into(row, 0, p_count, los, ns, stage, vals)
         for p in range(p_count):
             row[p] = row[p] / total
         top, j = -np.inf, 0
@@ -235,7 +252,8 @@ def resample_rows(
                     x = min(max(x + scale[c] * normal[c, i, p], low[c]), high[c])
                 th[c, p] = x
         for p in range(p_count):
-            theta[:, r, p] = th[:, p]
+            for c in range(6):  # element by element: a slice per particle costs a view
+                theta[c, r, p] = th[c, p]
             inv_v0 = 1.0 / max(th[0, p], v0_floor)
             k[0, r, p] = (inv_v0 * inv_v0) ** 2
             k[1, r, p] = th[2, p] * np.sqrt(inv_v0)
