@@ -1,6 +1,8 @@
 """The replay env's compiled lookups against their numpy references: `Recording.rows_at`,
 `row_of` and `rows_in_frame` (tracks with gaps, unknown ids, frames outside the log) and
-`replay_history` (logged and simulated rows, ring holes, steps before the reset), exactly."""
+`replay_history` (logged and simulated rows, ring holes, steps before the reset), exactly;
+the Kinematics observation (`backend="numba"` against `"numpy"`: every option, ties in
+distance, vehicles out of range or behind) to 1e-9."""
 
 from __future__ import annotations
 
@@ -13,7 +15,9 @@ from hypothesis import strategies as st
 import glk_env  # noqa: F401  (registers the env)
 from glk_env.data.recording import Recording
 from glk_env.envs import REPLAY_ENV_ID
+from glk_env.envs.observation import FEATURES, KinematicsObservation
 from glk_env.envs.traffic import replay_history
+from glk_env.geometry.lane_map import LaneMap
 from glk_env.history import HistoryBuffer, pack_states
 from glk_env.scene import Scene
 
@@ -156,3 +160,49 @@ def test_env_history_equals_the_numpy_reference(config: dict) -> None:
         if env.step(env.action_space.sample())[3]:
             break
     assert u.steps > 10
+
+
+@st.composite
+def _kinematics_scenes(draw) -> Scene:
+    """Up to 12 agents around the ego, some beyond the perception distance or behind it, some
+    at equal distances (sort ties), any headings."""
+    n = draw(st.integers(1, 12))
+    rng = np.random.default_rng(draw(st.integers(0, 2**16)))
+    pos = rng.uniform(-260.0, 260.0, (n, 2))
+    if n > 2 and draw(st.booleans()):  # two agents at one distance from the ego
+        pos[2] = 2.0 * pos[0] - pos[1]
+    return Scene.create(pos, rng.normal(0.0, 10.0, (n, 2)),
+                        heading=rng.uniform(-4.0, 4.0, n), ids=rng.permutation(10 * n)[:n])
+
+
+@settings(max_examples=150, deadline=None)
+@given(_kinematics_scenes(), st.data())
+def test_kinematics_observation_equals_the_numpy_reference(scene: Scene, data) -> None:
+    config = {
+        "vehicles_count": data.draw(st.integers(1, 8)),
+        "features": data.draw(st.lists(st.sampled_from(FEATURES), min_size=1, max_size=8)),
+        "absolute": data.draw(st.booleans()),
+        "normalize": data.draw(st.booleans()),
+        "order": data.draw(st.sampled_from(["sorted", "shuffled"])),
+        "see_behind": data.draw(st.booleans()),
+        "clip": data.draw(st.booleans()),
+    }
+    lanes = LaneMap.from_polylines([[[-300.0, 0.0], [300.0, 0.0]], [[0.0, -300.0], [0.0, 300.0]]])
+    seed, side = data.draw(st.integers(0, 100)), data.draw(st.integers(1, 4))
+    out = []
+    for backend in ("numba", "numpy"):
+        rng = np.random.default_rng(seed)  # the same shuffles
+        ob = KinematicsObservation(config, lambda rng=rng: rng, backend=backend)
+        ob.reset(side_lanes=side)
+        rows = ob.select(scene, count=config["vehicles_count"] + 3)
+        out.append((ob.observe(scene, lanes), ob.observed_ids.copy(), rows))
+    (obs, ids, rows), (ref, ref_ids, ref_rows) = out
+    np.testing.assert_array_equal(rows, ref_rows)
+    np.testing.assert_array_equal(ids, ref_ids)
+    assert obs.dtype == ref.dtype == np.float32 and obs.shape == ref.shape
+    np.testing.assert_allclose(obs, ref, rtol=0.0, atol=1e-9)
+
+
+def test_kinematics_observation_rejects_an_unknown_backend() -> None:
+    with pytest.raises(ValueError, match="backend"):
+        KinematicsObservation({}, np.random.default_rng, backend="fortran")

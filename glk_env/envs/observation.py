@@ -25,19 +25,30 @@ with the ego's lane`, vx and vy `+-2 MAX_SPEED` = 80 m/s; they are filled at eac
 normalisation arrays are derived from `features_range` once per reset).
 
 Observation space: `Box(-inf, inf, (vehicles_count, len(features)), float32)`, as highway-env.
+
+Compiled (`backend="numba"`, the default; ~8x the numpy path on a 60-car scene): the row
+selection (`select_rows`), the rows' features in `FEATURES` order (`kinematics_base`) and the
+normalisation (`normalised`) each run one numba kernel; their numpy references
+(`backend="numpy"`) are the spec and `tests/test_replay_fast_paths.py` holds them equal. An
+option that changes the features (a frame, a new column) is a step on the `[R,
+len(FEATURES)]` base rows between `kinematics_base` and `normalised` in `observe`, in numpy
+or as a kernel beside its reference.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
+from numba import njit
 
 from glk_env.geometry.lane_map import LaneMap
 from glk_env.geometry.map_index import MapIndex
 from glk_env.geometry.projection import project_onto_map
+from glk_env.predictors.params import BACKENDS, check_choice
 from glk_env.scene import Scene, wrap_angle
 
 __all__ = [
@@ -46,7 +57,10 @@ __all__ = [
     "MAX_SPEED",
     "PERCEPTION_DISTANCE",
     "KinematicsObservation",
+    "kinematics_base",
     "lmap",
+    "normalised",
+    "select_rows",
 ]
 
 MAX_SPEED = 40.0  # m/s, highway-env's Vehicle.MAX_SPEED
@@ -80,6 +94,129 @@ def lmap(v: np.ndarray, x: tuple[float, float], y: tuple[float, float]) -> np.nd
     return y[0] + (np.asarray(v) - x[0]) * (y[1] - y[0]) / (x[1] - x[0])
 
 
+def select_rows(
+    position: np.ndarray, heading: np.ndarray, see_behind: bool, by_distance: bool,
+    count: int, backend: str = "numba",
+) -> np.ndarray:
+    """`[R]` int64 rows of the observed vehicles, ego (row 0) first, at most `count` rows:
+    the others closer than `PERCEPTION_DISTANCE` m (and, unless `see_behind`, not more than
+    `-_BEHIND_LIMIT` m behind along the ego's heading), nearest first when `by_distance`
+    (stable), else in row order. `position [N, 2]` m, `heading [N]` rad, N >= 1.
+    `backend`: "numba" (`_select_kernel`) or "numpy" (the reference below)."""
+    if check_choice("backend", backend, BACKENDS) == "numba":
+        return _select_kernel(position, heading, see_behind, by_distance, count)
+    d = position[1:] - position[0]
+    dist = np.hypot(d[:, 0], d[:, 1])
+    ok = dist < PERCEPTION_DISTANCE
+    if not see_behind:
+        h = heading[0]
+        lon = d[:, 0] * np.cos(h) + d[:, 1] * np.sin(h)
+        ok &= lon > _BEHIND_LIMIT
+    idx = np.flatnonzero(ok)
+    if by_distance:
+        idx = idx[np.argsort(dist[idx], kind="stable")]
+    idx = idx[: max(count - 1, 0)] + 1
+    return np.concatenate([[0], idx]).astype(np.int64)
+
+
+@njit(cache=True, nogil=True)
+def _select_kernel(position: np.ndarray, heading: np.ndarray, see_behind: bool,
+                   by_distance: bool, count: int) -> np.ndarray:
+    """`select_rows` in one pass (same distances, same tests, a stable sort)."""
+    n = position.shape[0]
+    c, s = math.cos(heading[0]), math.sin(heading[0])
+    idx = np.empty(n - 1, np.int64)
+    dist = np.empty(n - 1)
+    m = 0
+    for i in range(1, n):
+        dx, dy = position[i, 0] - position[0, 0], position[i, 1] - position[0, 1]
+        d = math.hypot(dx, dy)
+        ok = d < PERCEPTION_DISTANCE
+        if not see_behind:
+            ok = ok and dx * c + dy * s > _BEHIND_LIMIT
+        if ok:
+            idx[m], dist[m] = i, d
+            m += 1
+    if by_distance:
+        idx[:m] = idx[:m][np.argsort(dist[:m], kind="mergesort")]
+    k = min(m, max(count - 1, 0))
+    out = np.empty(k + 1, np.int64)
+    out[0] = 0
+    out[1:] = idx[:k]
+    return out
+
+
+def kinematics_base(
+    position: np.ndarray, velocity: np.ndarray, heading: np.ndarray, rows: np.ndarray,
+    absolute: bool, backend: str = "numba",
+) -> np.ndarray:
+    """`[R, len(FEATURES)]` float64 features of the scene rows `rows [R]` (row 0 the ego) in
+    `FEATURES` order: presence 1, x, y, vx, vy (m, m/s; of rows 1: the differences to the
+    ego unless `absolute`), heading, cos_h, sin_h (rad); cos_d, sin_d and the lane columns 0.
+    `backend`: "numba" (`_base_kernel`) or "numpy" (the reference below)."""
+    if check_choice("backend", backend, BACKENDS) == "numba":
+        return _base_kernel(position, velocity, heading, rows, absolute)
+    head = heading[rows]
+    base = np.zeros((rows.shape[0], len(FEATURES)))
+    base[:, 0] = 1.0
+    base[:, 1:3] = position[rows]
+    base[:, 3:5] = velocity[rows]
+    if not absolute:
+        base[1:, 1:5] -= base[0, 1:5]
+    base[:, 5] = head
+    base[:, 6] = np.cos(head)
+    base[:, 7] = np.sin(head)
+    return base
+
+
+@njit(cache=True, nogil=True)
+def _base_kernel(position: np.ndarray, velocity: np.ndarray, heading: np.ndarray,
+                 rows: np.ndarray, absolute: bool) -> np.ndarray:
+    """`kinematics_base`, row by row."""
+    r = rows.shape[0]
+    base = np.zeros((r, 13))  # len(FEATURES)
+    for k in range(r):
+        i = rows[k]
+        h = heading[i]
+        base[k, 0] = 1.0
+        base[k, 1], base[k, 2] = position[i, 0], position[i, 1]
+        base[k, 3], base[k, 4] = velocity[i, 0], velocity[i, 1]
+        base[k, 5], base[k, 6], base[k, 7] = h, math.cos(h), math.sin(h)
+    if not absolute:
+        for k in range(1, r):
+            for j in range(1, 5):
+                base[k, j] -= base[0, j]
+    return base
+
+
+def normalised(
+    base: np.ndarray, cols: np.ndarray, scale: np.ndarray, offset: np.ndarray,
+    lo: np.ndarray, hi: np.ndarray, out: np.ndarray, backend: str = "numba",
+) -> None:
+    """`out[:R] = clip(base[:, cols] * scale + offset, lo, hi)` (`base [R, len(FEATURES)]`,
+    per output feature `cols, scale, offset, lo, hi [F]`, `out [>= R, F]` float64).
+    `backend`: "numba" (`_normalise_kernel`) or "numpy"."""
+    if check_choice("backend", backend, BACKENDS) == "numba":
+        _normalise_kernel(base, cols, scale, offset, lo, hi, out)
+        return
+    out[: base.shape[0]] = np.clip(base[:, cols] * scale + offset, lo, hi)
+
+
+@njit(cache=True, nogil=True)
+def _normalise_kernel(base: np.ndarray, cols: np.ndarray, scale: np.ndarray,
+                      offset: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                      out: np.ndarray) -> None:
+    """`normalised`, element by element (np.clip's NaN passes through both tests)."""
+    for k in range(base.shape[0]):
+        for j in range(cols.shape[0]):
+            v = base[k, cols[j]] * scale[j] + offset[j]
+            if v < lo[j]:
+                v = lo[j]
+            if v > hi[j]:
+                v = hi[j]
+            out[k, j] = v
+
+
 class KinematicsObservation:
     """highway-env's Kinematics observation over a `Scene` whose row 0 is the ego.
 
@@ -91,9 +228,12 @@ class KinematicsObservation:
     Args:
         config: the env's `observation` config (validated by `validate_config`).
         np_random: a callable returning the env's current `np.random.Generator` (for "shuffled").
+        backend: "numba" (the compiled steps, default) or "numpy" (their references).
     """
 
-    def __init__(self, config: Mapping[str, Any], np_random: Callable[[], np.random.Generator]):
+    def __init__(self, config: Mapping[str, Any], np_random: Callable[[], np.random.Generator],
+                 backend: str = "numba"):
+        self.backend = check_choice("backend", backend, BACKENDS)
         cfg = self.validate_config(config)
         self.config = cfg
         self.features: list[str] = list(cfg["features"])
@@ -188,19 +328,9 @@ class KinematicsObservation:
     def select(self, scene: Scene, count: int | None = None) -> np.ndarray:
         """`[R]` row indices into `scene` of the observed vehicles, ego (row 0) first: at
         most `count` (default `vehicles_count`) rows."""
-        pos = scene.position
-        d = pos[1:] - pos[0]
-        dist = np.hypot(d[:, 0], d[:, 1])
-        ok = dist < PERCEPTION_DISTANCE
-        if not self.see_behind:
-            h = scene.heading[0]
-            lon = d[:, 0] * np.cos(h) + d[:, 1] * np.sin(h)
-            ok &= lon > _BEHIND_LIMIT
-        idx = np.flatnonzero(ok)
-        if self.order == "sorted":
-            idx = idx[np.argsort(dist[idx], kind="stable")]
-        idx = idx[: (self.vehicles_count if count is None else count) - 1] + 1
-        return np.concatenate([[0], idx]).astype(np.int64)
+        return select_rows(scene.position, scene.heading, self.see_behind,
+                           self.order == "sorted",
+                           self.vehicles_count if count is None else count, self.backend)
 
     def listed_ids(self, scene: Scene, count: int | None = None) -> np.ndarray:
         """`[vehicles_count]` int64 agent ids of the last observation's rows (ego first, -1
@@ -244,26 +374,18 @@ class KinematicsObservation:
             return obs.astype(np.float32)
         rows = self.select(scene)
         r = rows.shape[0]
-        head = scene.heading[rows]
-        base = np.zeros((r, len(FEATURES)))  # columns in FEATURES order
-        base[:, 0] = 1.0
-        base[:, 1:3] = scene.position[rows]
-        base[:, 3:5] = scene.velocity[rows]
-        if not self.absolute:
-            base[1:, 1:5] -= base[0, 1:5]
-        base[:, 5] = head
-        base[:, 6] = np.cos(head)
-        base[:, 7] = np.sin(head)
+        base = kinematics_base(scene.position, scene.velocity, scene.heading, rows,
+                               self.absolute, self.backend)  # columns in FEATURES order
         if self._need_lanes and lanes is not None and lanes.num_segments > 0:
             self._index = MapIndex.reuse(self._index, lanes)
             proj = project_onto_map(lanes, scene.position[rows], index=self._index)
             base[:, 10] = np.where(proj.valid, proj.s, 0.0)
             base[:, 11] = np.where(proj.valid, proj.d, 0.0)
+            head = scene.heading[rows]  # the world heading, whatever a frame made of base
             base[:, 12] = np.where(proj.valid, wrap_angle(head - proj.heading), 0.0)
         if self._norm is None:
             self._norm = self._norm_arrays()
-        scale, offset, lo, hi = self._norm
-        obs[:r] = np.clip(base[:, self._cols] * scale + offset, lo, hi)
+        normalised(base, self._cols, *self._norm, obs, self.backend)
         ids[:r] = scene.ids[rows]
         if self.order == "shuffled" and v_count > 1:
             perm = self._np_random().permutation(v_count - 1) + 1
