@@ -8,6 +8,8 @@ exact ties (integer grids), closed loops, points far off the line, coordinates o
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -131,3 +133,57 @@ def test_tie_rules_on_a_vertex_wedge():
                                        0, 1, 1, -1, TOL)
     assert f == 1
     assert s == pytest.approx(25.0, abs=1e-12) and d == pytest.approx(-10.0, abs=1e-12)
+
+
+def _refops_in_loops(llvm_ir: str) -> int:
+    """NRT_incref / NRT_decref calls of the first function of `llvm_ir` that sit in a block
+    on a cycle of its control-flow graph (a loop body, executed per iteration)."""
+    body = llvm_ir.split("define ", 2)[1]
+    succ: dict[str, list[str]] = {"entry": []}
+    refs: dict[str, int] = {"entry": 0}
+    block = "entry"
+    for line in body.splitlines():
+        label = re.match(r"^([\w.\-]+):", line)
+        if label:
+            block = label.group(1)
+            succ[block], refs[block] = [], 0
+        elif re.search(r"call void @NRT_(incref|decref)", line):
+            refs[block] += 1
+        elif line.strip().startswith(("br ", "switch ", "i64 ", "i32 ")):
+            succ[block] += re.findall(r"label %([\w.\-]+)", line)
+
+    def reaches(a: str, b: str) -> bool:
+        seen, todo = set(), list(succ.get(a, []))
+        while todo:
+            x = todo.pop()
+            if x == b:
+                return True
+            if x not in seen:
+                seen.add(x)
+                todo += succ.get(x, [])
+        return False
+
+    return sum(n for blk, n in refs.items() if n and reaches(blk, blk))
+
+
+def test_the_primitives_leave_no_reference_counts_in_a_callers_loop() -> None:
+    """`project_point` and `locate` are inlined into the step loops of every rollout; an array
+    read after one of their loops (or an early return) makes numba keep an incref / decref
+    pair per array per step in the caller, which cost several times the search itself."""
+    numba = pytest.importorskip("numba")
+
+    def steps(n, ax, ay, ux, uy, ln, s0, lo, hi):  # a rollout's pattern: project, locate
+        total, f, x = 0.0, lo, 0.3
+        for _ in range(n):
+            s, d, f, _ = kernels.project_point(x, 0.1, ax, ay, ux, uy, ln, s0, lo, hi, f, 2,
+                                               TOL)
+            f = kernels.locate(s + 0.5, s0, ln, lo, hi, f, 16)
+            x, total = x + 0.7, total + s + d
+        return total
+
+    fresh = numba.njit(steps)  # uncached: its IR can be inspected
+    line = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.5], [3.0, 0.5]])
+    pk = RouteBatch.from_polylines([line]).packed
+    args = (50, pk.ax, pk.ay, pk.ux, pk.uy, pk.ln, pk.s0, 0, int(pk.hi[0]))
+    assert np.isfinite(fresh(*args))
+    assert _refops_in_loops(fresh.inspect_llvm(fresh.signatures[0])) == 0

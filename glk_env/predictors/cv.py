@@ -249,9 +249,11 @@ class ConstantVelocity(Predictor):
 
     def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
         times = time_grid(horizon_s, dt)
-        pred = empty_prediction(scene, times, 1, self.name or "cv")
-        mean, cov = output_rows(pred)
         n = scene.num_agents
+        # every row is written by the rollout (invalid agents' zeroed by finish_unimodal):
+        # no zero fill first
+        pred = empty_prediction(scene, times, 1, self.name or "cv", np.ones((n, 1), bool))
+        mean, cov = output_rows(pred)
         cv_rollout(scene_state(scene), dt, times.shape[0], self.sigma_cv2, mean, cov,
                    np.arange(n), self.backend)
         return finish_unimodal(pred, scene)
