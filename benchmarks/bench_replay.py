@@ -83,8 +83,9 @@ def _ms_per_call(fn: Any, calls: int, repeats: int = 5) -> float:
 
 def _parts(rec: Recording, ego: int, quick: bool) -> dict[str, float]:
     """The wrapped step's env-side parts, compiled against their numpy references in the
-    same process: the scene with its history (`glk_scene`, `replay_history`) and the feature
-    builder (`slots_of` + `prediction_features`, K = 5 slots, glk-cv), in ms per call."""
+    same process: the scene with its history (`glk_scene`, `replay_history`), the feature
+    builder (`slots_of` + `prediction_features`, K = 5 slots, glk-cv) and the env's
+    Kinematics observation (`KinematicsObservation.observe`), in ms per call."""
     from glk_env.envs.traffic import replay_history
     from glk_env.wrappers import PredictionWrapper
     from glk_env.wrappers.features import prediction_features, slots_of
@@ -113,9 +114,14 @@ def _parts(rec: Recording, ego: int, quick: bool) -> dict[str, float]:
             return prediction_features(pred, slots, env.horizons_s, scene.position, env._norm,
                                        env.include_std, b)
         out[f"features_{backend}_ms"] = _ms_per_call(features, calls)
+        obs_type = u.observation_type
+        obs_type.backend = backend
+        out[f"observation_{backend}_ms"] = _ms_per_call(
+            lambda o=obs_type: o.observe(u._current, u.lanes), calls)
+        obs_type.backend = "numba"
     env.close()
-    out["scene_vs_numpy"] = out["scene_numpy_ms"] / out["scene_numba_ms"]
-    out["features_vs_numpy"] = out["features_numpy_ms"] / out["features_numba_ms"]
+    for part in ("scene", "features", "observation"):
+        out[f"{part}_vs_numpy"] = out[f"{part}_numpy_ms"] / out[f"{part}_numba_ms"]
     return out
 
 
@@ -129,7 +135,8 @@ def run(quick: bool = False) -> dict[str, Any]:
     `target_steps_per_s`, and through `PredictionWrapper` in the same run:
     `wrapped_steps_per_s` (glk-cv features, glk-cv scored), `wrapped_idm_steps_per_s`
     (glk-idm features; cv, glk-cv and glk-idm scored), with their targets; `parts`: the
-    scene-with-history and feature-builder ms per call, compiled and numpy (`_parts`).
+    scene-with-history, feature-builder and observation ms per call, compiled and numpy
+    (`_parts`).
     """
     steps = 300 if quick else 3000
     rec = dense_recording()
