@@ -267,7 +267,8 @@ def _idm_acceleration(
     return max(a, -max_decel)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+# inlined into the step loop: as a call it paid a reference count per array argument per step
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _idm_rescale(
     mu: np.ndarray, use: np.ndarray, progress: np.ndarray, direction: np.ndarray,
     gap0: np.ndarray, lead_row: np.ndarray, lead_speed: np.ndarray, theta: np.ndarray,
@@ -278,23 +279,22 @@ def _idm_rescale(
     for i in range(mu.shape[0]):
         v[i] = np.hypot(mu[i, 2], mu[i, 3])  # every row's v_t before any is rescaled
     for i in range(mu.shape[0]):
-        if not use[i]:
-            continue
-        j = lead_row[i]
-        # gap(t) = gap_0 + p_l(t) - p_r(t); v_l(t) from the leader's own row
-        lead_progress = progress[j] if j >= 0 else lead_speed[i] * (t * dt)
-        v_lead = v[j] if j >= 0 else lead_speed[i]
-        gap = gap0[i] + lead_progress - progress[i]
-        a = _idm_acceleration(v[i], gap, v_lead, theta[i], min_gap, max_decel,
-                              clip_desired_gap)
-        v_next = max(v[i] + a * dt, 0.0)  # v_{t+1} = v_t + a dt, no reversing
-        if v[i] > STANDSTILL_SPEED:
-            scale = v_next / v[i]
-            mu[i, 2] *= scale
-            mu[i, 3] *= scale
-        else:  # stopped: along the route
-            mu[i, 2] = direction[i, 0] * v_next
-            mu[i, 3] = direction[i, 1] * v_next
+        if use[i]:  # (no `continue`: see CONTRIBUTING, compiled kernels)
+            j = lead_row[i]
+            # gap(t) = gap_0 + p_l(t) - p_r(t); v_l(t) from the leader's own row
+            lead_progress = progress[j] if j >= 0 else lead_speed[i] * (t * dt)
+            v_lead = v[j] if j >= 0 else lead_speed[i]
+            gap = gap0[i] + lead_progress - progress[i]
+            a = _idm_acceleration(v[i], gap, v_lead, theta[i], min_gap, max_decel,
+                                  clip_desired_gap)
+            v_next = max(v[i] + a * dt, 0.0)  # v_{t+1} = v_t + a dt, no reversing
+            if v[i] > STANDSTILL_SPEED:
+                scale = v_next / v[i]
+                mu[i, 2] *= scale
+                mu[i, 3] *= scale
+            else:  # stopped: along the route
+                mu[i, 2] = direction[i, 0] * v_next
+                mu[i, 3] = direction[i, 1] * v_next
 
 
 @njit(cache=True, nogil=True)
