@@ -63,25 +63,26 @@ def _mixture_point_nll(pred: np.ndarray, cov: np.ndarray, truth: np.ndarray,
                        terms: np.ndarray) -> float:
     """-log sum_k w_k N(truth_{r,s} | mode k) of row r at point s over the modes with a
     weight and a finite NLL (NaN when there is none); `terms [M]` is scratch space."""
+    # one exit per loop and one return (no `continue`, no early return): numba then prunes
+    # the arrays' reference counts, which otherwise cost the caller an atomic pair per array
+    # per point (see CONTRIBUTING, compiled kernels)
     top = -np.inf
     for k in range(pred.shape[1]):
-        terms[k] = -np.inf
-        if logw[r, k] == -np.inf:
-            continue
-        nll = _mode_nll(pred[r, k, s, 0], pred[r, k, s, 1], cov[r, k, s, 0, 0],
-                        cov[r, k, s, 0, 1], cov[r, k, s, 1, 0], cov[r, k, s, 1, 1],
-                        truth[r, s, 0], truth[r, s, 1], floor_m2)
-        if math.isfinite(nll):
-            terms[k] = logw[r, k] - nll
-            top = max(top, terms[k])
-    if top == -np.inf:
-        return np.nan
+        term = -np.inf
+        if logw[r, k] != -np.inf:
+            nll = _mode_nll(pred[r, k, s, 0], pred[r, k, s, 1], cov[r, k, s, 0, 0],
+                            cov[r, k, s, 0, 1], cov[r, k, s, 1, 0], cov[r, k, s, 1, 1],
+                            truth[r, s, 0], truth[r, s, 1], floor_m2)
+            if math.isfinite(nll):
+                term = logw[r, k] - nll
+                top = max(top, term)
+        terms[k] = term
     # log sum_k exp(terms_k) = top + log sum_k exp(terms_k - top)
     total = 0.0
-    for k in range(pred.shape[1]):
+    for k in range(pred.shape[1] if top != -np.inf else 0):
         if terms[k] != -np.inf:
             total += math.exp(terms[k] - top)
-    return -(top + math.log(total))
+    return -(top + math.log(total)) if top != -np.inf else np.nan
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
