@@ -86,6 +86,7 @@ def _parts(rec: Recording, ego: int, quick: bool) -> dict[str, float]:
     same process: the scene with its history (`glk_scene`, `replay_history`), the feature
     builder (`slots_of` + `prediction_features`, K = 5 slots, glk-cv) and the env's
     Kinematics observation (`KinematicsObservation.observe`), in ms per call."""
+    from glk_env.envs.observation import KinematicsObservation
     from glk_env.envs.traffic import replay_history
     from glk_env.wrappers import PredictionWrapper
     from glk_env.wrappers.features import prediction_features, slots_of
@@ -114,11 +115,10 @@ def _parts(rec: Recording, ego: int, quick: bool) -> dict[str, float]:
             return prediction_features(pred, slots, env.horizons_s, scene.position, env._norm,
                                        env.include_std, b)
         out[f"features_{backend}_ms"] = _ms_per_call(features, calls)
-        obs_type = u.observation_type
-        obs_type.backend = backend
+        obs = KinematicsObservation(u.config["observation"], lambda: u.np_random, backend)
+        obs.reset(side_lanes=4)  # the normalisation ranges of the 4-lane road
         out[f"observation_{backend}_ms"] = _ms_per_call(
-            lambda o=obs_type: o.observe(u._current, u.lanes), calls)
-        obs_type.backend = "numba"
+            lambda o=obs: o.observe(u._current, u.lanes), calls)
     env.close()
     for part in ("scene", "features", "observation"):
         out[f"{part}_vs_numpy"] = out[f"{part}_numpy_ms"] / out[f"{part}_numba_ms"]
