@@ -162,6 +162,9 @@ class HighwaySceneAdapter:
         if not (np.isfinite(spacing_m) and spacing_m > 0):
             raise ValueError(f"spacing_m must be > 0, got {spacing_m!r}")
         self._env = env
+        # `env.unwrapped` walks the wrapper chain: read once (the same object for the env's life)
+        self._base = getattr(env, "unwrapped", env)
+        self._reader = hw.VehicleReader()  # vehicles -> arrays (memo of vehicle classes)
         self.history_steps = int(history_steps)
         self.spacing_m = float(spacing_m)
         self.straight_spacing_m = straight_spacing_m
@@ -180,7 +183,7 @@ class HighwaySceneAdapter:
 
     @property
     def env(self) -> Any:
-        return self._env.unwrapped
+        return self._base
 
     def _sync_road(self) -> Any:
         road = hw.road_of(self.env)
@@ -232,15 +235,16 @@ class HighwaySceneAdapter:
         return self._ids_for([vehicle])[0]
 
     def _ids_for(self, vehicles: list[Any]) -> list[int]:
-        out = []
-        for v in vehicles:
-            k = self._id_of.get(id(v))
-            if k is None:
-                k = len(self._vehicles)
-                self._id_of[id(v)] = k
-                self._vehicles.append(v)
-            out.append(k)
-        self._ring.reserve(len(self._vehicles))
+        known = self._id_of
+        out = [known.get(id(v), -1) for v in vehicles]
+        if -1 in out:  # first sight of some: named in order
+            for j, v in enumerate(vehicles):
+                k = known.get(id(v))
+                if k is None:
+                    k = known[id(v)] = len(self._vehicles)
+                    self._vehicles.append(v)
+                out[j] = k
+            self._ring.reserve(len(self._vehicles))
         return out
 
     def _step_of(self, time: float, dt: float) -> int:
@@ -283,14 +287,15 @@ class HighwaySceneAdapter:
         # controlled vehicles first (the ego first): a scene without them is a tail slice.
         # Record every vehicle on the road (also the ones left out of this scene), so
         # switching include_ego does not punch holes in the history.
-        all_vehicles, n_controlled = hw.scene_vehicles(self.env)
+        env = self._base
+        all_vehicles, n_controlled = self._reader.scene_vehicles(env)
         n = len(all_vehicles) if include_ego else len(all_vehicles) - n_controlled
 
-        time = hw.sim_time(self.env)
+        time = hw.sim_time(env)
         dt = self.dt
         all_ids = self._ids_for(all_vehicles)
         all_rows = np.asarray(all_ids, dtype=np.int64)
-        state, all_size = hw.vehicle_states(all_vehicles)  # [n_all, 5], [n_all, 2]
+        state, all_size = self._reader.states(all_vehicles)  # [n_all, 5], [n_all, 2]
         self._record(time, dt, all_rows, state)
 
         take = slice(len(all_vehicles) - n, None)  # the scene's vehicles come last

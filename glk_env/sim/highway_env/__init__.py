@@ -13,8 +13,9 @@ One file per job (import them from here):
 - `lanes`: `sample_lane`, `road_lanes` (a `RoadNetwork` sampled, with highway-env's
   successor rule), for `glk_env.wrappers.highway_scene.lane_map_from_road`;
 - `vehicles`: the env, its road and vehicles (`road_of`, `scene_vehicles`, `vehicle_states`,
-  ...), and small pieces for agents/, experiments/ and benchmarks/ (`idle_action`,
-  `static_parts`, `replace_ego_by_idm`, `circle_road_vehicles`, `predict_constant_speed`);
+  and `VehicleReader`, the two with less Python per vehicle), and small pieces for agents/,
+  experiments/ and benchmarks/ (`idle_action`, `static_parts`, `replace_ego_by_idm`,
+  `circle_road_vehicles`, `predict_constant_speed`);
 - `observation`: the Kinematics observation and the viewer (`kinematics_options`,
   `hook_listing`, `listed_objects`, `viewer_transform`), for `HighwaySource`;
 - `intersection`: the IDM intersection of `glk_env.data.synthetic` (`intersection_road`).
@@ -31,6 +32,7 @@ from glk_env.sim.highway_env.observation import (
     viewer_transform,
 )
 from glk_env.sim.highway_env.vehicles import (
+    VehicleReader,
     circle_road_vehicles,
     ego_of,
     has_road,
@@ -57,6 +59,7 @@ __all__ = [
     "KinematicsOptions",
     "LaneIndex",
     "RoadLanes",
+    "VehicleReader",
     "circle_road_vehicles",
     "ego_of",
     "has_road",

@@ -57,24 +57,72 @@ def observation_features(env: Any) -> list[str] | None:
     return None if features is None else list(features)
 
 
+def _listing_args(obs_type: Any, k_slots: int) -> tuple[Any, Any, int, dict[str, Any]]:
+    """`(road, ego, count, keywords)` of the `close_objects_to` call that lists the ego's
+    `max(k_slots, vehicles_count) - 1` objects, as the Kinematics observation calls it."""
+    env = obs_type.env
+    ego = getattr(obs_type, "observer_vehicle", None) or env.vehicle
+    count = max(k_slots, int(obs_type.vehicles_count)) - 1
+    keywords = {
+        "count": count,
+        "see_behind": obs_type.see_behind,
+        "sort": obs_type.order == "sorted",
+        "vehicles_only": not getattr(obs_type, "include_obstacles", True),
+    }
+    return env.road, ego, count, keywords
+
+
 def _listing(obs_type: Any, k_slots: int) -> list[Any]:
     """The ego and the objects highway-env's Kinematics observation lists now, as many as
     `max(k_slots, vehicles_count)` (its own call: `close_objects_to` sorted or in road
     order, so the first `vehicles_count` are exactly the observation's rows)."""
-    env = obs_type.env
-    ego = getattr(obs_type, "observer_vehicle", None) or env.vehicle
-    count = max(k_slots, int(obs_type.vehicles_count)) - 1
+    road, ego, count, keywords = _listing_args(obs_type, k_slots)
     if count <= 0:
         return [ego]
-    close = env.road.close_objects_to(
-        ego,
-        env.PERCEPTION_DISTANCE,
-        count=count,
-        see_behind=obs_type.see_behind,
-        sort=obs_type.order == "sorted",
-        vehicles_only=not getattr(obs_type, "include_obstacles", True),
-    )
+    close = road.close_objects_to(ego, obs_type.env.PERCEPTION_DISTANCE, **keywords)
     return [ego, *close]
+
+
+class _RecordClose:
+    """Stands in for `road.close_objects_to` during one `KinematicObservation.observe`: calls
+    the road's own method and keeps the arguments and the result of its (single) call."""
+
+    def __init__(self, close: Any) -> None:
+        self.close = close  # the road's bound method
+        self.calls: list[tuple[tuple[Any, ...], dict[str, Any], Any]] = []
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        out = self.close(*args, **kwargs)
+        self.calls.append((args, kwargs, out))
+        return out
+
+
+def _observe_recording(obs_type: Any, observe: Any, k_slots: int) -> tuple[Any, list[Any] | None]:
+    """`(observation, listing)`: `observe()` run once, with `_listing(obs_type, k_slots)` taken
+    from the observation's own `close_objects_to` call when that call is the listing's (same
+    ego, distance, count and flags), else None (the caller lists on its own).
+
+    highway-env's `KinematicObservation.observe` lists the ego's `vehicles_count - 1`
+    nearest objects with exactly the call `_listing` makes, and changes nothing on the road
+    (`close_objects_to` is a pure function of the road), so its result is the listing; reusing
+    it saves the second search of every vehicle on the road (~0.1 ms a highway-fast-v0 step).
+    """
+    env = obs_type.env
+    road = getattr(env, "road", None)
+    _, ego, count, keywords = _listing_args(obs_type, k_slots)
+    if count <= 0 or not road or "close_objects_to" in getattr(road, "__dict__", {}):
+        return observe(), None
+    record = _RecordClose(road.close_objects_to)
+    road.close_objects_to = record  # an instance attribute, only while observing
+    try:
+        out = observe()
+    finally:
+        del road.close_objects_to
+    for args, kwargs, close in record.calls:
+        if (len(args) == 2 and args[0] is ego and args[1] == env.PERCEPTION_DISTANCE
+                and kwargs == keywords):
+            return out, [ego, *close]
+    return out, None
 
 
 class _ListingObserve:
@@ -91,8 +139,24 @@ class _ListingObserve:
         self.listed: list[Any] | None = None  # None: not observed since the hook was set
 
     def __call__(self) -> Any:
+        if self.shares_search():
+            out, listed = _observe_recording(self.obs_type, self.observe, self.k_slots)
+            # not shared (no objects asked for): the road is as it was before observing
+            self.listed = _listing(self.obs_type, self.k_slots) if listed is None else listed
+            return out
+        # the listing's own search, before observing (the reference of the shared one)
         self.listed = _listing(self.obs_type, self.k_slots)
         return self.observe()
+
+    def shares_search(self) -> bool:
+        """Whether the listing can be read off the observation's own search: highway-env's
+        own `KinematicObservation.observe` (not a subclass's), asked for no more rows than
+        it lists."""
+        from highway_env.envs.common.observation import KinematicObservation
+
+        obs_type = self.obs_type
+        return (type(obs_type).observe is KinematicObservation.observe
+                and self.k_slots <= int(obs_type.vehicles_count))
 
 
 def hook_listing(env: Any, k_slots: int) -> None:

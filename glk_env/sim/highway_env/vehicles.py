@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from itertools import chain
+from operator import attrgetter
 from typing import Any
 
 import numpy as np
@@ -11,6 +13,7 @@ from glk_env.history import STATE_DIM
 from glk_env.sim.highway_env.lanes import LaneIndex
 
 __all__ = [
+    "VehicleReader",
     "circle_road_vehicles",
     "ego_of",
     "has_road",
@@ -126,6 +129,64 @@ def vehicle_states(vehicles: Sequence[Any]) -> tuple[np.ndarray, np.ndarray]:
     else:
         state[:, 2:4] = [v.velocity for v in vehicles]
     return state, scalars[:, 2:4].copy()
+
+
+_SCALARS = attrgetter("speed", "heading", "LENGTH", "WIDTH")
+
+
+class VehicleReader:
+    """`scene_vehicles` and `vehicle_states` of an env, step after step, with less Python per
+    vehicle: the same vehicles in the same order and the same numbers, bit for bit
+    (`tests/test_highway_fast_paths.py` holds the two equal).
+
+    Per vehicle it reads `position` into one concatenation and (speed, heading, LENGTH, WIDTH)
+    into one `np.fromiter`, and it remembers per vehicle class whether the class has
+    highway-env's own kinematics (`_plain_kinematics`, a handful of look-ups and two imports
+    per class and step otherwise). One reader per scene adapter (it owns the memo).
+    """
+
+    def __init__(self) -> None:
+        self._plain: dict[type, bool] = {}  # vehicle class -> highway-env's own velocity
+
+    def _all_plain(self, vehicles: Sequence[Any]) -> bool:
+        memo = self._plain
+        for cls in {type(v) for v in vehicles}:
+            plain = memo.get(cls)
+            if plain is None:
+                plain = memo[cls] = _plain_kinematics(cls)
+            if not plain:
+                return False
+        return True
+
+    def scene_vehicles(self, env: Any) -> tuple[list[Any], int]:
+        """`scene_vehicles(env)`; the common case (the ego the only controlled vehicle, on the
+        road) without the id sets."""
+        base = _base(env)
+        ego = base.vehicle
+        controlled = getattr(base, "controlled_vehicles", None)
+        if ego is not None and controlled is not None and len(controlled) == 1 and (
+                controlled[0] is ego):
+            others = [v for v in base.road.vehicles if v is not ego]
+            if len(others) < len(base.road.vehicles):  # the ego is on the road
+                return [ego, *others], 1
+        return scene_vehicles(env)
+
+    def states(self, vehicles: Sequence[Any]) -> tuple[np.ndarray, np.ndarray]:
+        """`vehicle_states(vehicles)`: `(state [n, 5], size [n, 2])`, the same numbers."""
+        n = len(vehicles)
+        if n == 0 or not self._all_plain(vehicles):
+            return vehicle_states(vehicles)
+        state = np.empty((n, STATE_DIM))
+        state[:, 0:2] = np.concatenate([v.position for v in vehicles]).reshape(n, 2)
+        scalars = np.fromiter(chain.from_iterable(map(_SCALARS, vehicles)), np.float64,
+                              4 * n).reshape(n, 4)
+        heading = scalars[:, 1]
+        state[:, 4] = heading
+        # as `vehicle_states`: speed * (cos heading, sin heading), on the whole column
+        np.cos(heading, out=state[:, 2])
+        np.sin(heading, out=state[:, 3])
+        state[:, 2:4] *= scalars[:, 0:1]
+        return state, scalars[:, 2:4].copy()
 
 
 def positions(objects: Sequence[Any]) -> np.ndarray:
