@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from glk_env.history_kernels import history_columns
 from glk_env.scene import AgentHistory
 
 __all__ = ["STATE_DIM", "HistoryBuffer", "pack_states"]
@@ -120,14 +121,28 @@ class HistoryBuffer:
         position: np.ndarray,
         velocity: np.ndarray,
         heading: np.ndarray,
+        backend: str = "numpy",
     ) -> AgentHistory:
         """`AgentHistory` `[n, H, ...]` of agents `rows [n]` up to `step`.
 
         Steps that are not valid hold the agent's current state (`position [n, 2]` m,
         `velocity [n, 2]` m/s, `heading [n]` rad), so a model that ignores `valid` sees a
         vehicle at rest, never garbage. The arrays are `[n, H, ...]` views of step-major
-        `[H, n, ...]` memory.
+        `[H, n, ...]` memory. `backend`: "numpy" (the reference, below) or "numba" (one
+        compiled call, `glk_env.history_kernels.history_columns`: the same arrays).
         """
+        if backend == "numba":
+            hp, hv, hh, ok = history_columns(
+                self.states, self.valid, self.slot_step, int(step), self._back,
+                np.asarray(rows, dtype=np.int64), np.asarray(position, dtype=np.float64),
+                np.asarray(velocity, dtype=np.float64), np.asarray(heading, dtype=np.float64))
+            if hp.shape[0] == self.num_steps:
+                return AgentHistory(position=hp.transpose(1, 0, 2),
+                                    velocity=hv.transpose(1, 0, 2), heading=hh.T, valid=ok.T,
+                                    dt=self.dt)
+        elif backend != "numpy":
+            raise ValueError(f"HistoryBuffer.history: backend must be 'numpy' or 'numba', "
+                             f"got {backend!r}")
         past, valid = self.window(step, rows)
         fill = ~valid
         hp = np.where(fill[..., None], position[None, :, :], past[..., 0:2])

@@ -154,3 +154,44 @@ def test_reserve_keeps_states_and_pack_states_orders_fields() -> None:
 def test_bad_arguments_name_the_parameter(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         HistoryBuffer(**kwargs)
+
+
+@settings(max_examples=150, deadline=None)
+@given(num_steps=st.integers(1, 5), capacity=st.integers(0, 8), ops=_ops,
+       seed=st.integers(0, 2**16))
+def test_compiled_history_equals_the_numpy_path(num_steps: int, capacity: int, ops: list,
+                                                seed: int) -> None:
+    """`history(..., backend="numba")` against the numpy path, bit for bit and stride for
+    stride, through wrap-around, skipped steps, pushes of one step twice, growth, clear,
+    steps before 0, rows in any order and repeated; rows outside the ring raise alike."""
+    rng = np.random.default_rng(seed)
+    ring = HistoryBuffer(num_steps, capacity, dt=0.1)
+    step = 0
+    for kind, forward, rows_list in ops:
+        if kind == "clear":
+            ring.clear()
+            continue
+        step += forward
+        rows = np.asarray(rows_list, dtype=np.int64)
+        ring.reserve(int(rows.max()) + 1 if rows.size else 0)
+        ring.push(step, rows, rng.normal(size=(rows.size, STATE_DIM)))
+        for at in (step, step + int(rng.integers(0, 3)), -int(rng.integers(1, 4))):
+            seen = rng.permutation(ring.capacity)[: int(rng.integers(0, ring.capacity + 1))]
+            seen = np.concatenate([seen, seen[:1]])  # a repeated row
+            n = seen.size
+            pos, vel, head = rng.normal(size=(n, 2)), rng.normal(size=(n, 2)), rng.normal(size=n)
+            want = ring.history(at, seen, pos, vel, head, backend="numpy")
+            got = ring.history(at, seen, pos, vel, head, backend="numba")
+            for field in ("position", "velocity", "heading", "valid"):
+                a, b = getattr(got, field), getattr(want, field)
+                assert a.dtype == b.dtype and a.shape == b.shape
+                assert a.size == 0 or a.strides == b.strides  # (no strides of nothing)
+                assert a.tobytes() == b.tobytes(), field
+            assert got.dt == want.dt
+    outside = np.array([ring.capacity + 1])
+    one = (np.zeros((1, 2)), np.zeros((1, 2)), np.zeros(1))
+    for backend in ("numpy", "numba"):
+        with pytest.raises(IndexError):
+            ring.history(step, outside, *one, backend=backend)
+    with pytest.raises(ValueError, match="backend"):
+        ring.history(step, outside, *one, backend="cuda")

@@ -228,3 +228,36 @@ def test_a_non_finite_prediction_is_named_by_either_backend(backend):
 def test_unknown_backend_is_refused():
     with pytest.raises(ValueError, match="backend"):
         OnlineScorer({"uni": _RandomModes(1)}, horizon_s=3.0, backend="cuda")
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**16), g=st.integers(1, 4), n=st.integers(1, 300),
+       hr=st.integers(1, 12))
+def test_totals_of_all_models_at_once_equal_model_by_model(seed, g, n, hr):
+    """`_add_models` (the compiled path's totals) against `_Totals.add` of each model's
+    `RowScores`, bit for bit: sums, miss counts, horizon sums and counts, parts."""
+    from glk_env.metrics.displacement import miss_indicator
+    from glk_env.metrics.online import _add_models, _Totals
+    from glk_env.metrics.online_scores import RowScores
+
+    rng = np.random.default_rng(seed)
+    res = rng.lognormal(0.0, 1.0, (g, 3, n)) * 10.0 ** rng.uniform(-3, 3, (g, 3, n))
+    hz = rng.lognormal(0.0, 1.0, (g, n, hr))
+    hz[rng.random(hz.shape) < 0.3] = np.nan
+    ids = rng.integers(0, 1000, n)
+    at_once = [_Totals(hr) for _ in range(g)]
+    one_by_one = [_Totals(hr) for _ in range(g)]
+    for t_issue in (0.5, 1.5):  # two issues: the sums accumulate
+        _add_models(at_once, t_issue, ids, res, hz, 2.0)
+        for j, tot in enumerate(one_by_one):
+            s = RowScores(ade=res[j, 0].copy(), fde=res[j, 1].copy(), nll=res[j, 2].copy(),
+                          miss=miss_indicator(res[j, 1], 2.0), horizon_errors=hz[j].copy())
+            tot.add(t_issue, ids, s, 2.0)
+    for a, b in zip(at_once, one_by_one, strict=True):
+        assert (a.complete, a.ade_sum, a.fde_sum, a.nll_sum, a.misses) == (
+            b.complete, b.ade_sum, b.fde_sum, b.nll_sum, b.misses)
+        assert a.hz_sum.tobytes() == b.hz_sum.tobytes()
+        assert a.hz_count.tobytes() == b.hz_count.tobytes()
+        for pa, pb in zip(a.parts, b.parts, strict=True):
+            for x, y in zip(pa, pb, strict=True):
+                np.testing.assert_array_equal(x, y)

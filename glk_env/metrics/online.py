@@ -54,7 +54,6 @@ from typing import Any
 import numpy as np
 
 from glk_env.geometry.map_index import MapIndex
-from glk_env.metrics.displacement import miss_indicator
 from glk_env.metrics.online_scores import RowScores, score_points, score_rows
 from glk_env.metrics.pending import EPS_T, PendingRing
 from glk_env.metrics.pending_kernels import advance_ring, score_slot
@@ -131,6 +130,34 @@ class _Totals:
         self.hz_sum += np.where(ok, s.horizon_errors, 0.0).sum(axis=0)
         self.hz_count += ok.sum(axis=0)
         self.parts.append((np.full(n, t_issue), ids, s.ade, s.fde, s.nll, s.horizon_errors))
+
+
+def _add_models(tots: Sequence[_Totals], t_issue: float, ids: np.ndarray, res: np.ndarray,
+                hz: np.ndarray, threshold_m: float) -> None:
+    """`_Totals.add` of G models at once, with the same numbers bit for bit: `res [G, 3, n]`
+    (ADE, FDE, NLL rows) and `hz [G, n, Hr]` of the complete agents `ids [n]` of one issue.
+
+    Each sum runs over one model's own n values in the same order as `add`'s (a contiguous
+    last axis is summed pairwise, as a 1-D array is; the horizon errors are added row after
+    row, as `sum(axis=0)` of `[n, Hr]` does), and a miss is FDE > threshold_m, which is
+    `miss_indicator(FDE) == 1.0`: `tests/test_scoring_speed_equivalence.py`."""
+    n = ids.shape[0]
+    sums = res.sum(axis=2).tolist()  # [G][3]
+    misses = np.count_nonzero(res[:, 1] > threshold_m, axis=1).tolist()  # [G]
+    ok = np.isfinite(hz)
+    hz_sum = np.where(ok, hz, 0.0).sum(axis=1)  # [G, Hr]
+    hz_count = ok.sum(axis=1)  # [G, Hr]
+    t = np.full(n, t_issue)  # shared: `parts` are only read
+    for j, tot in enumerate(tots):
+        tot.complete += n
+        ade, fde, nll = sums[j]
+        tot.ade_sum += ade
+        tot.fde_sum += fde
+        tot.nll_sum += nll
+        tot.misses += misses[j]
+        tot.hz_sum += hz_sum[j]
+        tot.hz_count += hz_count[j]
+        tot.parts.append((t, ids, res[j, 0], res[j, 1], res[j, 2], hz[j]))
 
 
 class OnlineScorer:
@@ -357,37 +384,38 @@ class OnlineScorer:
         if nd == 0:
             return
         rows: np.ndarray | slice = slice(None) if nd == n else done
-        per_model = self._scores_compiled(ring, k, done) if self.backend == "numba" else None
-        if per_model is None:  # the reference (and its ValueError naming a bad value)
-            scores = self._scores_reference(ring, k, rows, nd)
-            g = len(ring.names)
-            per_model = [_model_rows(scores, j, g) for j in range(g)]
         ids = ring.ids[k, :n][rows].copy()  # kept in `parts`; the slot will be reused
         t_issue = float(ring.t_issue[k])
-        for tot, s in zip(tots, per_model, strict=True):
-            tot.add(t_issue, ids, s, self.miss_threshold_m)
+        compiled = self._scores_compiled(ring, k, done) if self.backend == "numba" else None
+        if compiled is not None:
+            _add_models(tots, t_issue, ids, *compiled, self.miss_threshold_m)
+            return
+        # the reference (and its ValueError naming a bad value)
+        scores = self._scores_reference(ring, k, rows, nd)
+        g = len(ring.names)
+        for j, tot in enumerate(tots):
+            tot.add(t_issue, ids, _model_rows(scores, j, g), self.miss_threshold_m)
 
     def _scores_compiled(self, ring: PendingRing, k: int, done: np.ndarray
-                         ) -> list[RowScores] | None:
-        """Each model's scores of slot k's complete agents `done [N]` (`score_slot`), or None
-        when a value is not finite (the reference then names it)."""
+                         ) -> tuple[np.ndarray, np.ndarray] | None:
+        """`(res [G, 3, R], hz [G, R, Hr])`: each model's ADE, FDE, NLL and horizon errors
+        of slot k's complete agents `done [N]` (`score_slot`), or None when a value is not
+        finite (the reference then names it)."""
         slot = ring.slots[k]
         assert slot is not None
         cols = np.flatnonzero(done)
         src = cols if isinstance(slot.sel, slice) else slot.sel[cols]
         taus = ring.pts_tau[k, :int(ring.points[k])]
         at, last = score_points(taus, self.horizons_s, self.points)
-        out: list[RowScores] = []
-        for mu, sig, pr, ok in slot.tracks:
-            res, hz = np.empty((3, cols.size)), np.empty((cols.size, self.horizons_s.size))
-            bad = score_slot(mu, sig, pr, ok, src, cols, slot.start, ring.pts_truth[k],
-                             ring.times, taus, EPS_T, at, last, self.nll_min_var, res, hz)
+        g = len(slot.tracks)
+        res, hz = np.empty((g, 3, cols.size)), np.empty((g, cols.size, self.horizons_s.size))
+        truth = ring.pts_truth[k]
+        for j, (mu, sig, pr, ok) in enumerate(slot.tracks):
+            bad = score_slot(mu, sig, pr, ok, src, cols, slot.start, truth, ring.times, taus,
+                             EPS_T, at, last, self.nll_min_var, res[j], hz[j])
             if bad >= 0:
                 return None
-            out.append(RowScores(ade=res[0], fde=res[1], nll=res[2],
-                                 miss=miss_indicator(res[1], self.miss_threshold_m),
-                                 horizon_errors=hz))
-        return out
+        return res, hz
 
     def _scores_reference(self, ring: PendingRing, k: int, rows: np.ndarray | slice,
                           nd: int) -> RowScores:

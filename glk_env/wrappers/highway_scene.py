@@ -267,7 +267,9 @@ class HighwaySceneAdapter:
         vel: np.ndarray,
         head: np.ndarray,
     ) -> AgentHistory:
-        return self._ring.history(self._step_of(time, dt), rows, pos, vel, head)
+        # one compiled call; `backend="numpy"` is its reference (tests/test_history.py)
+        return self._ring.history(self._step_of(time, dt), rows, pos, vel, head,
+                                  backend="numba")
 
     # ------------------------------------------------------------------ scene
     def scene(self, include_ego: bool = True) -> Scene:
