@@ -144,3 +144,86 @@ def test_adapter_scenes_equal_scenes_from_the_references(env_id: str) -> None:
         _, _, terminated, truncated, _ = env.step(int(rng.integers(env.action_space.n)))
         if terminated or truncated:
             break
+
+
+def _observed_reference(source, count: int, observation=None):
+    """`HighwaySource.glk_observed` as it was written before its fast path (the readable
+    reference): the ids and static objects of the listed rows, one object at a time."""
+    from glk_env.wrappers.highway_source import unshuffle
+    from glk_env.wrappers.source import ObservedRows
+
+    base = source._base
+    ego = hw.ego_of(base)
+    none = ObservedRows(np.full(count, -1, dtype=np.int64), origin=np.zeros(2))
+    vehicles = hw.road_vehicle_ids(base) if ego is not None else set()
+    if not vehicles:
+        return none
+    origin = hw.positions([ego])[0]
+    options = hw.kinematics_options(base) if source._kinematic else None
+    if options is None:
+        return ObservedRows(source._nearest(ego, origin, count), origin=origin)
+    objs = hw.listed_objects(base, count)
+    vc = int(options.vehicles_count)
+    if options.order == "shuffled" and vc > 2 and observation is not None:
+        position, velocity = hw.object_motion(objs[:vc])
+        objs = unshuffle(objs, options, observation, position, velocity)
+    objs = objs[:count]
+    objects = hw.road_object_ids(base)
+    ids = np.full(count, -1, dtype=np.int64)
+    static_xy = None
+    for k, o in enumerate(objs):
+        if o is not None and id(o) in vehicles:
+            ids[k] = source.adapter.id_of(o)
+        elif o is not None and id(o) in objects:
+            if static_xy is None:
+                static_xy = np.full((count, 2), np.nan)
+            static_xy[k] = hw.positions([o])[0]
+    return ObservedRows(ids, origin=origin, static_xy=static_xy)
+
+
+@pytest.mark.parametrize(("env_id", "config", "count"), [
+    ("highway-fast-v0", {}, 5),
+    ("highway-fast-v0", {}, 8),
+    ("intersection-v0", {}, 5),
+    ("highway-fast-v0", {"observation": {"type": "Kinematics", "order": "shuffled"}}, 5),
+    ("highway-fast-v0", {"observation": {"type": "TimeToCollision"}}, 4),
+])
+def test_observed_rows_equal_the_reference(env_id: str, config: dict, count: int) -> None:
+    from glk_env.wrappers.highway import HighwaySource
+
+    env = gym.make(env_id, config=config or None)
+    obs, _ = env.reset(seed=3)
+    source = HighwaySource(env)
+    rng = np.random.default_rng(3)
+    for _ in range(6):
+        source.glk_scene()
+        got = source.glk_observed(count, obs)
+        want = _observed_reference(source, count, obs)
+        assert got.ids.dtype == want.ids.dtype and got.ids.tolist() == want.ids.tolist()
+        assert got.origin.tobytes() == want.origin.tobytes()
+        assert (got.static_xy is None) == (want.static_xy is None)
+        if want.static_xy is not None:
+            np.testing.assert_array_equal(got.static_xy, want.static_xy)
+        obs, _, terminated, truncated, _ = env.step(int(rng.integers(env.action_space.n)))
+        if terminated or truncated:
+            break
+
+
+def test_observed_static_objects_equal_the_reference() -> None:
+    """An obstacle listed among the rows (include_obstacles): its position, no id."""
+    from highway_env.vehicle.objects import Obstacle
+
+    from glk_env.wrappers.highway import HighwaySource
+
+    env = gym.make("highway-fast-v0")
+    obs, _ = env.reset(seed=4)
+    base = env.unwrapped
+    ego = base.vehicle
+    base.road.objects.append(Obstacle(base.road, ego.position + np.array([12.0, 0.0])))
+    source = HighwaySource(env)
+    source.glk_scene()
+    got = source.glk_observed(5, obs)
+    want = _observed_reference(source, 5, obs)
+    assert want.static_xy is not None and np.isfinite(want.static_xy[:, 0]).any()
+    assert got.ids.tolist() == want.ids.tolist()
+    np.testing.assert_array_equal(got.static_xy, want.static_xy)

@@ -141,34 +141,36 @@ class HighwaySource:
     def glk_observed(self, count: int, observation: Any = None) -> ObservedRows:
         base = self._base
         ego = hw.ego_of(base)
-        none = ObservedRows(np.full(count, -1, dtype=np.int64), origin=np.zeros(2))
         vehicles = hw.road_vehicle_ids(base) if ego is not None else set()
         if not vehicles:
-            return none
+            return ObservedRows(np.full(count, -1, dtype=np.int64), origin=np.zeros(2))
         origin = hw.positions([ego])[0]
-        options = hw.kinematics_options(base) if self._kinematic else None
-        if options is None:
+        rows = hw.kinematics_rows(base) if self._kinematic else None
+        if rows is None:
             return ObservedRows(self._nearest(ego, origin, count), origin=origin)
+        vc, order = rows
         self._count = max(self._count, count)
         objs = hw.listed_objects(base, count)
-        vc = int(options.vehicles_count)
-        if options.order == "shuffled" and vc > 2 and observation is not None:
+        if order == "shuffled" and vc > 2 and observation is not None:
+            options = hw.kinematics_options(base)
+            assert options is not None
             position, velocity = hw.object_motion(objs[:vc])
             objs = unshuffle(objs, options, observation, position, velocity)
         objs = objs[:count]  # None marks an empty row shuffled into the middle
-        objects = hw.road_object_ids(base)
-        ids = np.full(count, -1, dtype=np.int64)
+        id_of = self.adapter.id_of
+        # a vehicle the env removed after observing it is no longer on the road: its row is
+        # empty, not a static object
+        ids = [id_of(o) if o is not None and id(o) in vehicles else -1 for o in objs]
+        ids += [-1] * (count - len(ids))
         static_xy = None
-        for k, o in enumerate(objs):
-            # a vehicle the env removed after observing it is no longer on the road: its
-            # row is empty, not a static object
-            if o is not None and id(o) in vehicles:
-                ids[k] = self.adapter.id_of(o)
-            elif o is not None and id(o) in objects:
-                if static_xy is None:
-                    static_xy = np.full((count, 2), np.nan)
-                static_xy[k] = hw.positions([o])[0]
-        return ObservedRows(ids, origin=origin, static_xy=static_xy)
+        if any(o is not None and k < 0 for o, k in zip(objs, ids, strict=False)):
+            objects = hw.road_object_ids(base)
+            for k, o in enumerate(objs):
+                if o is not None and ids[k] < 0 and id(o) in objects:
+                    if static_xy is None:
+                        static_xy = np.full((count, 2), np.nan)
+                    static_xy[k] = hw.positions([o])[0]
+        return ObservedRows(np.array(ids, dtype=np.int64), origin=origin, static_xy=static_xy)
 
     def _nearest(self, ego: Any, origin: np.ndarray, count: int) -> np.ndarray:
         """`[count]` ids: the ego, then its `count - 1` nearest vehicles within

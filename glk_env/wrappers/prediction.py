@@ -133,6 +133,10 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.vehicles, self.horizons_s, self.dt = slot_count(vehicles, layout), hz.features, hz.dt
         self._hz = hz
         self._models = make_models(predictor, score, predictor_params)
+        # each model object once (a name may share another's), for reset and observe
+        self._distinct_models = list({id(m): m for m in self._models.values()}.values())
+        # issue or not -> the models that predict and their joint calls (`_prediction_calls`)
+        self._calls: dict[bool, tuple[list[str], list[tuple[float, list[str]]]]] = {}
         self._index: MapIndex | None = None  # of the last scene's lane map (`_update`)
         self.predictor_name, self.score_names = predictor, score
         if include_std is None:
@@ -192,29 +196,40 @@ class PredictionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return prediction_features(prediction, self._slots, self.horizons_s, scene.position,
                                    self._norm, self.include_std)
 
+    def _prediction_calls(self, issue: bool) -> tuple[list[str], list[tuple[float, list[str]]]]:
+        """`(names, calls)`: the models that predict this step, in the models' order, and the
+        joint calls `(horizon, names)` (one per horizon), for a step that issues scored
+        predictions or not (fixed for the wrapper's life: kept after the first call)."""
+        plan = self._calls.get(issue)
+        if plan is None:
+            horizons: dict[str, float] = {}
+            for name in self._models:
+                horizon = self._hz.feature_grid if name == self.predictor_name else 0.0
+                if issue and name in self.score_names:
+                    horizon = max(horizon, self._hz.score_grid)
+                if horizon > 0:
+                    horizons[name] = horizon
+            calls = [(h, [name for name, hn in horizons.items() if hn == h])
+                     for h in dict.fromkeys(horizons.values())]
+            plan = self._calls[issue] = (list(horizons), calls)
+        return plan
+
     def _update(self, base_obs: Any, first: bool) -> dict[str, Any]:
         scene = self._scene_now()
-        for model in {id(m): m for m in self._models.values()}.values():
+        for model in self._distinct_models:
             if first:
                 model.reset()
             model.observe(scene)
         issue = self._scorer is not None and (first or self._scorer.issues_next)
-        horizons: dict[str, float] = {}
-        for name in self._models:
-            horizon = self._hz.feature_grid if name == self.predictor_name else 0.0
-            if issue and name in self.score_names:
-                horizon = max(horizon, self._hz.score_grid)
-            if horizon > 0:
-                horizons[name] = horizon
+        order, calls = self._prediction_calls(issue)
         if scene.lanes is not None:
             self._index = MapIndex.reuse(self._index, scene.lanes)
-        predictions: dict[str, Prediction] = {}
-        for horizon in dict.fromkeys(horizons.values()):  # one joint call per horizon
-            names = [name for name, h in horizons.items() if h == horizon]
+        made_by: dict[str, Prediction] = {}
+        for horizon, names in calls:  # one joint call per horizon
             made = predict_together([self._models[name] for name in names], scene, horizon,
                                     self.dt, index=self._index)
-            predictions.update(zip(names, made, strict=True))
-        predictions = {name: predictions[name] for name in horizons}  # the models' order
+            made_by.update(zip(names, made, strict=True))
+        predictions = {name: made_by[name] for name in order}  # the models' order
         self._features = self._features_of(scene, predictions[self.predictor_name], base_obs)
         if self._scorer is None:
             return {}

@@ -17,7 +17,7 @@ One file per job (import them from here):
   experiments/ and benchmarks/ (`idle_action`, `static_parts`, `replace_ego_by_idm`,
   `circle_road_vehicles`, `predict_constant_speed`);
 - `observation`: the Kinematics observation and the viewer (`kinematics_options`,
-  `hook_listing`, `listed_objects`, `viewer_transform`), for `HighwaySource`;
+  `kinematics_rows`, `hook_listing`, `listed_objects`, `viewer_transform`), for `HighwaySource`;
 - `intersection`: the IDM intersection of `glk_env.data.synthetic` (`intersection_road`).
 """
 
@@ -27,6 +27,7 @@ from glk_env.sim.highway_env.observation import (
     KinematicsOptions,
     hook_listing,
     kinematics_options,
+    kinematics_rows,
     listed_objects,
     observation_features,
     viewer_transform,
@@ -68,6 +69,7 @@ __all__ = [
     "intersection_road",
     "is_crashed",
     "kinematics_options",
+    "kinematics_rows",
     "lane_index_of",
     "listed_objects",
     "object_motion",

@@ -13,6 +13,7 @@ __all__ = [
     "KinematicsOptions",
     "hook_listing",
     "kinematics_options",
+    "kinematics_rows",
     "listed_objects",
     "observation_features",
     "viewer_transform",
@@ -48,6 +49,16 @@ def kinematics_options(env: Any) -> KinematicsOptions | None:
         normalize=obs.normalize, clip=getattr(obs, "clip", True),
         order=getattr(obs, "order", None), see_behind=getattr(obs, "see_behind", None),
     )
+
+
+def kinematics_rows(env: Any) -> tuple[int, Any] | None:
+    """`(vehicles_count, order)` of the env's Kinematics observation now (what
+    `kinematics_options` reads, without building the options), or None when its observation
+    is no Kinematics one."""
+    obs: Any = getattr(_base(env), "observation_type", None)
+    if not all(hasattr(obs, a) for a in _KINEMATICS):
+        return None
+    return int(obs.vehicles_count), getattr(obs, "order", None)
 
 
 def observation_features(env: Any) -> list[str] | None:
