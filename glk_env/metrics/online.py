@@ -56,7 +56,7 @@ import numpy as np
 from glk_env.geometry.map_index import MapIndex
 from glk_env.metrics.online_scores import RowScores, score_points, score_rows
 from glk_env.metrics.pending import EPS_T, PendingRing
-from glk_env.metrics.pending_kernels import advance_ring, score_slot
+from glk_env.metrics.pending_kernels import advance_ring, score_slot, score_slots
 from glk_env.metrics.probabilistic import COV_FLOOR_M2
 from glk_env.predictors.base import Prediction, Predictor
 from glk_env.predictors.joint import predict_together
@@ -237,6 +237,9 @@ class OnlineScorer:
         self._steps = 0
         self._issued = 0  # issue counter: finalisation in issue order
         self._index: MapIndex | None = None  # of the last scene's lane map
+        # a prediction grid's (dtype, bytes) -> (t_keep, kept grid) (`_grid_of`)
+        self._grids: dict[tuple[str, bytes], tuple[int, tuple[float, ...]]] = {}
+        self._horizons = tuple(float(h) for h in hz)  # `running()`'s horizons_s
         self.reset()
 
     @property
@@ -298,12 +301,7 @@ class OnlineScorer:
         grids: dict[tuple[float, ...], list[tuple[str, Prediction, int]]] = {}
         for name in self.predictors:
             p = given[name]
-            t_keep = int(np.count_nonzero(p.times <= self.horizon_s + EPS_T))  # a prefix
-            if t_keep == 0 or p.times[t_keep - 1] < self.horizon_s - EPS_T:
-                raise ValueError(
-                    f"prediction of {name!r} reaches {p.times[-1] if p.times.size else 0} s, "
-                    f"the scorer needs horizon_s={self.horizon_s}"
-                )
+            t_keep, grid = self._grid_of(name, p.times)
             # rows of the prediction are the scene's agents, in the scene's order
             if p.ids is not scene.ids and (
                 p.ids.shape[0] != scene.num_agents or not np.array_equal(p.ids, scene.ids)
@@ -311,7 +309,7 @@ class OnlineScorer:
                 raise ValueError(
                     f"prediction of {name!r} does not follow the scene's agent order"
                 )
-            grids.setdefault(tuple(p.times[:t_keep].tolist()), []).append((name, p, t_keep))
+            grids.setdefault(grid, []).append((name, p, t_keep))
         rows = scene.valid  # [N0] bool
         ids = scene.ids[rows]
         n = ids.shape[0]
@@ -330,6 +328,26 @@ class OnlineScorer:
             for name in names:
                 self._totals[name].pending += n
 
+    def _grid_of(self, name: str, times: np.ndarray) -> tuple[int, tuple[float, ...]]:
+        """`(t_keep, grid)`: the prefix of a prediction's `times [T]` s up to `horizon_s`
+        (its length and values); ValueError when it falls short of the horizon. Every model
+        predicts on the same few grids step after step: the answers are kept per grid (a
+        handful; the memo is cleared when it grows past 16)."""
+        raw = (times.dtype.str, times.tobytes())
+        hit = self._grids.get(raw)
+        if hit is not None:
+            return hit
+        t_keep = int(np.count_nonzero(times <= self.horizon_s + EPS_T))  # a prefix
+        if t_keep == 0 or times[t_keep - 1] < self.horizon_s - EPS_T:
+            raise ValueError(
+                f"prediction of {name!r} reaches {times[-1] if times.size else 0} s, "
+                f"the scorer needs horizon_s={self.horizon_s}"
+            )
+        if len(self._grids) >= 16:
+            self._grids.clear()
+        hit = self._grids[raw] = (t_keep, tuple(times[:t_keep].tolist()))
+        return hit
+
     def _evaluate(self, scene: Scene) -> None:
         """Add an evaluation point (the instant of `scene`) to every stored prediction whose
         horizon has not passed, and finalise those whose horizon is reached (or passed), in
@@ -337,7 +355,9 @@ class OnlineScorer:
         close: list[tuple[int, PendingRing, int]] = []  # (issue number, ring, slot)
         if self.backend == "numba":
             order = np.argsort(scene.ids, kind="stable")
-            sorted_ids = np.ascontiguousarray(scene.ids[order], dtype=np.int64)
+            sorted_ids = scene.ids[order]  # a fresh contiguous copy
+            if sorted_ids.dtype != np.int64:
+                sorted_ids = sorted_ids.astype(np.int64)
             for ring in self._rings.values():
                 ring.room_for_a_point()
                 done = advance_ring(
@@ -410,10 +430,13 @@ class OnlineScorer:
         g = len(slot.tracks)
         res, hz = np.empty((g, 3, cols.size)), np.empty((g, cols.size, self.horizons_s.size))
         truth = ring.pts_truth[k]
+        args = (src, cols, slot.start, truth, ring.times, taus, EPS_T, at, last,
+                self.nll_min_var)
+        if g > 1 and _one_type(slot.tracks):  # one compiled call for the G models
+            mus, sigs, prs, oks = (tuple(part) for part in zip(*slot.tracks, strict=True))
+            return None if score_slots(mus, sigs, prs, oks, *args, res, hz) >= 0 else (res, hz)
         for j, (mu, sig, pr, ok) in enumerate(slot.tracks):
-            bad = score_slot(mu, sig, pr, ok, src, cols, slot.start, truth, ring.times, taus,
-                             EPS_T, at, last, self.nll_min_var, res[j], hz[j])
-            if bad >= 0:
+            if score_slot(mu, sig, pr, ok, *args, res[j], hz[j]) >= 0:
                 return None
         return res, hz
 
@@ -449,7 +472,7 @@ class OnlineScorer:
         evaluation point reaches that horizon. None rather than NaN, so that equal reports
         compare equal (gymnasium's determinism checks compare infos)."""
         out: dict[str, dict[str, Any]] = {}
-        horizons = tuple(float(h) for h in self.horizons_s)
+        horizons = self._horizons
         for name, tot in self._totals.items():
             c = tot.complete
             hz = tuple(
@@ -525,6 +548,17 @@ def _models(predictors: Mapping[str, Predictor] | Sequence[str]) -> dict[str, Pr
     if not models:
         raise ValueError("predictors: need at least one model")
     return models
+
+
+def _one_type(tracks: Sequence[tuple[np.ndarray, ...]]) -> bool:
+    """Whether the G tracks' means, covariances, probabilities and validities are each of one
+    array type (dtype, dimensions, C order): tuples numba can index (`score_slots`)."""
+    first = tracks[0]
+    return all(
+        a.dtype == b.dtype and a.ndim == b.ndim and a.flags.c_contiguous and b.flags.c_contiguous
+        and a.flags.aligned and b.flags.aligned and a.flags.writeable == b.flags.writeable
+        for track in tracks[1:] for a, b in zip(first, track, strict=True)
+    )
 
 
 def _model_rows(s: RowScores, j: int, g: int) -> RowScores:

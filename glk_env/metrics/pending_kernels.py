@@ -5,7 +5,8 @@
 - `advance_ring`: record the truth of every due slot, list the slots whose horizon is
   reached (reference: `OnlineScorer._advance_reference` with `PendingRing.record`);
 - `score_slot`: interpolate one model's prediction of a slot to its evaluation points and
-  score it (reference: `PendingRing.tracks_at` and `score_rows(backend="numpy")`).
+  score it (reference: `PendingRing.tracks_at` and `score_rows(backend="numpy")`);
+  `score_slots`: `score_slot` of each of a slot's G models, in one call.
 
 Why: the reference spends ~60 numpy calls per env step on arrays of a few hundred numbers;
 these two calls do the same arithmetic in one pass each. The conventions are the
@@ -27,7 +28,7 @@ from numba import njit
 
 from glk_env.metrics.kernels import score_rows_kernel
 
-__all__ = ["advance_ring", "score_slot"]
+__all__ = ["advance_ring", "score_slot", "score_slots"]
 
 
 @njit(cache=True, nogil=True)
@@ -176,3 +177,23 @@ def score_slot(
                             cov[r, m, p, u, v] = (1.0 - w[p]) * s0 + w[p] * s1
     logw = _log_weights(pr, ok, src)
     return score_rows_kernel(pred, cov, tru, logw, mode_valid, at, last, floor_m2, out, hz)
+
+
+@njit(cache=True, nogil=True)
+def score_slots(
+    mus: tuple, sigs: tuple, prs: tuple, oks: tuple,  # type: ignore[type-arg]
+    src: np.ndarray, cols: np.ndarray, start: np.ndarray, truth: np.ndarray,
+    times: np.ndarray, taus: np.ndarray, eps: float, at: np.ndarray, last: np.ndarray,
+    floor_m2: float, out: np.ndarray, hz: np.ndarray,
+) -> int:
+    """`score_slot` of model g = 0 .. G-1 of a slot into `out[g] [3, R]` and `hz[g] [R, Hr]`:
+    the tracks come as homogeneous tuples `mus`, `sigs`, `prs`, `oks` (G arrays of one type
+    each); the other arguments as `score_slot`'s. One call instead of G (the same numbers:
+    each model is `score_slot` itself). Returns -1, or the first bad row of the first model
+    that has one."""
+    for g in range(len(mus)):
+        bad = score_slot(mus[g], sigs[g], prs[g], oks[g], src, cols, start, truth, times, taus,
+                         eps, at, last, floor_m2, out[g], hz[g])
+        if bad >= 0:
+            return bad
+    return -1
