@@ -9,10 +9,12 @@ compared. Times are process CPU times (`time.process_time`), robust to other pro
 `wrapper_parts_ms` splits the wrapper's own update per step (scene building, model predictions,
 Kinematics slot selection, scoring) and `wrapper_only_ratio` = update time / bare step time.
 
-Measured on this machine (2 shared cores): the models' predictions dominate the wrapper's
-cost (`predict_ms`: ls-cv and glk-cv ~4 ms each, cv ~0.2 ms); the wrapper's own scene, slot
-and scoring code is ~2 ms a step. The BLAS thread setting of the run is recorded under
-`"blas_threads"` (`OPENBLAS_NUM_THREADS`).
+Measured on this machine (2 shared cores, highway-fast-v0, ~1.6 ms of update a step against a
+~25-30 ms bare step): the models' rollouts (`predict_ms` ~0.55) and their shared lane plan
+(~0.25, inside `update_ms` only) dominate; the scene ~0.25, scoring ~0.35, slots ~0.09. The
+parts run just after a highway-env step, with cold caches: a numpy or numba call costs several
+times its warm cost there, so fewer calls count for more than fewer operations. The BLAS
+thread setting of the run is recorded under `"blas_threads"` (`OPENBLAS_NUM_THREADS`).
 
 Run: `.venv/bin/python benchmarks/bench_wrapper.py [--quick]`.
 """

@@ -137,11 +137,12 @@ def _observe_recording(obs_type: Any, observe: Any, k_slots: int) -> tuple[Any, 
 
 
 class _ListingObserve:
-    """Stands in for a Kinematics observation's `observe`: lists the vehicles first (into
-    `listed`), then observes. Some envs change the road after observing it in `step`
-    (intersection-v0 removes and spawns vehicles), so listing the road afterwards could pair
-    a row with another vehicle's prediction. A plain object, not a closure over the source,
-    so that copies of the env carry their own."""
+    """Stands in for a Kinematics observation's `observe`: records the objects of its rows
+    (into `listed`) as it observes, read off the observation's own search where that is the
+    listing's (`shares_search`), else listed first, then observed. Some envs change the road
+    after observing it in `step` (intersection-v0 removes and spawns vehicles), so listing the
+    road afterwards could pair a row with another vehicle's prediction. A plain object, not a
+    closure over the source, so that copies of the env carry their own."""
 
     def __init__(self, obs_type: Any, k_slots: int) -> None:
         self.obs_type = obs_type
@@ -161,8 +162,8 @@ class _ListingObserve:
 
     def shares_search(self) -> bool:
         """Whether the listing can be read off the observation's own search: highway-env's
-        own `KinematicObservation.observe` (not a subclass's), asked for no more rows than
-        it lists."""
+        own `KinematicObservation.observe` (not an override), asked for no more rows than it
+        lists."""
         from highway_env.envs.common.observation import KinematicObservation
 
         obs_type = self.obs_type
