@@ -261,3 +261,24 @@ def test_totals_of_all_models_at_once_equal_model_by_model(seed, g, n, hr):
         for pa, pb in zip(a.parts, b.parts, strict=True):
             for x, y in zip(pa, pb, strict=True):
                 np.testing.assert_array_equal(x, y)
+
+
+class _Reordered(_RandomModes):
+    """Predictions whose rows are the scene's agents in reverse order (or as int32 ids)."""
+
+    def __init__(self, seed: int, reverse: bool):
+        super().__init__(seed)
+        self.reverse = reverse
+
+    def predict(self, scene: Scene, horizon_s: float, dt: float) -> Prediction:
+        p = _RandomModes.predict(self, scene, horizon_s, dt)
+        ids = p.ids[::-1].copy() if self.reverse else p.ids.astype(np.int32)
+        return Prediction(ids, p.times, p.mean, p.cov, p.prob, p.valid, p.lane)
+
+
+def test_prediction_rows_must_follow_the_scene_order():
+    scenes = _scenes(2, steps=3)
+    with pytest.raises(ValueError, match="agent order"):
+        _run({"rev": _Reordered(1, reverse=True)}, scenes)
+    # the same ids in another integer dtype follow the order
+    assert _run({"i32": _Reordered(1, reverse=False)}, scenes)[1]["i32"]["incomplete"] >= 0

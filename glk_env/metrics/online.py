@@ -299,13 +299,15 @@ class OnlineScorer:
         """Store the predictions of every model made on `scene`, one slot per time grid."""
         given = self._predictions(scene, predictions)
         grids: dict[tuple[float, ...], list[tuple[str, Prediction, int]]] = {}
+        scene_ids = scene.ids.tobytes()  # equal integer arrays of one dtype: equal bytes
         for name in self.predictors:
             p = given[name]
             t_keep, grid = self._grid_of(name, p.times)
             # rows of the prediction are the scene's agents, in the scene's order
-            if p.ids is not scene.ids and (
-                p.ids.shape[0] != scene.num_agents or not np.array_equal(p.ids, scene.ids)
-            ):
+            if p.ids is not scene.ids and not (
+                p.ids.dtype == scene.ids.dtype and p.ids.shape == scene.ids.shape
+                and p.ids.tobytes() == scene_ids
+            ) and (p.ids.shape[0] != scene.num_agents or not np.array_equal(p.ids, scene.ids)):
                 raise ValueError(
                     f"prediction of {name!r} does not follow the scene's agent order"
                 )
