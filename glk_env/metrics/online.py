@@ -54,10 +54,9 @@ from typing import Any
 import numpy as np
 
 from glk_env.geometry.map_index import MapIndex
-from glk_env.metrics.displacement import miss_indicator
 from glk_env.metrics.online_scores import RowScores, score_points, score_rows
 from glk_env.metrics.pending import EPS_T, PendingRing
-from glk_env.metrics.pending_kernels import advance_ring, score_slot
+from glk_env.metrics.pending_kernels import advance_ring, score_slot, score_slots
 from glk_env.metrics.probabilistic import COV_FLOOR_M2
 from glk_env.predictors.base import Prediction, Predictor
 from glk_env.predictors.joint import predict_together
@@ -131,6 +130,34 @@ class _Totals:
         self.hz_sum += np.where(ok, s.horizon_errors, 0.0).sum(axis=0)
         self.hz_count += ok.sum(axis=0)
         self.parts.append((np.full(n, t_issue), ids, s.ade, s.fde, s.nll, s.horizon_errors))
+
+
+def _add_models(tots: Sequence[_Totals], t_issue: float, ids: np.ndarray, res: np.ndarray,
+                hz: np.ndarray, threshold_m: float) -> None:
+    """`_Totals.add` of G models at once, with the same numbers bit for bit: `res [G, 3, n]`
+    (ADE, FDE, NLL rows) and `hz [G, n, Hr]` of the complete agents `ids [n]` of one issue.
+
+    Each sum runs over one model's own n values in the same order as `add`'s (a contiguous
+    last axis is summed pairwise, as a 1-D array is; the horizon errors are added row after
+    row, as `sum(axis=0)` of `[n, Hr]` does), and a miss is FDE > threshold_m, which is
+    `miss_indicator(FDE) == 1.0`: `tests/test_scoring_speed_equivalence.py`."""
+    n = ids.shape[0]
+    sums = res.sum(axis=2).tolist()  # [G][3]
+    misses = np.count_nonzero(res[:, 1] > threshold_m, axis=1).tolist()  # [G]
+    ok = np.isfinite(hz)
+    hz_sum = np.where(ok, hz, 0.0).sum(axis=1)  # [G, Hr]
+    hz_count = ok.sum(axis=1)  # [G, Hr]
+    t = np.full(n, t_issue)  # shared: `parts` are only read
+    for j, tot in enumerate(tots):
+        tot.complete += n
+        ade, fde, nll = sums[j]
+        tot.ade_sum += ade
+        tot.fde_sum += fde
+        tot.nll_sum += nll
+        tot.misses += misses[j]
+        tot.hz_sum += hz_sum[j]
+        tot.hz_count += hz_count[j]
+        tot.parts.append((t, ids, res[j, 0], res[j, 1], res[j, 2], hz[j]))
 
 
 class OnlineScorer:
@@ -210,6 +237,9 @@ class OnlineScorer:
         self._steps = 0
         self._issued = 0  # issue counter: finalisation in issue order
         self._index: MapIndex | None = None  # of the last scene's lane map
+        # a prediction grid's (dtype, bytes) -> (t_keep, kept grid) (`_grid_of`)
+        self._grids: dict[tuple[str, bytes], tuple[int, tuple[float, ...]]] = {}
+        self._horizons = tuple(float(h) for h in hz)  # `running()`'s horizons_s
         self.reset()
 
     @property
@@ -269,22 +299,19 @@ class OnlineScorer:
         """Store the predictions of every model made on `scene`, one slot per time grid."""
         given = self._predictions(scene, predictions)
         grids: dict[tuple[float, ...], list[tuple[str, Prediction, int]]] = {}
+        scene_ids = scene.ids.tobytes()  # equal integer arrays of one dtype: equal bytes
         for name in self.predictors:
             p = given[name]
-            t_keep = int(np.count_nonzero(p.times <= self.horizon_s + EPS_T))  # a prefix
-            if t_keep == 0 or p.times[t_keep - 1] < self.horizon_s - EPS_T:
-                raise ValueError(
-                    f"prediction of {name!r} reaches {p.times[-1] if p.times.size else 0} s, "
-                    f"the scorer needs horizon_s={self.horizon_s}"
-                )
+            t_keep, grid = self._grid_of(name, p.times)
             # rows of the prediction are the scene's agents, in the scene's order
-            if p.ids is not scene.ids and (
-                p.ids.shape[0] != scene.num_agents or not np.array_equal(p.ids, scene.ids)
-            ):
+            if p.ids is not scene.ids and not (
+                p.ids.dtype == scene.ids.dtype and p.ids.shape == scene.ids.shape
+                and p.ids.tobytes() == scene_ids
+            ) and (p.ids.shape[0] != scene.num_agents or not np.array_equal(p.ids, scene.ids)):
                 raise ValueError(
                     f"prediction of {name!r} does not follow the scene's agent order"
                 )
-            grids.setdefault(tuple(p.times[:t_keep].tolist()), []).append((name, p, t_keep))
+            grids.setdefault(grid, []).append((name, p, t_keep))
         rows = scene.valid  # [N0] bool
         ids = scene.ids[rows]
         n = ids.shape[0]
@@ -303,6 +330,26 @@ class OnlineScorer:
             for name in names:
                 self._totals[name].pending += n
 
+    def _grid_of(self, name: str, times: np.ndarray) -> tuple[int, tuple[float, ...]]:
+        """`(t_keep, grid)`: the prefix of a prediction's `times [T]` s up to `horizon_s`
+        (its length and values); ValueError when it falls short of the horizon. Every model
+        predicts on the same few grids step after step: the answers are kept per grid (a
+        handful; the memo is cleared when it grows past 16)."""
+        raw = (times.dtype.str, times.tobytes())
+        hit = self._grids.get(raw)
+        if hit is not None:
+            return hit
+        t_keep = int(np.count_nonzero(times <= self.horizon_s + EPS_T))  # a prefix
+        if t_keep == 0 or times[t_keep - 1] < self.horizon_s - EPS_T:
+            raise ValueError(
+                f"prediction of {name!r} reaches {times[-1] if times.size else 0} s, "
+                f"the scorer needs horizon_s={self.horizon_s}"
+            )
+        if len(self._grids) >= 16:
+            self._grids.clear()
+        hit = self._grids[raw] = (t_keep, tuple(times[:t_keep].tolist()))
+        return hit
+
     def _evaluate(self, scene: Scene) -> None:
         """Add an evaluation point (the instant of `scene`) to every stored prediction whose
         horizon has not passed, and finalise those whose horizon is reached (or passed), in
@@ -310,7 +357,9 @@ class OnlineScorer:
         close: list[tuple[int, PendingRing, int]] = []  # (issue number, ring, slot)
         if self.backend == "numba":
             order = np.argsort(scene.ids, kind="stable")
-            sorted_ids = np.ascontiguousarray(scene.ids[order], dtype=np.int64)
+            sorted_ids = scene.ids[order]  # a fresh contiguous copy
+            if sorted_ids.dtype != np.int64:
+                sorted_ids = sorted_ids.astype(np.int64)
             for ring in self._rings.values():
                 ring.room_for_a_point()
                 done = advance_ring(
@@ -357,37 +406,41 @@ class OnlineScorer:
         if nd == 0:
             return
         rows: np.ndarray | slice = slice(None) if nd == n else done
-        per_model = self._scores_compiled(ring, k, done) if self.backend == "numba" else None
-        if per_model is None:  # the reference (and its ValueError naming a bad value)
-            scores = self._scores_reference(ring, k, rows, nd)
-            g = len(ring.names)
-            per_model = [_model_rows(scores, j, g) for j in range(g)]
         ids = ring.ids[k, :n][rows].copy()  # kept in `parts`; the slot will be reused
         t_issue = float(ring.t_issue[k])
-        for tot, s in zip(tots, per_model, strict=True):
-            tot.add(t_issue, ids, s, self.miss_threshold_m)
+        compiled = self._scores_compiled(ring, k, done) if self.backend == "numba" else None
+        if compiled is not None:
+            _add_models(tots, t_issue, ids, *compiled, self.miss_threshold_m)
+            return
+        # the reference (and its ValueError naming a bad value)
+        scores = self._scores_reference(ring, k, rows, nd)
+        g = len(ring.names)
+        for j, tot in enumerate(tots):
+            tot.add(t_issue, ids, _model_rows(scores, j, g), self.miss_threshold_m)
 
     def _scores_compiled(self, ring: PendingRing, k: int, done: np.ndarray
-                         ) -> list[RowScores] | None:
-        """Each model's scores of slot k's complete agents `done [N]` (`score_slot`), or None
-        when a value is not finite (the reference then names it)."""
+                         ) -> tuple[np.ndarray, np.ndarray] | None:
+        """`(res [G, 3, R], hz [G, R, Hr])`: each model's ADE, FDE, NLL and horizon errors
+        of slot k's complete agents `done [N]` (`score_slot`), or None when a value is not
+        finite (the reference then names it)."""
         slot = ring.slots[k]
         assert slot is not None
         cols = np.flatnonzero(done)
         src = cols if isinstance(slot.sel, slice) else slot.sel[cols]
         taus = ring.pts_tau[k, :int(ring.points[k])]
         at, last = score_points(taus, self.horizons_s, self.points)
-        out: list[RowScores] = []
-        for mu, sig, pr, ok in slot.tracks:
-            res, hz = np.empty((3, cols.size)), np.empty((cols.size, self.horizons_s.size))
-            bad = score_slot(mu, sig, pr, ok, src, cols, slot.start, ring.pts_truth[k],
-                             ring.times, taus, EPS_T, at, last, self.nll_min_var, res, hz)
-            if bad >= 0:
+        g = len(slot.tracks)
+        res, hz = np.empty((g, 3, cols.size)), np.empty((g, cols.size, self.horizons_s.size))
+        truth = ring.pts_truth[k]
+        args = (src, cols, slot.start, truth, ring.times, taus, EPS_T, at, last,
+                self.nll_min_var)
+        if g > 1 and _one_type(slot.tracks):  # one compiled call for the G models
+            mus, sigs, prs, oks = (tuple(part) for part in zip(*slot.tracks, strict=True))
+            return None if score_slots(mus, sigs, prs, oks, *args, res, hz) >= 0 else (res, hz)
+        for j, (mu, sig, pr, ok) in enumerate(slot.tracks):
+            if score_slot(mu, sig, pr, ok, *args, res[j], hz[j]) >= 0:
                 return None
-            out.append(RowScores(ade=res[0], fde=res[1], nll=res[2],
-                                 miss=miss_indicator(res[1], self.miss_threshold_m),
-                                 horizon_errors=hz))
-        return out
+        return res, hz
 
     def _scores_reference(self, ring: PendingRing, k: int, rows: np.ndarray | slice,
                           nd: int) -> RowScores:
@@ -421,7 +474,7 @@ class OnlineScorer:
         evaluation point reaches that horizon. None rather than NaN, so that equal reports
         compare equal (gymnasium's determinism checks compare infos)."""
         out: dict[str, dict[str, Any]] = {}
-        horizons = tuple(float(h) for h in self.horizons_s)
+        horizons = self._horizons
         for name, tot in self._totals.items():
             c = tot.complete
             hz = tuple(
@@ -497,6 +550,17 @@ def _models(predictors: Mapping[str, Predictor] | Sequence[str]) -> dict[str, Pr
     if not models:
         raise ValueError("predictors: need at least one model")
     return models
+
+
+def _one_type(tracks: Sequence[tuple[np.ndarray, ...]]) -> bool:
+    """Whether the G tracks' means, covariances, probabilities and validities are each of one
+    array type (dtype, dimensions, C order): tuples numba can index (`score_slots`)."""
+    first = tracks[0]
+    return all(
+        a.dtype == b.dtype and a.ndim == b.ndim and a.flags.c_contiguous and b.flags.c_contiguous
+        and a.flags.aligned and b.flags.aligned and a.flags.writeable == b.flags.writeable
+        for track in tracks[1:] for a, b in zip(first, track, strict=True)
+    )
 
 
 def _model_rows(s: RowScores, j: int, g: int) -> RowScores:
