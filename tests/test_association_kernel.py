@@ -1,8 +1,9 @@
 """The compiled association (`glk_env.geometry.association`) equals a plain per-agent loop.
 
 The reference below is written from the module docstring: for each agent and lane, the
-lane's nearest segment by clamped distance (ties: nearest piece midpoint, then lower
-segment index), the gates, the score, and the C best lanes by (score, lane index).
+lane's nearest segment by clamped distance (distances within TIE_DISTANCE_M tie: nearest
+piece midpoint, then lower segment index), the gates, the score, and the C best lanes by
+(score, lane index).
 """
 
 from __future__ import annotations
@@ -10,13 +11,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from glk_env.geometry import LaneMap, MapIndex, associate
-from glk_env.geometry.association import DEFAULT_MAX_LATERAL_FRACTION, PARALLEL_MIN_AGENTS
-
-PIECE_M = 8.0
+from glk_env.geometry.association import (
+    DEFAULT_MAX_LATERAL_FRACTION,
+    PARALLEL_MIN_AGENTS,
+    TIE_DISTANCE_M,
+)
 
 
 def reference_associate(lm: LaneMap, pos, heading, max_lateral, max_heading, c):
@@ -26,13 +30,14 @@ def reference_associate(lm: LaneMap, pos, heading, max_lateral, max_heading, c):
     lane_out = np.full((n, c), -1)
     has_succ = [len(x) > 0 for x in lm.successors]
     has_pred = [any(j in x for x in lm.successors) for j in range(lm.num_lanes)]
+    gate = MapIndex.build(lm).gate(max_lateral)
     for i in range(n):
         px, py = pos[i]
         kept = []
         for lane in range(lm.num_lanes):
             lim = max_lateral if max_lateral is not None else (
                 DEFAULT_MAX_LATERAL_FRACTION * lm.widths[lane])
-            best = None
+            cands = []
             for g in np.flatnonzero(lm.seg_lane == lane):
                 a, b = lm.seg_start[g], lm.seg_end[g]
                 length = lm.seg_length[g]
@@ -44,15 +49,16 @@ def reference_associate(lm: LaneMap, pos, heading, max_lateral, max_heading, c):
                 d2 = ex * ex + ey * ey
                 if not d2 <= lim * lim * (1 + 1e-9):
                     continue
-                pieces = max(math.ceil(length / PIECE_M), 1)
-                mids = [a + (k + 0.5) / pieces * (b - a) for k in range(pieces)]
+                # the gate's own piece midpoints: a tie is decided on the very same numbers
+                mids = gate.piece_mid[:, gate.piece_seg == g].T
                 mid2 = min((px - m[0]) ** 2 + (py - m[1]) ** 2 for m in mids)
-                key = (math.sqrt(d2), mid2, g)
-                if best is None or key < best[0]:
-                    best = (key, g, rx, ry, along, u)
-            if best is None:
+                cands.append(((math.sqrt(d2), mid2, g), g, rx, ry, along, u))
+            if not cands:
                 continue
-            (dist, _, g), _, rx, ry, along, u = best
+            # the nearest; distances within TIE_DISTANCE_M of it tie (midpoint, then index)
+            near = min(c_[0][0] for c_ in cands)
+            (dist, _, g), _, rx, ry, along, u = min(
+                (c_ for c_ in cands if c_[0][0] <= near + TIE_DISTANCE_M), key=lambda c_: c_[0][1:])
             lo = -np.inf if lm.seg_first[g] else 0.0
             hi = np.inf if lm.seg_last[g] else lm.seg_length[g]
             s = min(max(along, lo), hi) + lm.seg_s0[g]
@@ -110,9 +116,10 @@ def test_compiled_association_equals_the_reference_loop(seed, kind, n, max_later
     lane, want = reference_associate(lm, pos, heading, max_lateral, np.pi / 3, 3)
     np.testing.assert_array_equal(got.lane, lane)
     np.testing.assert_array_equal(got.valid, lane >= 0)
-    for name, field in (("s", "s"), ("d", "d"), ("dh", "heading_diff"), ("dist", "distance"),
-                        ("score", "score")):
+    for name, field in (("s", "s"), ("d", "d"), ("dh", "heading_diff"), ("dist", "distance")):
         np.testing.assert_array_equal(getattr(got, field), want[name], err_msg=field)
+    # the score's sum of squares may be one fused multiply-add in the kernel (1 ulp apart)
+    np.testing.assert_allclose(got.score, want["score"], rtol=1e-15, atol=0)
 
 
 def test_far_off_agents_have_no_lane_and_stay_finite():
@@ -142,3 +149,29 @@ def test_parallel_association_equals_serial(seed, kind):
         got = getattr(whole, field)
         np.testing.assert_array_equal(got[:100], getattr(head, field), err_msg=field)
         np.testing.assert_array_equal(got[-100:], getattr(tail, field), err_msg=field)
+
+
+@given(rot=st.floats(-np.pi, np.pi), dx=st.floats(-500, 500), dy=st.floats(-500, 500),
+       along=st.floats(0.0, 1.0), radius=st.floats(0.05, 1.5))
+@settings(max_examples=60, deadline=None)
+def test_a_vertex_outer_wedge_picks_its_segment_whatever_the_frame(rot, dx, dy, along, radius):
+    """In the outer wedge of a vertex both neighbouring segments clamp to the vertex, so their
+    distances differ by rounding only; the tie rule picks the same segment (and lane heading)
+    in any rotated and shifted frame."""
+    turn = 0.6  # rad, a left turn at the vertex (10, 0): the outer wedge lies to the right
+    # unequal segments: their nearest piece midpoints are not mirror images in the wedge
+    line = np.array([[0.0, 0.0], [10.0, 0.0], [10.0 + 7 * np.cos(turn), 7 * np.sin(turn)]])
+    phi = -np.pi / 2 + along * turn  # between the two segments' right normals
+    p = line[1] + radius * np.array([np.cos(phi), np.sin(phi)])
+    c, s = np.cos(rot), np.sin(rot)
+    m = np.array([[c, -s], [s, c]])
+    out = []
+    for r, shift, h in ((np.eye(2), np.zeros(2), 0.3), (m, np.array([dx, dy]), 0.3 + rot)):
+        lm = LaneMap.from_polylines([line @ r.T + shift])
+        a = associate(lm, (p @ r.T + shift)[None], np.array([h]), max_lateral=2.0,
+                      index=MapIndex.build(lm))
+        assert a.valid[0, 0]
+        assert float(a.distance[0, 0]) == pytest.approx(radius, abs=1e-9)
+        out.append((int(a.seg[0, 0]), float(a.heading_diff[0, 0])))
+    assert out[0][0] == out[1][0]
+    assert out[0][1] == pytest.approx(out[1][1], abs=1e-9)

@@ -189,9 +189,11 @@ def test_probabilities_sum_to_one_and_are_invariant(x, y, speed, heading, omega,
     # kinks: a tie between two segments that rounding of the moved coordinates decides
     # (lateral cue off by ~2e-5). Any x off the joint by 1e-9 m is invariant to 1e-15.
     assume(abs(x) > 1e-6)
-    # Likewise in the outer wedge of a lane's interior vertex both neighbouring segments clamp
-    # to the vertex, and association's nearest segment (so the lane heading it scores) is
-    # decided by rounding. A known tie, left out here: its region has positive area.
+    # Likewise in the outer wedge of a lane's interior vertex: there every point's arc length
+    # is the vertex's, so the speed cue's curvature windows (s + k * 2.5 m) can end exactly
+    # on later vertices of the arcs, where `locate` is decided by rounding (seen at
+    # x = 1.6875, y = -1, speed 6). Association's own wedge tie is fixed and tested
+    # (test_association_kernel); this one is left out here.
     assume(not _in_vertex_wedge(np.array([x, y]), FORK3))
     every = RouteCues(cues=CUES)
     base = make("ls-cv-mm", route_cues=every).plan(

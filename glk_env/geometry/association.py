@@ -20,9 +20,12 @@ Defaults: `max_lateral = 0.5 * lane width` (the agent's centre inside the lane; 
 predictor parameter, applied on top of this.
 
 Ties: a lane's nearest segment is the one of smallest clamped distance; at equal distance
-the one with the nearest piece midpoint (see `AssociationGate`), then the lower segment
-index. Equal scores rank the lower lane index first. Both rules are order-free, so the
-result does not depend on how the candidates were found.
+(within `TIE_DISTANCE_M`, 1e-9 m) the one with the nearest piece midpoint (see
+`AssociationGate`), then the lower segment index. In the outer wedge of a vertex both
+neighbouring segments clamp to the vertex and their distances differ by rounding only:
+without the tolerance, rounding would pick the segment, and with it the lane heading.
+Equal scores rank the lower lane index first. Both rules are order-free (but for chains of
+near-ties 1e-9 m apart), so the result does not depend on how the candidates were found.
 
 The search is compiled (`_associate_agents`): a uniform grid over segment pieces proposes
 the candidates of each agent (the 3 x 3 cells around it), and the distances come from the
@@ -70,6 +73,9 @@ PARALLEL_MIN_AGENTS = 2000
 """From this many agents on, association splits them over numba's threads (below it the
 threads' start-up costs more than they save)."""
 _PIECE_M = 8.0  # m, longest piece of a segment in the candidate grid
+# m: clamped distances this close are a tie (in a vertex's outer wedge they differ by
+# rounding only), decided by the nearest piece midpoint
+TIE_DISTANCE_M = 1e-9
 _LINK_TOL_M = 1e-6  # m, projections this far beyond a linked lane end still count as on it
 # Rows of `AssociationGate.seg_tab`: what the distance screen of every pair reads.
 _TAB_SX, _TAB_SY, _TAB_UX, _TAB_UY, _TAB_LEN, _TAB_THR = range(6)
@@ -372,9 +378,12 @@ def _nearest_per_lane(
                 else:
                     j = slot_of[lane]
                     b = best[j]
-                    # order-free tie rule: (distance, piece midpoint, segment index)
-                    if not (dist < b[0] or (dist == b[0] and (
-                            mid2 < b[1] or (mid2 == b[1] and g < best_seg[j])))):
+                    # tie rule: (distance, piece midpoint, segment index), distances within
+                    # TIE_DISTANCE_M equal (a vertex's outer wedge: both neighbours clamp to
+                    # the vertex, and rounding alone would pick one, and the lane heading)
+                    if not (dist < b[0] - TIE_DISTANCE_M or (
+                            dist <= b[0] + TIE_DISTANCE_M and (
+                                mid2 < b[1] or (mid2 == b[1] and g < best_seg[j])))):
                         continue
                 best[j, 0], best[j, 1], best[j, 2], best[j, 3], best[j, 4] = (
                     dist, mid2, rx, ry, along)
