@@ -44,7 +44,8 @@ def _slots(draw, n: int) -> Slots:
     static = np.array(draw(st.lists(st.booleans(), min_size=k, max_size=k))) & (rows < 0)
     rng = np.random.default_rng(k)
     static_xy = np.where(static[:, None], rng.normal(0.0, 150.0, (k, 2)), 0.0)
-    return Slots(rows, static, static_xy, rng.normal(0.0, 100.0, 2))
+    heading = draw(st.floats(-7.0, 7.0) | st.sampled_from([0.0, np.pi / 2, -np.pi, np.pi]))
+    return Slots(rows, static, static_xy, rng.normal(0.0, 100.0, 2), heading)
 
 
 def _horizons(times: np.ndarray) -> st.SearchStrategy:
@@ -61,7 +62,9 @@ def _normalisations(draw) -> Normalisation | None:
         return None
     lo = draw(st.lists(st.floats(-300.0, 50.0), min_size=2, max_size=2))
     width = draw(st.lists(st.floats(1.0, 400.0), min_size=2, max_size=2))
-    return Normalisation(relative=draw(st.booleans()),
+    relative = draw(st.booleans())
+    frame = draw(st.sampled_from(["world", "ego"])) if relative else "world"
+    return Normalisation(relative=relative, frame=frame,
                          normalize=np.array(draw(st.lists(st.booleans(), min_size=2,
                                                           max_size=2))),
                          clip=draw(st.booleans()),
@@ -76,6 +79,8 @@ def test_kernel_features_equal_the_numpy_reference(data, include_std: bool) -> N
     slots = data.draw(_slots(pred.num_agents))
     horizons = np.array(data.draw(_horizons(pred.times)))
     norm = data.draw(_normalisations())
+    if norm is None and data.draw(st.booleans()):  # the ego frame in metres, unnormalised
+        norm = Normalisation(normalize=np.array([False, False]), frame="ego")
     got = prediction_features(pred, slots, horizons, start, norm, include_std)
     ref = prediction_features(pred, slots, horizons, start, norm, include_std, backend="numpy")
     assert got.dtype == ref.dtype == np.float32 and got.shape == ref.shape
@@ -118,9 +123,11 @@ def test_kernel_slots_equal_the_numpy_reference(data) -> None:
         static_xy = rng.normal(0.0, 50.0, (g, 2))
         static_xy[rng.uniform(size=g) < 0.5, 0] = np.nan
     origin = rng.normal(size=2) if data.draw(st.booleans()) else None
-    observed = ObservedRows(ids, static_xy=static_xy, origin=origin)
+    heading = float(rng.normal()) if data.draw(st.booleans()) else None
+    observed = ObservedRows(ids, static_xy=static_xy, origin=origin, heading=heading)
     got = slots_of(scene, observed, count)
     ref = slots_of(scene, observed, count, backend="numpy")
+    assert got.heading == ref.heading
     for name in ("rows", "static", "static_xy", "origin"):
         a, b = getattr(got, name), getattr(ref, name)
         assert a.dtype == b.dtype and a.shape == b.shape, name

@@ -18,6 +18,14 @@ vehicle's Frenet coordinates s, d (m) and heading error (rad) on its nearest lan
 LaneMap, 0 without lanes). Unless `absolute`, x, y, vx, vy of rows 1: are differences to the
 ego (not rotated), as highway-env's `to_dict(origin)`.
 
+Frame (`frame`, not a highway-env key): "world" (default, highway-env's semantics above) or
+"ego": the same rows seen from the ego (`to_ego_frame`): x, y, vx, vy of rows 1: are the world
+differences rotated into the ego's heading frame (x along the ego's heading, y to its left),
+the ego row's x, y are 0 and its vx, vy its velocity along / across its heading; heading is
+relative to the ego's (wrapped to [-pi, pi), the ego row 0) and cos_h, sin_h follow it. A
+scene turned about the ego by any angle gives the same observation, so a policy sees the same
+situation alike whichever way the ego approaches it. Needs `absolute: False`.
+
 Normalisation (`normalize`): every feature named in `features_range` is mapped linearly from
 `[lo, hi]` to `[-1, 1]` and clipped to `[-1, 1]` when `clip`. Without a `features_range` the
 defaults are highway-env's: x `+-5 MAX_SPEED` = 200 m, y `+-4 m * number of lanes side by side
@@ -43,10 +51,12 @@ from glk_env.scene import Scene, wrap_angle
 __all__ = [
     "DEFAULT_OBSERVATION",
     "FEATURES",
+    "FRAMES",
     "MAX_SPEED",
     "PERCEPTION_DISTANCE",
     "KinematicsObservation",
     "lmap",
+    "to_ego_frame",
 ]
 
 MAX_SPEED = 40.0  # m/s, highway-env's Vehicle.MAX_SPEED
@@ -72,7 +82,25 @@ DEFAULT_OBSERVATION: dict[str, Any] = {
     "clip": True,
     "observe_intentions": False,  # accepted for highway-env configs; cos_d/sin_d are 0
     "include_obstacles": True,  # accepted for highway-env configs; recordings have none
+    "frame": "world",  # "world" (highway-env) or "ego" (module docstring)
 }
+FRAMES = ("world", "ego")
+
+
+def to_ego_frame(base: np.ndarray) -> None:
+    """Turn relative Kinematics rows `[R, len(FEATURES)]` (columns in `FEATURES` order; row 0
+    the ego with its world x, y, vx, vy, rows 1: world differences to it) into the ego's
+    heading frame, in place (module docstring, "Frame")."""
+    h0 = base[0, 5]
+    c, s = np.cos(h0), np.sin(h0)
+    base[0, 1:3] = 0.0
+    for col in (1, 3):  # (x, y) and (vx, vy): rotate by -h0
+        u, v = base[:, col].copy(), base[:, col + 1].copy()
+        base[:, col] = c * u + s * v
+        base[:, col + 1] = -s * u + c * v
+    base[:, 5] = wrap_angle(base[:, 5] - h0)
+    base[:, 6] = np.cos(base[:, 5])
+    base[:, 7] = np.sin(base[:, 5])
 
 
 def lmap(v: np.ndarray, x: tuple[float, float], y: tuple[float, float]) -> np.ndarray:
@@ -85,8 +113,8 @@ class KinematicsObservation:
 
     Attributes mirror `highway_env.envs.common.observation.KinematicObservation`:
     `features`, `vehicles_count`, `features_range`, `absolute`, `normalize`, `order`, `clip`,
-    `see_behind`. After `observe`, `observed_ids` is `[vehicles_count]` int64, the agent id of
-    each row (-1 for padding rows).
+    `see_behind`; and `frame` ("world" or "ego", module docstring). After `observe`,
+    `observed_ids` is `[vehicles_count]` int64, the agent id of each row (-1 for padding rows).
 
     Args:
         config: the env's `observation` config (validated by `validate_config`).
@@ -110,6 +138,7 @@ class KinematicsObservation:
         self.see_behind: bool = bool(cfg["see_behind"])
         self.observe_intentions: bool = bool(cfg["observe_intentions"])
         self.include_obstacles: bool = bool(cfg["include_obstacles"])
+        self.frame: str = str(cfg["frame"])
         self._np_random = np_random
         self._need_lanes = any(f in _LANE_FEATURES for f in self.features)
         self.observed_ids = np.full(self.vehicles_count, -1, dtype=np.int64)
@@ -150,6 +179,16 @@ class KinematicsObservation:
             raise ValueError(
                 f"config['observation']['order'] must be 'sorted' or 'shuffled', "
                 f"got {cfg['order']!r}"
+            )
+        if cfg["frame"] not in FRAMES:
+            raise ValueError(
+                f"config['observation']['frame'] must be one of {list(FRAMES)}, "
+                f"got {cfg['frame']!r}"
+            )
+        if cfg["frame"] == "ego" and cfg["absolute"]:
+            raise ValueError(
+                "config['observation']: frame 'ego' is relative to the ego; "
+                "it needs absolute: False"
             )
         fr = cfg["features_range"]
         if fr:
@@ -254,6 +293,8 @@ class KinematicsObservation:
         base[:, 5] = head
         base[:, 6] = np.cos(head)
         base[:, 7] = np.sin(head)
+        if self.frame == "ego":
+            to_ego_frame(base)
         if self._need_lanes and lanes is not None and lanes.num_segments > 0:
             self._index = MapIndex.reuse(self._index, lanes)
             proj = project_onto_map(lanes, scene.position[rows], index=self._index)

@@ -7,6 +7,11 @@ Feature layout `[K, H, F]`, per observed slot k and feature horizon h: `[presenc
   displacement) when `Normalisation.relative`, else absolute. Horizons between grid times are
   interpolated linearly (from the current position before the first grid time). A static
   road object (highway-env obstacles) stays where it is, with zero std.
+- frame (`Normalisation.frame`): "world" (the above, along the world axes) or "ego": the
+  relative x, y rotated into the ego's *current* heading frame (`Slots.heading` h0; x along
+  the heading, y to its left: `x' = c x + s y`, `y' = -s x + c y`, c, s = cos h0, sin h0),
+  and the std that of the rotated covariance `R Sigma R^T` (`var_x' = c^2 Sxx + 2cs Sxy +
+  s^2 Syy`, `var_y' = s^2 Sxx - 2cs Sxy + c^2 Syy`, with Sxy interpolated like Sxx).
 - normalised per axis where `Normalisation.normalize`: `v' = -1 + 2 (v - lo) / (hi - lo)`
   (highway-env's `utils.lmap` to [-1, 1]), clipped to [-1, 1] when `clip`.
 - std: `sqrt(diag Sigma)` of the predicted position covariance, scaled like x, y without the
@@ -34,6 +39,7 @@ from glk_env.wrappers.scoring import interpolate_track
 from glk_env.wrappers.source import ObservationLayout, ObservedRows
 
 _BACKENDS = ("numba", "numpy")
+FRAMES = ("world", "ego")
 
 __all__ = ["DEFAULT_RANGE_M", "Normalisation", "Slots", "feature_bounds", "normalisation_of",
            "prediction_features", "rows_of_ids", "slots_of"]
@@ -48,12 +54,14 @@ class Slots:
         static: `[K]` bool, the slot holds a static road object.
         static_xy: `[K, 2]` m, the static objects' positions (0 elsewhere).
         origin: `[2]` m, the ego's current position (the origin of relative features).
+        heading: rad, the ego's current heading (the x axis of the "ego" frame).
     """
 
     rows: np.ndarray
     static: np.ndarray
     static_xy: np.ndarray
     origin: np.ndarray
+    heading: float = 0.0
 
     @classmethod
     def empty(cls, count: int) -> Slots:
@@ -71,6 +79,8 @@ class Normalisation:
         normalize: `[2]` bool, x / y mapped from their range to [-1, 1].
         clip: clip the normalised x, y to [-1, 1] (std to [0, 1]).
         xy_range: `[2, 2]` m, `[[x_lo, x_hi], [y_lo, y_hi]]`, hi > lo.
+        frame: "world" or "ego" (the relative positions in the ego's heading frame; needs
+            `relative`; module docstring).
     """
 
     relative: bool = True
@@ -78,6 +88,14 @@ class Normalisation:
     clip: bool = True
     xy_range: np.ndarray = field(default_factory=lambda: np.array([[-200.0, 200.0],
                                                                     [-200.0, 200.0]]))
+    frame: str = "world"
+
+    def __post_init__(self) -> None:
+        if self.frame not in FRAMES:
+            raise ValueError(f"Normalisation.frame must be one of {FRAMES}, got {self.frame!r}")
+        if self.frame == "ego" and not self.relative:
+            raise ValueError("Normalisation: frame 'ego' needs relative positions "
+                             "(relative=True)")
 
     def positions(self, xy: np.ndarray) -> np.ndarray:
         """`[..., 2]` m -> normalised: `-1 + (v - lo) / ((hi - lo) / 2)` where normalised."""
@@ -111,7 +129,8 @@ def normalisation_of(built: ObservationLayout, now: ObservationLayout,
         fr = {"x": [-d, d], "y": [-d, d], **(user_range or {})}
         xy = (fr["x"], fr["y"])
     return Normalisation(relative=built.relative, normalize=np.array(built.normalize),
-                         clip=built.clip, xy_range=np.array(xy, dtype=float))
+                         clip=built.clip, xy_range=np.array(xy, dtype=float),
+                         frame=built.frame)
 
 
 def rows_of_ids(scene_ids: np.ndarray, ids: np.ndarray) -> np.ndarray:
@@ -159,7 +178,11 @@ def slots_of(scene: Scene, observed: ObservedRows, count: int, backend: str = "n
         origin = scene.position[rows[0]]
     else:
         origin = np.zeros(2)
-    return Slots(rows, static, static_xy, origin)
+    if observed.heading is not None:
+        heading = float(observed.heading)
+    else:
+        heading = float(scene.heading[rows[0]]) if rows[0] >= 0 else 0.0
+    return Slots(rows, static, static_xy, origin, heading)
 
 
 def prediction_features(
@@ -190,13 +213,24 @@ def prediction_features(
         return _features_numpy(prediction, slots, horizons_s, start, norm, include_std)
     n = prediction.num_agents
     modes = prediction.best_mode() if prediction.num_modes > 1 else np.zeros(n, np.int64)
+    c, s = _rotation(norm, slots)
     return features_kernel(
         np.asarray(prediction.times, dtype=np.float64), prediction.mean, prediction.cov,
         modes, np.asarray(start, dtype=np.float64), slots.rows, slots.static,
         np.asarray(slots.static_xy, dtype=np.float64), np.asarray(slots.origin, np.float64),
         np.asarray(horizons_s, dtype=np.float64).reshape(-1), bool(norm.relative),
         np.asarray(norm.normalize, dtype=np.bool_), bool(norm.clip),
-        np.asarray(norm.xy_range, dtype=np.float64), bool(include_std))
+        np.asarray(norm.xy_range, dtype=np.float64), bool(include_std),
+        norm.frame == "ego", c, s)
+
+
+def _rotation(norm: Normalisation, slots: Slots) -> tuple[float, float]:
+    """`(cos h0, sin h0)` of the ego frame's heading (1, 0 in the world frame): computed once,
+    here, for both backends, so that they rotate by the very same numbers."""
+    if norm.frame != "ego":
+        return 1.0, 0.0
+    h0 = float(slots.heading)
+    return float(np.cos(h0)), float(np.sin(h0))
 
 
 def _features_numpy(prediction: Prediction, slots: Slots, horizons_s: np.ndarray,
@@ -209,24 +243,45 @@ def _features_numpy(prediction: Prediction, slots: Slots, horizons_s: np.ndarray
     if np.any(veh):
         r = slots.rows[veh]
         xy = best.mean[r, 0, :, :2]  # [n, T, 2]
-        var = np.stack([best.cov[r, 0, :, 0, 0], best.cov[r, 0, :, 1, 1]], axis=-1)
         first = start[r]
         out[veh, :, 1:3] = np.stack([interpolate_track(prediction.times, first, xy, t)
                                      for t in horizons_s], axis=1)  # [n, H, 2]
         if include_std:
-            v = np.stack([interpolate_track(prediction.times, np.zeros_like(first), var, t)
-                          for t in horizons_s], axis=1)
-            out[veh, :, 3:5] = np.sqrt(np.maximum(v, 0.0))
+            out[veh, :, 3:5] = _std_numpy(prediction.times, best.cov[r, 0], horizons_s,
+                                          norm, slots)
     if np.any(slots.static):
         out[slots.static, :, 1:3] = slots.static_xy[slots.static][:, None, :]
     present = veh | slots.static
     out[present, :, 0] = 1.0
     if norm.relative:
         out[present, :, 1:3] -= slots.origin
+    if norm.frame == "ego":
+        c, s = _rotation(norm, slots)
+        x, y = out[present, :, 1].copy(), out[present, :, 2].copy()
+        out[present, :, 1] = c * x + s * y
+        out[present, :, 2] = -s * x + c * y
     out[present, :, 1:3] = norm.positions(out[present, :, 1:3])
     if include_std:
         out[present, :, 3:5] = norm.scales(out[present, :, 3:5])
     return out.astype(np.float32)
+
+
+def _std_numpy(times: np.ndarray, cov: np.ndarray, horizons_s: np.ndarray,
+               norm: Normalisation, slots: Slots) -> np.ndarray:
+    """`[n, H, 2]` m, the position std at the horizons of `cov [n, T, 4, 4]` (interpolated
+    variances; in the ego frame those of the rotated covariance)."""
+    parts = [cov[:, :, 0, 0], cov[:, :, 1, 1]]
+    if norm.frame == "ego":
+        parts.append(cov[:, :, 0, 1])
+    var = np.stack(parts, axis=-1)  # [n, T, 2 or 3]
+    zero = np.zeros((var.shape[0], var.shape[2]))
+    v = np.stack([interpolate_track(times, zero, var, t) for t in horizons_s], axis=1)
+    if norm.frame == "ego":
+        c, s = _rotation(norm, slots)
+        sxx, syy, sxy = v[..., 0], v[..., 1], v[..., 2]
+        v = np.stack([c * c * sxx + 2.0 * c * s * sxy + s * s * syy,
+                      s * s * sxx - 2.0 * c * s * sxy + c * c * syy], axis=-1)
+    return np.sqrt(np.maximum(v, 0.0))
 
 
 def feature_bounds(count: int, horizons: int, include_std: bool, normalize: np.ndarray,

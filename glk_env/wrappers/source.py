@@ -39,6 +39,8 @@ class ObservedRows:
     Attributes:
         ids: `[K]` int64 agent ids (the `Scene.ids` of the source's scenes), -1 for empty rows.
         origin: `[2]` m, the ego's current position; None: the first row's agent position.
+        heading: rad, the ego's current heading (the x axis of the "ego" feature frame); None:
+            the first row's agent heading.
         static_xy: `[K, 2]` m, positions of static road objects listed in the rows (NaN for
             rows that hold none); None when there are none.
     """
@@ -46,6 +48,7 @@ class ObservedRows:
     ids: np.ndarray
     origin: np.ndarray | None = None
     static_xy: np.ndarray | None = None
+    heading: float | None = None
 
 
 @dataclass(frozen=True)
@@ -61,6 +64,8 @@ class ObservationLayout:
             `features_range`). May change at each reset (highway-env fills it there).
         duration_s: episode length, s, or None (no horizon check).
         step_s: one env step, s, or None (no step checks).
+        frame: "world" (x, y along the world axes) or "ego" (relative x, y rotated into the
+            ego's heading frame: x along its heading, y to its left; needs `relative`).
         options: settings fixed at construction; a reset where they differ is an error.
     """
 
@@ -71,18 +76,23 @@ class ObservationLayout:
     xy_range: tuple[tuple[float, float], tuple[float, float]] | None = None
     duration_s: float | None = None
     step_s: float | None = None
+    frame: str = "world"
     options: Mapping[str, Any] = field(default_factory=dict)
 
     @classmethod
     def from_kinematics(cls, kinematics: Any, config: Any = None) -> ObservationLayout:
         """The layout of an observation with highway-env's Kinematics options (`features`,
         `vehicles_count`, `features_range`, `absolute`, `normalize`, `clip`, `order`,
-        `see_behind`) and of an env `config` (`duration`, `policy_frequency`)."""
+        `see_behind`, and the replay env's `frame`; "world" without one) and of an env `config`
+        (`duration`, `policy_frequency`)."""
         fr = kinematics.features_range
         norm = bool(kinematics.normalize)
         options = {key: getattr(kinematics, key, None) for key in
                    ("vehicles_count", "absolute", "normalize", "clip", "order", "see_behind")}
         options["features"] = list(kinematics.features)
+        frame = str(getattr(kinematics, "frame", "world"))
+        if frame != "world":  # (highway-env's options stay as they were)
+            options["frame"] = frame
         duration, step, timing = timing_of(config)
         xy_range = None if fr is None else (tuple(fr.get("x", (-1.0, 1.0))),
                                             tuple(fr.get("y", (-1.0, 1.0))))
@@ -90,7 +100,7 @@ class ObservationLayout:
             rows=int(kinematics.vehicles_count), relative=not bool(kinematics.absolute),
             normalize=(norm and (fr is None or "x" in fr), norm and (fr is None or "y" in fr)),
             clip=bool(getattr(kinematics, "clip", True)), xy_range=xy_range,  # type: ignore[arg-type]
-            duration_s=duration, step_s=step, options={**timing, **options},
+            duration_s=duration, step_s=step, frame=frame, options={**timing, **options},
         )
 
 
