@@ -77,6 +77,7 @@ ENVS: dict[str, str] = {
     "roundabout": "roundabout_ppo.yaml",
     "replay": "citysim_replay_ppo.yaml",
     "replay-reactive": "citysim_replay_reactive_ppo.yaml",
+    "replay-reactive-ego": "citysim_replay_reactive_ego_ppo.yaml",
     "replay-reactive-av2": "av2_replay_reactive_ppo.yaml",
 }
 AV2_SCENARIO = _ROOT / "data" / "av2" / "scenario_0a1e6f0a-1817-4a98-b02e-db8c9327d151.parquet"
