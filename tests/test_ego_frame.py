@@ -225,3 +225,26 @@ def test_the_wrapper_features_follow_the_env_frame() -> None:
     np.testing.assert_allclose(obs["predictions"][:, 0, 1], c * px + s * py, atol=1e-5)
     np.testing.assert_allclose(obs["predictions"][:, 0, 2], -s * px + c * py, atol=1e-5)
     np.testing.assert_allclose(obs["observation"][0, 1:3], 0.0)
+
+
+def test_the_ego_run_config_observes_in_the_ego_frame() -> None:
+    """`citysim_replay_reactive_ego_ppo.yaml` (`rl_compare.py --envs replay-reactive-ego`):
+    the base rows and the `+glk-cv` features are in the ego frame; the world config is not."""
+    from pathlib import Path
+
+    from agents.config import load_config
+    from agents.envs import make_env
+    from experiments.rl_compare import ENVS
+
+    root = Path(__file__).resolve().parents[1] / "agents" / "configs"
+    assert ENVS["replay-reactive-ego"] == "citysim_replay_reactive_ego_ppo.yaml"
+    for name, frame in (("citysim_replay_reactive_ego_ppo.yaml", "ego"),
+                        ("citysim_replay_reactive_ppo.yaml", "world")):
+        cfg = load_config(root / name, ["observation.variant=+glk-cv"])
+        env = make_env(cfg["env"]["id"], cfg["env"]["config"], cfg["observation"],
+                       score_online=False)
+        obs, _ = env.reset(seed=0)
+        assert env.unwrapped.observation_type.frame == frame
+        assert env.source.glk_layout().frame == frame
+        if frame == "ego":
+            assert np.all(obs[1:3] == 0.0)  # the ego row's x, y
